@@ -1,0 +1,70 @@
+"""`particle-lab bench`: throughput of the physics core in particle-steps per second.
+
+Contract: `bench(sizes, seconds, obstacles_compare)` returns one row per case: `particles`, `grid_size`,
+`obstacles`, `steps`, `wall_s`, `particle_steps_per_s`, `ns_per_particle_step`, `compile_s` (the first call,
+which compiles or loads numba's cache, timed apart), `peak_rss_mb` (of the whole process, after the case).
+
+The scene is the seed's n x n block with gravity on and the boundary on, obstacles off (on as well, at the
+sizes in `obstacles_compare`, to show what collision handling costs), the default parameters otherwise, and a
+small random thermal velocity (1% of the velocity scale sqrt(lambda)) so that the lattice is not a perfectly
+symmetric, unrepresentative case. After the compile call, a warm-up of a few steps, then steps in calls of
+`steps_per_call` until `seconds` have passed. Figures are wall-clock on a shared machine: compare rows of one
+run with each other, as ratios.
+"""
+
+from __future__ import annotations
+
+import math
+import resource
+import time
+
+import numpy as np
+
+from sim import Params, Simulation
+
+DEFAULT_SIZES = (1_000, 10_000, 100_000, 1_000_000)
+
+
+def bench_case(n_particles: int, obstacles: bool, seconds: float = 2.0, seed: int = 0) -> dict:
+    grid_size = max(1, int(round(math.sqrt(n_particles))))
+    params = Params(grid_size=grid_size, obstacles_on=obstacles)
+    sim = Simulation(params)
+    rng = np.random.default_rng(seed)
+    sim.vel = rng.normal(0.0, 0.01 * math.sqrt(params.lambda_), sim.vel.shape)
+    t0 = time.perf_counter()
+    sim.step(1)
+    compile_s = time.perf_counter() - t0
+    sim.step(2)
+    steps_per_call = max(1, min(200, int(2e6 / sim.n)))
+    steps = 0
+    t0 = time.perf_counter()
+    while True:
+        sim.step(steps_per_call)
+        steps += steps_per_call
+        wall = time.perf_counter() - t0
+        if wall >= seconds:
+            break
+    rate = sim.n * steps / wall
+    return {"particles": sim.n, "grid_size": grid_size, "obstacles": obstacles, "steps": steps, "wall_s": wall,
+            "particle_steps_per_s": rate, "ns_per_particle_step": 1e9 / rate, "compile_s": compile_s,
+            "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0}
+
+
+def bench(sizes=DEFAULT_SIZES, seconds: float = 2.0, obstacles_compare=(10_000,), progress=None) -> list[dict]:
+    rows = []
+    for n in sizes:
+        for obstacles in ((False, True) if n in obstacles_compare else (False,)):
+            row = bench_case(n, obstacles, seconds)
+            rows.append(row)
+            if progress:
+                progress(row)
+    return rows
+
+
+def format_row(row: dict) -> str:
+    return (f"{row['particles']:>9,d}  {'on ' if row['obstacles'] else 'off'}  {row['particle_steps_per_s']:>12.3e}"
+            f"  {row['ns_per_particle_step']:>8.1f}  {row['steps']:>7d}  {row['compile_s']:>8.2f}"
+            f"  {row['peak_rss_mb']:>8.0f}")
+
+
+HEADER = ("particles  obst  p-steps/s     ns/p-step    steps  compile_s  rss_MB")

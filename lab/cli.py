@@ -1,0 +1,172 @@
+"""The `particle-lab` command line (also `python -m lab`).
+
+    particle-lab                     open the control panel (needs a display)
+    particle-lab run --frames N ...  headless run; --json prints one JSON object
+    particle-lab bench [--json]      particle-steps/s at 1k, 10k, 100k, 1M particles
+
+Contract: bad arguments or parameter values print ONE line naming the field and its allowed range to stderr and
+exit with code 2. A blow-up in `run` prints what happened and exits with code 3 (the JSON, if asked for, is still
+printed, with `nan: true`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+from sim import INTEGRATORS, Params
+
+EXIT_USAGE = 2
+EXIT_BLOWUP = 3
+
+
+class _OneLineParser(argparse.ArgumentParser):
+    def error(self, message):
+        sys.stderr.write(f"particle-lab: error: {message}\n")
+        sys.exit(EXIT_USAGE)
+
+
+def _usage_error(message: str):
+    sys.stderr.write(f"particle-lab: error: {message}\n")
+    sys.exit(EXIT_USAGE)
+
+
+# Command-line flag -> Params field, for the fields a headless run may set.
+PARAM_FLAGS = {
+    "lambda": "lambda_", "r0": "r0", "force_limit": "force_limit", "gravity": "gravity", "friction": "friction",
+    "spring_k": "spring_k", "spring_damping": "spring_damping", "spring_rest_length": "spring_rest_length",
+    "grid_size": "grid_size", "dt": "dt", "integrator": "integrator",
+}
+
+
+def _add_param_args(p):
+    p.add_argument("--grid-size", type=int, help="n for the n x n block (default 3)")
+    p.add_argument("--integrator", choices=INTEGRATORS, help="time integrator (default verlet)")
+    p.add_argument("--dt", type=float, help="time step in seconds")
+    p.add_argument("--lambda", type=float, help="pair potential depth")
+    p.add_argument("--r0", type=float, help="equilibrium distance (default: fits the block)")
+    p.add_argument("--force-limit", type=float, help="largest pair force magnitude")
+    p.add_argument("--gravity", type=float, help="gravity constant")
+    p.add_argument("--friction", type=float, help="collision response factor in [0, 1]")
+    p.add_argument("--spring-k", type=float)
+    p.add_argument("--spring-damping", type=float)
+    p.add_argument("--spring-rest-length", type=float)
+    p.add_argument("--no-gravity", action="store_true", help="turn gravity off")
+    p.add_argument("--no-boundary", action="store_true", help="no ceiling and side walls")
+    p.add_argument("--no-obstacles", action="store_true", help="no square and floating rectangle")
+
+
+def params_from_args(args) -> Params:
+    changes = {field: getattr(args, flag) for flag, field in PARAM_FLAGS.items() if getattr(args, flag) is not None}
+    if args.no_gravity:
+        changes["gravity_on"] = False
+    if args.no_boundary:
+        changes["boundary_on"] = False
+    if args.no_obstacles:
+        changes["obstacles_on"] = False
+    try:
+        return Params(**changes)
+    except ValueError as exc:
+        # Show the flag's spelling, not the Python field name.
+        _usage_error(str(exc).replace("lambda_ =", "lambda ="))
+
+
+def build_parser():
+    parser = _OneLineParser(prog="particle-lab", description="Interactive 2D particle simulation lab.")
+    parser.add_argument("--frames", type=int, help="panel: render this many frames, then exit")
+    parser.add_argument("--screenshot", help="panel: save the window to this PNG after --frames frames")
+    sub = parser.add_subparsers(dest="command")
+
+    run = sub.add_parser("run", help="run headless")
+    run.error = parser.error
+    run.add_argument("--frames", type=int, required=True, help="number of frames")
+    run.add_argument("--steps-per-frame", type=int, default=10, help="time steps per frame (default 10)")
+    run.add_argument("--verify", type=int, default=0, metavar="K",
+                     help="cross-check grid forces against brute force every K-th step")
+    run.add_argument("--json", action="store_true", help="print one JSON object")
+    _add_param_args(run)
+
+    bench = sub.add_parser("bench", help="benchmark particle-steps/s")
+    bench.error = parser.error
+    bench.add_argument("--json", action="store_true", help="print a JSON list of rows")
+    bench.add_argument("--sizes", type=str, default=None, help="comma-separated particle counts")
+    bench.add_argument("--seconds", type=float, default=2.0, help="timed seconds per case (default 2)")
+    return parser
+
+
+def main(argv=None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.command == "run":
+        return cmd_run(args)
+    if args.command == "bench":
+        return cmd_bench(args)
+    return cmd_panel(args)
+
+
+def cmd_run(args) -> int:
+    if args.frames < 0:
+        _usage_error(f"--frames = {args.frames}: must be an integer >= 0")
+    if args.steps_per_frame < 1:
+        _usage_error(f"--steps-per-frame = {args.steps_per_frame}: must be an integer >= 1")
+    if args.verify < 0:
+        _usage_error(f"--verify = {args.verify}: must be an integer >= 0 (0 = off)")
+    params = params_from_args(args)
+    from .headless import run_headless
+    report = run_headless(params, args.frames, args.steps_per_frame, args.verify)
+    if args.json:
+        print(json.dumps(report))
+    else:
+        print(f"{report['particles']} particles, {report['frames']} frames, {report['steps']} steps, "
+              f"t = {report['sim_time']:.4g} s in {report['wall_s']:.3g} s wall "
+              f"({report['particle_steps_per_s']:.3g} particle-steps/s)")
+        print(f"energy {report['energy_initial']:.6g} -> {report['energy_final']:.6g} "
+              f"(+ ledger {report['energy_final_plus_ledger']:.6g}); clamp hits {report['clamp_hits']}, "
+              f"collisions {report['collisions']}, max penetration {report['max_penetration']:.3g}, "
+              f"escaped {report['escaped']}")
+        if report["max_verify_error"] is not None:
+            print(f"grid vs brute force: largest relative deviation {report['max_verify_error']:.3g}")
+    if report["blowup"]:
+        sys.stderr.write(f"particle-lab: {report['blowup']['message']}\n")
+        return EXIT_BLOWUP
+    return 0
+
+
+def cmd_bench(args) -> int:
+    from .bench import DEFAULT_SIZES, HEADER, bench, format_row
+    sizes = DEFAULT_SIZES
+    if args.sizes:
+        try:
+            sizes = tuple(int(s) for s in args.sizes.split(","))
+        except ValueError:
+            _usage_error(f"--sizes = {args.sizes!r}: must be comma-separated integers")
+        if any(s < 1 or s > 4_000_000 for s in sizes):
+            _usage_error(f"--sizes = {args.sizes!r}: each must be in [1, 4000000]")
+    if not (args.seconds > 0):
+        _usage_error(f"--seconds = {args.seconds}: must be > 0")
+    if not args.json:
+        print(HEADER)
+    rows = bench(sizes, args.seconds, progress=None if args.json else (lambda r: print(format_row(r), flush=True)))
+    if args.json:
+        print(json.dumps(rows))
+    else:
+        on = {r["particles"]: r for r in rows if r["obstacles"]}
+        for r in rows:
+            if not r["obstacles"] and r["particles"] in on:
+                ratio = on[r["particles"]]["particle_steps_per_s"] / r["particle_steps_per_s"]
+                print(f"obstacles on/off at {r['particles']:,d}: {ratio:.3f} (collision handling costs "
+                      f"{100 * (1 - ratio):.1f}%)")
+    return 0
+
+
+def cmd_panel(args) -> int:
+    from .panel import display_available, run_panel
+    ok, why = display_available()
+    if not ok:
+        sys.stderr.write(f"particle-lab: no display ({why}); the panel needs one. "
+                         f"Run headless instead: particle-lab run --frames 100\n")
+        return EXIT_USAGE
+    if args.frames is not None and args.frames < 1:
+        _usage_error(f"--frames = {args.frames}: must be an integer >= 1")
+    return run_panel(frames=args.frames, screenshot=args.screenshot)

@@ -1,0 +1,78 @@
+"""The headless run: advance a simulation for a number of frames and report what happened.
+
+Contract: `run_headless(params, frames, steps_per_frame, verify_every, on_frame)` steps `frames` frames of
+`steps_per_frame` steps each and returns a JSON-ready dict (see `particle-lab run --help`). With `verify_every`
+K > 0, the grid forces are compared with the brute-force reference after every K-th step and the largest
+relative deviation (max |F_grid - F_ref| / max |F_ref|) is reported. A blow-up stops the run; the report then has
+`nan: true` and a `blowup` entry naming the particle and the step. `on_frame(sim)` is called after every frame
+(the recorder hooks in there).
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from sim import BlowUp, Params, Simulation
+
+
+def force_deviation(sim: Simulation) -> float:
+    grid = sim.forces()
+    ref = sim.forces_reference()
+    scale = float(np.max(np.abs(ref))) if ref.size else 0.0
+    return float(np.max(np.abs(grid - ref))) / scale if scale > 0 else float(np.max(np.abs(grid - ref), initial=0.0))
+
+
+def run_headless(params: Params, frames: int, steps_per_frame: int = 10, verify_every: int = 0,
+                 on_frame=None, sim: Simulation | None = None) -> dict:
+    sim = sim if sim is not None else Simulation(params)
+    e0 = sim.energy()
+    max_err = None
+    blowup = None
+    t0 = time.perf_counter()
+    done_since_verify = 0
+    try:
+        for _ in range(frames):
+            if verify_every > 0:
+                # Break the frame where a verification falls due, so every K-th step is checked.
+                left = steps_per_frame
+                while left > 0:
+                    chunk = min(left, verify_every - done_since_verify)
+                    sim.step(chunk, count_frame=chunk == left)
+                    left -= chunk
+                    done_since_verify += chunk
+                    if done_since_verify == verify_every:
+                        err = force_deviation(sim)
+                        max_err = err if max_err is None else max(max_err, err)
+                        done_since_verify = 0
+            else:
+                sim.step(steps_per_frame)
+            if on_frame is not None:
+                on_frame(sim)
+    except BlowUp as exc:
+        blowup = {"particle": exc.particle, "step": exc.step, "time": exc.time, "reason": exc.reason,
+                  "message": str(exc)}
+    wall = time.perf_counter() - t0
+    e1 = sim.energy()
+    return {
+        "particles": sim.n,
+        "frames": sim.frame,
+        "steps": sim.steps,
+        "sim_time": sim.time,
+        "wall_s": wall,
+        "particle_steps_per_s": sim.n * sim.steps / wall if wall > 0 else 0.0,
+        "energy_initial": e0["total"],
+        "energy_final": e1["total"],
+        "energy_final_plus_ledger": e1["total_plus_ledger"],
+        "energy_terms_final": e1,
+        "max_verify_error": max_err,
+        "clamp_hits": sim.clamp_hits,
+        "collisions": sim.collisions,
+        "max_penetration": sim.max_penetration,
+        "escaped": sim.escaped(),
+        "nan": blowup is not None,
+        "blowup": blowup,
+        "params": {k: v for k, v in params.to_dict().items()} | {"r0_in_force": params.spacing},
+    }
+

@@ -1,0 +1,205 @@
+"""Time integration: explicit Euler, symplectic Euler, velocity Verlet and RK4, run many steps per call.
+
+Contract. `advance(state, ws, rk, hits, table, fp, ip, nsteps, stats)` advances the state `nsteps` steps inside
+compiled code (Python is paid once per call, i.e. once per frame). Every step is
+
+    integrate (positions and velocities from the force at the current state)
+    -> forces at the new positions (partition + pair law + gravity + spring, sim.forces)
+    -> collide_step (seed D: the "new velocity" it tests is the one computed from the new force)
+
+and `state.force` always holds the force at the current positions (as computed before the collision projection,
+which moves a particle by at most its penetration). Integrators (unit mass, a = F):
+
+    euler             x' = x + v dt,          v' = v + a(x) dt                       order 1, not symplectic
+    symplectic_euler  v' = v + a(x) dt,       x' = x + v' dt                         order 1, symplectic
+    verlet            v* = v + a(x) dt/2,     x' = x + v* dt,  v' = v* + a(x') dt/2  order 2, symplectic
+    rk4               classical Runge-Kutta on (x, v)                                 order 4, not symplectic
+
+The loop stops early at the first step that leaves a particle non-finite or farther than `far` from the origin;
+`stats[S_STATUS]` is then 1 and `stats[S_BAD_PARTICLE]`, `stats[S_BAD_STEP]` say which (the step counts from 0
+within this call). `stats` accumulates over the call: steps done, clamp hits, collisions, the energy removed by
+collisions and by the spring's damping, the largest penetration left after any step.
+"""
+
+from __future__ import annotations
+
+from numba import njit, prange
+
+from .collision import collide_step
+from .forces import grid_pair_forces, spring_force
+from .partition import build_cells, cell_obstacle_masks, grid_geometry
+
+INTEGRATOR_CODES = {"euler": 0, "symplectic_euler": 1, "verlet": 2, "rk4": 3}
+
+# Float parameters (fp) and integer parameters (ip) of one call.
+FP_LAM, FP_R0, FP_FLIMIT, FP_G, FP_FRICTION, FP_DT, FP_K, FP_C, FP_REST, FP_TX, FP_TY, FP_HMIN, FP_FAR = range(13)
+N_FP = 13
+IP_PICKED, IP_INTEGRATOR, IP_MAXCELLS, IP_ALLBITS = range(4)
+N_IP = 4
+# Accumulated statistics of one call.
+(S_STEPS, S_CLAMPS, S_COLLISIONS, S_LOSS_COLLISION, S_LOSS_DAMPING, S_MAX_PEN, S_STATUS, S_BAD_PARTICLE,
+ S_BAD_STEP) = range(9)
+N_STATS = 9
+
+
+@njit(cache=True, parallel=True)
+def _gather(pos, order, cell_of, spos, scell):
+    for k in prange(pos.shape[0]):
+        i = order[k]
+        spos[k, 0] = pos[i, 0]
+        spos[k, 1] = pos[i, 1]
+        scell[k] = cell_of[i]
+
+
+@njit(cache=True, parallel=True)
+def _scatter(sforce, order, g, force):
+    for k in prange(sforce.shape[0]):
+        i = order[k]
+        force[i, 0] = sforce[k, 0]
+        force[i, 1] = sforce[k, 1] - g
+
+
+@njit(cache=True)
+def update_partition(pos, ws, fp, ip):
+    """Choose the grid for pos and counting-sort the particles into it; refresh the cells' obstacle lists
+    only when the grid changed. Returns (ncx, ncy)."""
+    cell_of, cell_start, order, spos, scell, sforce, masks, geom, table = ws
+    ix0, iy0, ncx, ncy, h = grid_geometry(pos, fp[FP_HMIN], ip[IP_MAXCELLS])
+    build_cells(pos, ix0, iy0, ncx, ncy, h, cell_of, cell_start, order)
+    if not (geom[5] == 1.0 and geom[0] == ix0 and geom[1] == iy0 and geom[2] == ncx and geom[3] == ncy
+            and geom[4] == h):
+        cell_obstacle_masks(table, ix0, iy0, ncx, ncy, h, masks)
+        geom[0] = ix0
+        geom[1] = iy0
+        geom[2] = ncx
+        geom[3] = ncy
+        geom[4] = h
+        geom[5] = 1.0
+    return ncx, ncy
+
+
+@njit(cache=True)
+def compute_forces(pos, vel, ws, fp, ip, force, damp):
+    """force = pair + gravity + spring at (pos, vel); damp[2:4] = the spring's damping force. Returns the
+    number of clamped pairs."""
+    cell_of, cell_start, order, spos, scell, sforce, masks, geom, table = ws
+    ncx, ncy = update_partition(pos, ws, fp, ip)
+    _gather(pos, order, cell_of, spos, scell)
+    clamps = grid_pair_forces(spos, scell, cell_start, ncx, ncy, fp[FP_LAM], fp[FP_R0], fp[FP_FLIMIT],
+                              sforce)
+    _scatter(sforce, order, fp[FP_G], force)
+    p = ip[IP_PICKED]
+    damp[2] = 0.0
+    damp[3] = 0.0
+    if p >= 0:
+        ex, ey, dx, dy = spring_force(pos, vel, p, fp[FP_TX], fp[FP_TY], fp[FP_K], fp[FP_C], fp[FP_REST])
+        force[p, 0] += ex + dx
+        force[p, 1] += ey + dy
+        damp[2] = dx
+        damp[3] = dy
+    return clamps
+
+
+@njit(cache=True, parallel=True)
+def _first_half(pos, vel, force, old_pos, old_vel, dt, mode):
+    """Save the old state and move to the new positions (and, but for Verlet, velocities)."""
+    for i in prange(pos.shape[0]):
+        for a in range(2):
+            x = pos[i, a]
+            v = vel[i, a]
+            f = force[i, a]
+            old_pos[i, a] = x
+            old_vel[i, a] = v
+            if mode == 0:
+                pos[i, a] = x + dt * v
+                vel[i, a] = v + dt * f
+            elif mode == 1:
+                v = v + dt * f
+                vel[i, a] = v
+                pos[i, a] = x + dt * v
+            else:
+                v = v + 0.5 * dt * f
+                vel[i, a] = v
+                pos[i, a] = x + dt * v
+
+
+@njit(cache=True, parallel=True)
+def _rk_stage(pos, vel, force, old_pos, old_vel, accx, accv, weight, advance_by, first):
+    """Add weight * k (k = (vel, force) at the current stage) to the accumulators and move the stage state to
+    old + advance_by * k. With advance_by < 0 the accumulated step is applied instead."""
+    for i in prange(pos.shape[0]):
+        for a in range(2):
+            kx = vel[i, a]
+            kv = force[i, a]
+            if first:
+                accx[i, a] = weight * kx
+                accv[i, a] = weight * kv
+            else:
+                accx[i, a] += weight * kx
+                accv[i, a] += weight * kv
+            if advance_by >= 0.0:
+                pos[i, a] = old_pos[i, a] + advance_by * kx
+                vel[i, a] = old_vel[i, a] + advance_by * kv
+            else:
+                pos[i, a] = old_pos[i, a] + accx[i, a]
+                vel[i, a] = old_vel[i, a] + accv[i, a]
+
+
+@njit(cache=True, parallel=True)
+def _save(pos, vel, old_pos, old_vel):
+    for i in prange(pos.shape[0]):
+        old_pos[i, 0] = pos[i, 0]
+        old_pos[i, 1] = pos[i, 1]
+        old_vel[i, 0] = vel[i, 0]
+        old_vel[i, 1] = vel[i, 1]
+
+
+@njit(cache=True)
+def advance(state, ws, rk, hits, fp, ip, nsteps, stats):
+    pos, vel, force, old_pos, old_vel, damp = state
+    cell_of, cell_start, order, spos, scell, sforce, masks, geom, table = ws
+    accx, accv = rk
+    hit_obstacle, hit_contact, hit_normal = hits
+    dt = fp[FP_DT]
+    mode = ip[IP_INTEGRATOR]
+    p = ip[IP_PICKED]
+    for s in range(nsteps):
+        if mode <= 2:
+            _first_half(pos, vel, force, old_pos, old_vel, dt, mode)
+            clamps = compute_forces(pos, vel, ws, fp, ip, force, damp)
+            kick = 0.5 * dt if mode == 2 else 0.0
+        else:
+            # Classical RK4; k1 is the force already held for the current state.
+            _save(pos, vel, old_pos, old_vel)
+            _rk_stage(pos, vel, force, old_pos, old_vel, accx, accv, dt / 6.0, 0.5 * dt, True)
+            compute_forces(pos, vel, ws, fp, ip, force, damp)
+            _rk_stage(pos, vel, force, old_pos, old_vel, accx, accv, dt / 3.0, 0.5 * dt, False)
+            compute_forces(pos, vel, ws, fp, ip, force, damp)
+            _rk_stage(pos, vel, force, old_pos, old_vel, accx, accv, dt / 3.0, dt, False)
+            compute_forces(pos, vel, ws, fp, ip, force, damp)
+            _rk_stage(pos, vel, force, old_pos, old_vel, accx, accv, dt / 6.0, -1.0, False)
+            clamps = compute_forces(pos, vel, ws, fp, ip, force, damp)
+            kick = 0.0
+        # The spring damping's work over the step (trapezoid), booked before the velocities change.
+        if p >= 0:
+            stats[S_LOSS_DAMPING] -= 0.5 * ((damp[0] + damp[2]) * (pos[p, 0] - old_pos[p, 0])
+                                            + (damp[1] + damp[3]) * (pos[p, 1] - old_pos[p, 1]))
+        damp[0] = damp[2]
+        damp[1] = damp[3]
+        ix0 = int(geom[0])
+        iy0 = int(geom[1])
+        ncx = int(geom[2])
+        h = geom[4]
+        ncoll, removed, max_pen, bad = collide_step(
+            old_pos, old_vel, pos, vel, force, kick, fp[FP_FRICTION], table, ip[IP_ALLBITS],
+            cell_of, masks, ix0, iy0, ncx, h, fp[FP_FAR], hit_obstacle, hit_contact, hit_normal)
+        stats[S_CLAMPS] += clamps
+        stats[S_COLLISIONS] += ncoll
+        stats[S_LOSS_COLLISION] += removed
+        stats[S_MAX_PEN] = max(stats[S_MAX_PEN], max_pen)
+        stats[S_STEPS] += 1
+        if bad >= 0:
+            stats[S_STATUS] = 1
+            stats[S_BAD_PARTICLE] = bad
+            stats[S_BAD_STEP] = s
+            return

@@ -1,0 +1,342 @@
+"""The simulation (seed sections A, F, G, I): state, stepping, pick and drag, the energy ledger, diagnostics.
+
+Contract.
+- `Simulation(params)` starts the scene of `params` (default: the seed's demo). `.pos` and `.vel` are writable
+  (N, 2) float64 arrays (assigning copies into them); `.params` is the Params in force; `.time` (simulated
+  seconds), `.frame` (calls to `step`) and `.steps` count what has been done.
+- `.step(n)` advances n time steps in one compiled call (seed A's animate()). The forces are recomputed at the
+  start of each call, so positions or velocities written between calls are honoured.
+- `.forces()` is the net force (pair + gravity + spring) by the grid path, `.forces_reference()` the same by brute
+  force over all pairs (seed A's animate2()).
+- `.energy()` returns kinetic, potential (pair, with the force limit's potential: see sim.forces), gravity,
+  spring, total, and the ledger: the energy removed by collisions, the spring's damping and external changes (moving the spring's target, picking,
+  releasing, switching gravity or changing the spring live). `total + ledger` is what the physics conserves; for
+  velocity Verlet it stays constant up to the integration error.
+- Blow-up guard: if a step leaves a particle non-finite or flung farther than `FAR` from the origin, `step`
+  raises `BlowUp` naming the particle, the step (counted from the start of the run) and what happened; the state
+  is rolled back to the last step where every particle was finite, so nothing non-finite is ever passed on.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+from . import forces as F
+from .integrators import (FP_C, FP_DT, FP_FAR, FP_FLIMIT, FP_FRICTION, FP_G, FP_HMIN, FP_K, FP_LAM, FP_R0,
+                          FP_REST, FP_TX, FP_TY, INTEGRATOR_CODES, IP_ALLBITS, IP_INTEGRATOR, IP_MAXCELLS,
+                          IP_PICKED, N_FP, N_IP, N_STATS, S_CLAMPS, S_COLLISIONS, S_LOSS_COLLISION,
+                          S_LOSS_DAMPING, S_MAX_PEN, S_STATUS, S_BAD_PARTICLE, S_BAD_STEP, _gather, advance,
+                          compute_forces, update_partition)
+from .forces import clamped_law
+from .params import LIVE_FIELDS, Params
+from .scene import initial_block, scene_obstacles
+from .shapes import pack_shapes
+
+FAR = 100.0  # a particle this far from the box (100 box widths) has been flung out by an instability
+# Below this many particles one thread is faster: waking a second thread costs more than it saves (measured:
+# 1 thread wins at 100 particles, 2 threads from 400).
+SERIAL_BELOW = 256
+
+
+class BlowUp(RuntimeError):
+    """A step produced a non-finite or flung-out particle. The simulation holds the last good state."""
+
+    def __init__(self, particle: int, step: int, reason: str, time: float):
+        self.particle = particle
+        self.step = step
+        self.reason = reason
+        self.time = time
+        super().__init__(f"blow-up at step {step} (t = {time:.6g} s): particle {particle} {reason}; "
+                         f"try a smaller time step, a lower lambda or a lower force limit")
+
+
+class Simulation:
+    def __init__(self, params: Params | None = None, positions=None, velocities=None):
+        """`positions` (and `velocities`), (N, 2), replace the initial block: any N, for tests and scenes."""
+        self._initial = None
+        if positions is not None:
+            pos = _as_state(positions, np.shape(positions), "positions")
+            if pos.ndim != 2 or pos.shape[1] != 2 or pos.shape[0] < 1:
+                raise ValueError(f"positions must have shape (N, 2) with N >= 1, got {pos.shape}")
+            vel = np.zeros_like(pos) if velocities is None else _as_state(velocities, pos.shape, "velocities")
+            self._initial = (pos.copy(), vel.copy())
+        self.restart(params if params is not None else Params())
+
+    # ----------------------------------------------------------------------------------------------- set-up
+    def restart(self, params: Params | None = None):
+        """Start again from the initial block (or the given initial positions) with `params` (or those in
+        force)."""
+        if params is not None and not isinstance(params, Params):
+            raise TypeError("restart() takes a Params")
+        params = params if params is not None else self.params
+        self.params = params
+        if self._initial is None:
+            self._pos = initial_block(params)
+            self._vel = np.zeros_like(self._pos)
+        else:
+            self._pos = self._initial[0].copy()
+            self._vel = self._initial[1].copy()
+        n = self._pos.shape[0]
+        self.force_ = np.zeros((n, 2))
+        self._old_pos = np.zeros((n, 2))
+        self._old_vel = np.zeros((n, 2))
+        self._damp = np.zeros(4)
+        self._backup = (np.zeros((n, 2)), np.zeros((n, 2)))
+        self.max_cells = 2 * n + 4096
+        named = scene_obstacles(params)
+        self.obstacle_names = [name for name, _ in named]
+        self.obstacles = [shape for _, shape in named]
+        self.obstacle_table = pack_shapes(self.obstacles)
+        self._ws = (np.zeros(n, np.int64), np.zeros(self.max_cells + 1, np.int64), np.zeros(n, np.int64),
+                    np.zeros((n, 2)), np.zeros(n, np.int64), np.zeros((n, 2)),
+                    np.zeros(self.max_cells, np.int64), np.zeros(6), self.obstacle_table)
+        rk_n = n if params.integrator == "rk4" else 0
+        self._rk = (np.zeros((rk_n, 2)), np.zeros((rk_n, 2)))
+        self._hits = (np.full(n, -1, np.int64), np.zeros((n, 2)), np.zeros((n, 2)))
+        self._fp = np.zeros(N_FP)
+        self._ip = np.zeros(N_IP, np.int64)
+        self.picked: int | None = None
+        self.target = (0.0, 0.0)
+        self.time = 0.0
+        self.frame = 0
+        self.steps = 0
+        self.clamp_hits = 0
+        self.collisions = 0
+        self.max_penetration = 0.0
+        self.losses = {"collision": 0.0, "damping": 0.0, "external": 0.0}
+        self._law = clamped_law(params.lambda_, params.spacing, params.force_limit)
+        self.last_step_stats = {"steps": 0, "clamp_hits": 0, "collisions": 0, "max_penetration": 0.0}
+        self._load_params()
+
+    def _load_params(self):
+        p = self.params
+        fp = self._fp
+        fp[FP_LAM] = p.lambda_
+        fp[FP_R0] = p.spacing
+        fp[FP_FLIMIT] = p.force_limit
+        fp[FP_G] = p.gravity if p.gravity_on else 0.0
+        fp[FP_FRICTION] = p.friction
+        fp[FP_DT] = p.dt
+        fp[FP_K] = p.spring_k
+        fp[FP_C] = p.spring_damping
+        fp[FP_REST] = p.spring_rest_length
+        fp[FP_TX], fp[FP_TY] = self.target
+        fp[FP_HMIN] = p.cutoff
+        fp[FP_FAR] = FAR
+        ip = self._ip
+        ip[IP_PICKED] = -1 if self.picked is None else self.picked
+        ip[IP_INTEGRATOR] = INTEGRATOR_CODES[p.integrator]
+        ip[IP_MAXCELLS] = self.max_cells
+        ip[IP_ALLBITS] = (1 << len(self.obstacles)) - 1
+
+    def apply_live(self, params: Params):
+        """Take the live fields of `params` (time step, gravity, show partition, friction, spring) at once; the
+        other fields wait for `restart`. Energy that switching gravity or the spring adds is booked."""
+        changes = {f: getattr(params, f) for f in LIVE_FIELDS if getattr(params, f) != getattr(self.params, f)}
+        if changes:
+            self._book_external(lambda: setattr(self, "params", self.params.replace(**changes)))
+
+    def _book_external(self, change):
+        before = self._external_energy()
+        change()
+        self._load_params()
+        self.losses["external"] -= self._external_energy() - before
+
+    def _external_energy(self):
+        p = self.params
+        g = p.gravity if p.gravity_on else 0.0
+        return g * float(self._pos[:, 1].sum()) + self._spring_energy()
+
+    # ----------------------------------------------------------------------------------------------- state
+    @property
+    def pos(self) -> np.ndarray:
+        return self._pos
+
+    @pos.setter
+    def pos(self, value):
+        self._pos[...] = _as_state(value, self._pos.shape, "pos")
+
+    @property
+    def vel(self) -> np.ndarray:
+        return self._vel
+
+    @vel.setter
+    def vel(self, value):
+        self._vel[...] = _as_state(value, self._vel.shape, "vel")
+
+    @property
+    def n(self) -> int:
+        return self._pos.shape[0]
+
+    @property
+    def grid(self):
+        """(ix0, iy0, ncx, ncy, h) of the partition built by the last force computation."""
+        g = self._ws[7]
+        return int(g[0]), int(g[1]), int(g[2]), int(g[3]), float(g[4])
+
+    def cell_of(self) -> np.ndarray:
+        """Each particle's partition cell (index into the grid of `grid`), for the current positions."""
+        update_partition(self._pos, self._ws, self._fp, self._ip)
+        return self._ws[0].copy()
+
+    def cell_obstacles(self) -> np.ndarray:
+        """Bits of the obstacles overlapping each cell of `grid` (after `cell_of` or a step)."""
+        ncx, ncy = self.grid[2], self.grid[3]
+        return self._ws[6][: ncx * ncy].copy()
+
+    # ----------------------------------------------------------------------------------------------- forces
+    def _refresh_forces(self):
+        clamps = compute_forces(self._pos, self._vel, self._ws, self._fp, self._ip, self.force_, self._damp)
+        self._damp[0:2] = self._damp[2:4]
+        return clamps
+
+    def forces(self) -> np.ndarray:
+        """The net force on each particle at the current state, by the grid path."""
+        self._refresh_forces()
+        return self.force_.copy()
+
+    def forces_reference(self) -> np.ndarray:
+        """The same by brute force over all pairs (seed A's animate2())."""
+        out = np.zeros_like(self._pos)
+        F.brute_pair_forces(self._pos, self.params.lambda_, self.params.spacing, self.params.force_limit, out)
+        out[:, 1] -= self._fp[FP_G]
+        if self.picked is not None:
+            ex, ey, dx, dy = F.spring_force(self._pos, self._vel, self.picked, *self.target, self.params.spring_k,
+                                            self.params.spring_damping, self.params.spring_rest_length)
+            out[self.picked] += (ex + dx, ey + dy)
+        return out
+
+    # ----------------------------------------------------------------------------------------------- stepping
+    def step(self, n: int = 1, count_frame: bool = True) -> dict:
+        """Advance n steps in one compiled call; returns this call's statistics. Raises BlowUp (see module).
+        `count_frame=False` leaves the frame counter alone (a frame split into parts, e.g. for verification)."""
+        n = int(n)
+        if n < 0:
+            raise ValueError(f"n = {n}: must be an integer >= 0")
+        self._load_params()
+        numba.set_num_threads(1 if self.n < SERIAL_BELOW else numba.config.NUMBA_NUM_THREADS)
+        self._refresh_forces()
+        bpos, bvel = self._backup
+        bpos[...] = self._pos
+        bvel[...] = self._vel
+        self._hits[0][:] = -1
+        stats = np.zeros(N_STATS)
+        state = (self._pos, self._vel, self.force_, self._old_pos, self._old_vel, self._damp)
+        advance(state, self._ws, self._rk, self._hits, self._fp, self._ip, n, stats)
+        if stats[S_STATUS] != 0:
+            particle = int(stats[S_BAD_PARTICLE])
+            bad_step = int(stats[S_BAD_STEP])
+            x, y = self._pos[particle]
+            vx, vy = self._vel[particle]
+            if all(math.isfinite(v) for v in (x, y, vx, vy)):
+                reason = f"was flung out of the box (to ({x:.3g}, {y:.3g}))"
+            else:
+                reason = "became non-finite (NaN or inf)"
+            # Replay the good steps from the backup: the stepping is deterministic, so this lands exactly on
+            # the last state where every particle was finite.
+            self._pos[...] = bpos
+            self._vel[...] = bvel
+            good = self._advance_quietly(bad_step)
+            self._account(good, bad_step, count_frame)
+            raise BlowUp(particle, self.steps + 1, reason, self.time + self.params.dt)
+        self._account(stats, n, count_frame)
+        return dict(self.last_step_stats)
+
+    def _advance_quietly(self, n):
+        self._refresh_forces()
+        stats = np.zeros(N_STATS)
+        state = (self._pos, self._vel, self.force_, self._old_pos, self._old_vel, self._damp)
+        if n > 0:
+            advance(state, self._ws, self._rk, self._hits, self._fp, self._ip, n, stats)
+        return stats
+
+    def _account(self, stats, n, count_frame):
+        self.time += n * self.params.dt
+        self.steps += n
+        self.frame += 1 if count_frame else 0
+        self.clamp_hits += int(stats[S_CLAMPS])
+        self.collisions += int(stats[S_COLLISIONS])
+        self.max_penetration = max(self.max_penetration, float(stats[S_MAX_PEN]))
+        self.losses["collision"] += float(stats[S_LOSS_COLLISION])
+        self.losses["damping"] += float(stats[S_LOSS_DAMPING])
+        self.last_step_stats = {"steps": n, "clamp_hits": int(stats[S_CLAMPS]),
+                                "collisions": int(stats[S_COLLISIONS]), "max_penetration": float(stats[S_MAX_PEN])}
+
+    def frame_events(self) -> dict:
+        """The collisions of the last `step` call: for each particle that collided, its last contact."""
+        obstacle, contact, normal = self._hits
+        idx = np.flatnonzero(obstacle >= 0)
+        return {"particle": idx, "obstacle": obstacle[idx].copy(), "contact": contact[idx].copy(),
+                "normal": normal[idx].copy()}
+
+    def escaped(self) -> int:
+        """Particles outside the unit box."""
+        p = self._pos
+        return int(np.count_nonzero((p[:, 0] < 0) | (p[:, 0] > 1) | (p[:, 1] < 0) | (p[:, 1] > 1)))
+
+    # ----------------------------------------------------------------------------------------------- pick & drag
+    def pick(self, x: float, y: float, radius: float = math.inf) -> int | None:
+        """Attach the drag spring to the particle nearest (x, y), if one is within `radius`; return its index."""
+        d2 = (self._pos[:, 0] - x) ** 2 + (self._pos[:, 1] - y) ** 2
+        i = int(np.argmin(d2))
+        if not d2[i] <= radius * radius:
+            return None
+
+        def attach():
+            self.picked = i
+            self.target = (float(x), float(y))
+        self._book_external(attach)
+        return i
+
+    def drag_to(self, x: float, y: float):
+        if not (math.isfinite(x) and math.isfinite(y)):
+            raise ValueError(f"drag target ({x}, {y}) must be finite")
+        self._book_external(lambda: setattr(self, "target", (float(x), float(y))))
+
+    def release(self):
+        self._book_external(lambda: setattr(self, "picked", None))
+
+    def _spring_energy(self):
+        if self.picked is None:
+            return 0.0
+        return F.spring_energy(self._pos, self.picked, self.target[0], self.target[1], self.params.spring_k,
+                               self.params.spring_rest_length)
+
+    # ----------------------------------------------------------------------------------------------- diagnostics
+    def pair_energy(self) -> float:
+        update_partition(self._pos, self._ws, self._fp, self._ip)
+        ws = self._ws
+        _gather(self._pos, ws[2], ws[0], ws[3], ws[4])
+        g = ws[7]
+        return F.grid_pair_energy(ws[3], ws[4], ws[1], int(g[2]), int(g[3]), self.params.lambda_,
+                                  self.params.spacing, self._law)
+
+    def pair_energy_reference(self) -> float:
+        return F.brute_pair_energy(self._pos, self.params.lambda_, self.params.spacing, self._law)
+
+    def energy(self) -> dict:
+        kinetic = 0.5 * float(np.sum(self._vel * self._vel))
+        potential = self.pair_energy()
+        gravity = self._fp[FP_G] * float(self._pos[:, 1].sum())
+        spring = self._spring_energy()
+        total = kinetic + potential + gravity + spring
+        ledger = sum(self.losses.values())
+        out = {"kinetic": kinetic, "potential": potential, "gravity": gravity, "spring": spring, "total": total,
+               "ledger": ledger, "total_plus_ledger": total + ledger}
+        out.update({f"loss_{k}": v for k, v in self.losses.items()})
+        return out
+
+    def momentum(self) -> np.ndarray:
+        return self._vel.sum(axis=0)
+
+
+def _as_state(value, shape, name):
+    a = np.asarray(value, dtype=np.float64)
+    if a.shape != shape:
+        raise ValueError(f"{name} must have shape {shape}, got {a.shape}")
+    if not np.all(np.isfinite(a)):
+        raise ValueError(f"{name} must be finite")
+    return a

@@ -1,0 +1,29 @@
+"""Shared fixtures: small known systems (HOOMD style) and an output folder a person can look at."""
+
+import os
+import pathlib
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+ROOT = pathlib.Path(__file__).resolve().parent.parent
+OUTPUT = pathlib.Path(os.environ.get("PARTICLE_LAB_TEST_OUTPUT", ROOT / "test-output"))
+
+
+@pytest.fixture(scope="session")
+def output_dir():
+    OUTPUT.mkdir(parents=True, exist_ok=True)
+    return OUTPUT
+
+
+@pytest.fixture
+def rng():
+    return np.random.default_rng(12345)
+
+
+def run_cli(*args, timeout=300, env=None):
+    """Run `python -m lab ARGS` and return the CompletedProcess (text mode)."""
+    return subprocess.run([sys.executable, "-m", "lab", *map(str, args)], capture_output=True, text=True,
+                          timeout=timeout, cwd=ROOT, env=env)

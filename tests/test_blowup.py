@@ -1,0 +1,59 @@
+"""The blow-up guard: a non-finite or flung-out particle stops the run with the particle and the step."""
+
+import numpy as np
+import pytest
+
+from sim import BlowUp, Params, Simulation
+
+
+def unstable_params():
+    # A huge time step for a stiff pair law with no force limit to speak of: explicit Euler explodes.
+    return Params(grid_size=6, lambda_=100.0, force_limit=1e12, dt=0.01, integrator="euler", gravity_on=False,
+                  boundary_on=False, obstacles_on=False)
+
+
+def test_blowup_names_particle_and_step_and_keeps_last_finite_state():
+    sim = Simulation(unstable_params())
+    sim.vel = np.random.default_rng(3).normal(0, 0.5, sim.vel.shape)
+    with pytest.raises(BlowUp) as exc:
+        for _ in range(1000):
+            sim.step(10)
+    err = exc.value
+    assert 0 <= err.particle < sim.n
+    assert err.step >= 1
+    assert f"particle {err.particle}" in str(err) and f"step {err.step}" in str(err)
+    assert "time step" in str(err)  # says what to try
+    # The state held is the last good one: finite everywhere, and exactly one step before the bad one.
+    assert np.all(np.isfinite(sim.pos)) and np.all(np.isfinite(sim.vel))
+    assert sim.steps == err.step - 1
+    # Stepping once more from it reproduces the blow-up at the same step (the replay is deterministic).
+    with pytest.raises(BlowUp) as again:
+        sim.step(1)
+    assert again.value.step == err.step and again.value.particle == err.particle
+
+
+def test_nan_written_into_the_state_is_refused():
+    sim = Simulation()
+    p = sim.pos.copy()
+    p[4, 0] = np.nan
+    with pytest.raises(ValueError, match="finite"):
+        sim.pos = p
+
+
+def test_nan_in_place_is_caught_at_the_next_step():
+    sim = Simulation(Params(obstacles_on=False))
+    sim.vel[7, 1] = np.inf  # written straight into the array, bypassing the setter
+    with pytest.raises(BlowUp) as exc:
+        sim.step(5)
+    assert exc.value.particle == 7 and exc.value.step == 1
+    assert "non-finite" in exc.value.reason
+
+
+def test_flung_out_particle_is_caught():
+    sim = Simulation(Params(grid_size=2, boundary_on=False, obstacles_on=False, gravity_on=False))
+    sim.vel[2] = (5e4, 0.0)  # leaves 100 box widths in a few steps
+    with pytest.raises(BlowUp) as exc:
+        sim.step(1000)
+    assert exc.value.particle == 2
+    assert "flung out" in exc.value.reason
+    assert np.all(np.abs(sim.pos) < 100)

@@ -1,0 +1,66 @@
+"""The command line: the headless run's JSON, --verify, one-line errors with exit code 2, bench output."""
+
+import json
+
+import pytest
+
+from conftest import run_cli
+
+REQUIRED = ["particles", "frames", "steps", "sim_time", "wall_s", "particle_steps_per_s", "energy_initial",
+            "energy_final", "max_verify_error", "clamp_hits", "nan", "collisions", "max_penetration", "escaped"]
+
+
+def test_run_json_has_the_fields():
+    r = run_cli("run", "--frames", 20, "--json")
+    assert r.returncode == 0, r.stderr
+    report = json.loads(r.stdout)
+    for key in REQUIRED:
+        assert key in report
+    assert report["particles"] == 9 and report["frames"] == 20 and report["steps"] == 200
+    assert report["sim_time"] == pytest.approx(200 * 1e-4)
+    assert report["nan"] is False and report["max_penetration"] == 0.0
+
+
+def test_run_verify_reports_the_largest_deviation():
+    r = run_cli("run", "--frames", 5, "--grid-size", 20, "--verify", 7, "--json")
+    assert r.returncode == 0, r.stderr
+    report = json.loads(r.stdout)
+    assert report["particles"] == 400 and report["steps"] == 50
+    assert report["max_verify_error"] is not None and report["max_verify_error"] < 1e-10
+
+
+@pytest.mark.parametrize("args,field", [
+    (["--dt", "-1"], "dt"), (["--dt", "nan"], "dt"), (["--grid-size", "0"], "grid_size"),
+    (["--grid-size", "100000"], "grid_size"), (["--friction", "2"], "friction"), (["--lambda", "-3"], "lambda"),
+    (["--integrator", "leapfrog"], "integrator"), (["--grid-size", "abc"], "grid-size"),
+    (["--verify", "-2"], "verify"), (["--frames", "-1"], "frames"),
+])
+def test_bad_arguments_give_one_line_and_exit_2(args, field):
+    frames = [] if "--frames" in args else ["--frames", "3"]
+    r = run_cli("run", *frames, *args)
+    assert r.returncode == 2
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and field in lines[0]
+    assert r.stdout == ""
+
+
+def test_blowup_exits_3_and_reports_it():
+    r = run_cli("run", "--frames", 200, "--integrator", "euler", "--dt", "0.01", "--lambda", "100",
+                "--force-limit", "1e12", "--grid-size", "6", "--no-gravity", "--json")
+    assert r.returncode == 3
+    report = json.loads(r.stdout)
+    assert report["nan"] is True and report["blowup"]["particle"] >= 0 and report["blowup"]["step"] >= 1
+    assert "particle" in r.stderr and "step" in r.stderr
+
+
+def test_bench_json_rows():
+    r = run_cli("bench", "--sizes", "100,400", "--seconds", "0.2", "--json")
+    assert r.returncode == 0, r.stderr
+    rows = json.loads(r.stdout)
+    assert [row["particles"] for row in rows] == [100, 400]
+    assert all(row["particle_steps_per_s"] > 0 and row["compile_s"] >= 0 for row in rows)
+
+
+def test_bench_bad_sizes():
+    r = run_cli("bench", "--sizes", "ten")
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1

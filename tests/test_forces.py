@@ -1,0 +1,164 @@
+"""The pair law, the grid path against brute force, and Newton's third law."""
+
+import math
+
+import numpy as np
+import pytest
+
+from sim import Params, Simulation
+from sim import forces as F
+
+R0 = 0.02
+FREE = dict(gravity_on=False, boundary_on=False, obstacles_on=False)
+
+
+def smoothed_U(r, lam=1.0, r0=R0):
+    return F._smoothed_energy(r, lam, r0)
+
+
+def smoothed_F(r, lam=1.0, r0=R0):
+    return F._smoothed_force(r, lam, r0)
+
+
+def test_law_is_smooth_at_the_cutoff():
+    rc = 2 * R0
+    force_scale = 1.0 / R0  # lambda / r0
+    assert abs(smoothed_U(rc)) < 1e-12
+    assert abs(smoothed_F(rc)) < 1e-12 * force_scale
+    # Just inside the cutoff both are small and go to zero continuously (linearly in the distance to rc).
+    for eps in (1e-4, 1e-6):
+        assert abs(smoothed_U(rc * (1 - eps))) < 10 * eps ** 2
+        assert abs(smoothed_F(rc * (1 - eps))) < 10 * eps * force_scale
+
+
+def test_law_is_lennard_jones_near_r0():
+    # The minimum is within 0.3% of r0; the smoothing makes the well 10% shallower (0.90 lambda, see sim.forces).
+    rs = np.linspace(0.9 * R0, 1.1 * R0, 20001)
+    us = np.array([smoothed_U(r) for r in rs])
+    r_min = rs[np.argmin(us)]
+    assert abs(r_min / R0 - 1) < 3e-3
+    assert -us.min() == pytest.approx(0.90, abs=0.005)
+    # Repulsive inside, attractive outside the minimum.
+    assert smoothed_F(0.9 * R0) > 0 > smoothed_F(1.2 * R0)
+
+
+@pytest.mark.parametrize("r_over_r0", [0.8, 0.95, 1.0, 1.1, 1.3, 1.7, 1.99])
+def test_force_is_minus_dU_dr(r_over_r0):
+    r = r_over_r0 * R0
+    h = 1e-6 * R0
+    fd = -(smoothed_U(r + h) - smoothed_U(r - h)) / (2 * h)
+    assert smoothed_F(r) == pytest.approx(fd, rel=1e-5, abs=1e-9)
+
+
+def test_system_force_is_minus_gradient_of_energy(rng):
+    # A jittered 4x4 block: the net force on each particle equals -dE/dx by central differences (HOOMD: 1e-5).
+    block = np.stack(np.meshgrid(np.arange(4), np.arange(4)), -1).reshape(-1, 2) * R0 + 0.3
+    pos = block + rng.normal(0, 0.05 * R0, block.shape)
+    params = Params(r0=R0, lambda_=1.0, force_limit=1e9, gravity=2.0, **{**FREE, "gravity_on": True})
+    sim = Simulation(params, positions=pos)
+    forces = sim.forces()
+    h = 1e-7
+    for i in (0, 5, 10, 15):
+        for a in (0, 1):
+            p = pos.copy()
+            p[i, a] += h
+            sim.pos = p
+            e_plus = sim.energy()["total"]
+            p[i, a] -= 2 * h
+            sim.pos = p
+            e_minus = sim.energy()["total"]
+            fd = -(e_plus - e_minus) / (2 * h)
+            assert forces[i, a] == pytest.approx(fd, rel=1e-5, abs=1e-6 * np.abs(forces).max())
+
+
+def test_clamped_force_is_minus_gradient_of_the_clamped_potential():
+    # With a limit far below the largest attraction both the repulsive clamp and the attractive band are active.
+    lam, lim = 1.0, 20.0
+    law = F.clamped_law(lam, R0, lim)
+    assert law[0] < R0 < law[1] < law[2] < 2 * R0  # r_rep < r0 < ra < rb < rc
+    r0sq, rc2, uc, gc = F.lj_constants(lam, R0)
+    U = lambda r: F.pair_energy_limited(r * r, lam, r0sq, rc2, uc, gc, law)
+    for r in np.linspace(0.5 * R0, 1.99 * R0, 157):
+        ff, hit = F.limited(F.pair_ff(r * r, lam, r0sq, gc), r * r, lim * lim)
+        h = 1e-7 * R0
+        fd = -(U(r + h) - U(r - h)) / (2 * h)
+        assert ff * r == pytest.approx(fd, rel=1e-4, abs=1e-6 * lim)
+        assert abs(ff * r) <= lim * (1 + 1e-12)
+
+
+def random_config(rng, n, spread):
+    """Clustered and uniform particles, some far outside the unit box."""
+    pos = rng.uniform(-spread, 1 + spread, (n, 2))
+    k = n // 3
+    pos[:k] = 0.5 + rng.normal(0, 0.05, (k, 2))
+    return pos
+
+
+@pytest.mark.parametrize("n", [1, 2, 3, 17, 200, 1500, 6000, 20000])
+def test_grid_matches_brute_force(rng, n):
+    pos = random_config(rng, n, spread=3.0 if n < 5000 else 0.5)
+    params = Params(r0=R0, lambda_=0.7, force_limit=50.0, **FREE)
+    sim = Simulation(params, positions=pos)
+    grid = sim.forces()
+    ref = sim.forces_reference()
+    scale = max(np.abs(ref).max(), 1e-300)
+    assert np.abs(grid - ref).max() <= 1e-10 * scale
+    if n >= 200:
+        assert np.count_nonzero(ref) > 0  # the configuration has interacting pairs
+
+
+def test_grid_matches_brute_force_far_outside_the_partition_region(rng):
+    # Pairs far outside [-1, 2]^2 are clamped into edge cells and must still all be found.
+    cluster = rng.normal(0, 0.01, (300, 2))
+    pos = np.concatenate([cluster + (50.0, -30.0), cluster + (-20.0, 7.0), cluster + 0.5])
+    sim = Simulation(Params(r0=R0, lambda_=1.0, force_limit=1e6, **FREE), positions=pos)
+    grid, ref = sim.forces(), sim.forces_reference()
+    assert np.abs(ref[:300]).max() > 0
+    assert np.abs(grid - ref).max() <= 1e-10 * np.abs(ref).max()
+
+
+def test_pair_energy_grid_matches_brute_force(rng):
+    pos = random_config(rng, 3000, spread=0.5)
+    sim = Simulation(Params(r0=R0, lambda_=0.7, force_limit=50.0, **FREE), positions=pos)
+    assert sim.pair_energy() == pytest.approx(sim.pair_energy_reference(), rel=1e-10)
+
+
+def test_force_limit_clamps_and_counts():
+    pos = np.array([[0.5, 0.5], [0.5 + 0.5 * R0, 0.5]])
+    sim = Simulation(Params(r0=R0, lambda_=1.0, force_limit=10.0, **FREE), positions=pos)
+    f = sim.forces()
+    assert f[0] == pytest.approx([-10.0, 0.0])  # repelled to the left with exactly the limit
+    assert f[1] == pytest.approx([10.0, 0.0])
+    stats = sim.step(1)
+    assert stats["clamp_hits"] == 1
+    # Far apart: no force, no clamp.
+    sim2 = Simulation(Params(r0=R0, force_limit=10.0, **FREE), positions=np.array([[0.2, 0.5], [0.8, 0.5]]))
+    assert np.all(sim2.forces() == 0) and sim2.step(1)["clamp_hits"] == 0
+
+
+def test_gravity_and_spring():
+    sim = Simulation(Params(r0=R0, gravity=3.0, spring_k=50.0, spring_damping=0.0, spring_rest_length=0.1,
+                            **{**FREE, "gravity_on": True}), positions=np.array([[0.5, 0.5]]))
+    assert sim.forces()[0] == pytest.approx([0.0, -3.0])
+    assert sim.pick(0.51, 0.49) == 0
+    sim.drag_to(0.8, 0.9)  # the spring is 0.5 long: 0.4 past its rest length, pulling toward the target
+    d = np.array([0.8, 0.9]) - sim.pos[0]
+    expected = 50.0 * (np.linalg.norm(d) - 0.1) * d / np.linalg.norm(d) + [0.0, -3.0]
+    assert sim.forces()[0] == pytest.approx(expected)
+    assert sim.forces_reference()[0] == pytest.approx(expected)
+    sim.release()
+    assert sim.forces()[0] == pytest.approx([0.0, -3.0])
+
+
+def test_newtons_third_law_conserves_momentum(rng):
+    # 10x10 jittered block, no gravity, walls or obstacles: total momentum stays put over 1,000 steps.
+    params = Params(grid_size=10, **FREE)
+    sim = Simulation(params)
+    sim.vel = rng.normal(0, 0.05, sim.vel.shape)
+    sim.vel = sim.vel - sim.vel.mean(axis=0) + [0.01, -0.02]
+    p0 = sim.momentum().copy()
+    for _ in range(10):
+        sim.step(100)
+        assert np.abs(sim.momentum() - p0).max() < 1e-10
+    assert sim.steps == 1000
+    assert np.abs(sim.pos - Simulation(params).pos).max() > 1e-3  # it really moved
