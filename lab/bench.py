@@ -68,3 +68,38 @@ def format_row(row: dict) -> str:
 
 
 HEADER = ("particles  obst  p-steps/s     ns/p-step    steps  compile_s  rss_MB")
+
+
+def bench_recording(n_particles: int, frames: int, steps_per_frame: int = 10, budget: float | None = None,
+                    tmpdir=None) -> dict:
+    """Wall time of the same headless run without and with a recording to a file, in one process; the
+    overhead is (with - without) / without. `budget` as in Recorder (None: every frame is logged)."""
+    import pathlib
+    import tempfile
+
+    from .recorder import Recorder
+    grid_size = max(1, int(round(math.sqrt(n_particles))))
+    params = Params(grid_size=grid_size, obstacles_on=False)
+    warm = Simulation(params)
+    warm.step(2)
+    timings = {}
+    with tempfile.TemporaryDirectory(dir=tmpdir) as tmp:
+        path = pathlib.Path(tmp) / "bench.rrd"
+        for mode in ("off", "on"):
+            sim = Simulation(params)
+            sim.step(1)
+            recorder = Recorder(sim, path=path, budget=budget) if mode == "on" else None
+            t0 = time.perf_counter()
+            for _ in range(frames):
+                sim.step(steps_per_frame)
+                if recorder is not None:
+                    recorder.log_frame(sim)
+            if recorder is not None:
+                recorder.close()
+            timings[mode] = time.perf_counter() - t0
+        size = path.stat().st_size
+        logged = len(recorder.logged_frames)
+    return {"particles": sim.n, "frames": frames, "steps_per_frame": steps_per_frame, "budget": budget,
+            "wall_off_s": timings["off"], "wall_on_s": timings["on"],
+            "overhead": timings["on"] / timings["off"] - 1.0, "logged_frames": logged,
+            "rrd_bytes": size, "rrd_bytes_per_logged_frame": size / max(logged, 1)}

@@ -3,6 +3,7 @@
     particle-lab                     open the control panel (needs a display)
     particle-lab run --frames N ...  headless run; --json prints one JSON object
     particle-lab bench [--json]      particle-steps/s at 1k, 10k, 100k, 1M particles
+    particle-lab replay FILE.rrd     open a recording in the Rerun viewer
 
 Contract: bad arguments or parameter values print ONE line naming the field and its allowed range to stderr and
 exit with code 2. A blow-up in `run` prints what happened and exits with code 3 (the JSON, if asked for, is still
@@ -13,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import signal
 import sys
 
 from sim import INTEGRATORS, Params
@@ -76,6 +78,10 @@ def build_parser():
     parser = _OneLineParser(prog="particle-lab", description="Interactive 2D particle simulation lab.")
     parser.add_argument("--frames", type=int, help="panel: render this many frames, then exit")
     parser.add_argument("--screenshot", help="panel: save the window to this PNG after --frames frames")
+    parser.add_argument("--panel-steps-per-frame", type=int, default=None, metavar="N",
+                        help="panel: fixed steps per frame (default: automatic)")
+    parser.add_argument("--report-fps", action="store_true", help="panel: print the frames/s reached on exit")
+    _add_param_args(parser)
     sub = parser.add_subparsers(dest="command")
 
     run = sub.add_parser("run", help="run headless")
@@ -85,13 +91,29 @@ def build_parser():
     run.add_argument("--verify", type=int, default=0, metavar="K",
                      help="cross-check grid forces against brute force every K-th step")
     run.add_argument("--json", action="store_true", help="print one JSON object")
+    run.add_argument("--record", nargs="?", const="", metavar="FILE.rrd",
+                     help="write a Rerun recording (default path: recordings/<timestamp>.rrd)")
+    run.add_argument("--spawn", action="store_true", help="stream to a newly spawned Rerun viewer")
+    run.add_argument("--connect", nargs="?", const="", metavar="URL",
+                     help="stream to a running Rerun viewer (default rerun+http://127.0.0.1:9876/proxy)")
+    run.add_argument("--record-budget", type=float, default=None, metavar="FRACTION",
+                     help="log only as many frames as keep logging under this fraction of the run time "
+                          "(default: every frame below 5,000 particles, 0.15 above)")
+    run.add_argument("--max-arrows", type=int, default=2000, help="force arrows logged per frame (thinned)")
     _add_param_args(run)
+
+    replay = sub.add_parser("replay", help="open a recording in the Rerun viewer")
+    replay.error = parser.error
+    replay.add_argument("file", help="a .rrd file")
 
     bench = sub.add_parser("bench", help="benchmark particle-steps/s")
     bench.error = parser.error
     bench.add_argument("--json", action="store_true", help="print a JSON list of rows")
     bench.add_argument("--sizes", type=str, default=None, help="comma-separated particle counts")
     bench.add_argument("--seconds", type=float, default=2.0, help="timed seconds per case (default 2)")
+    bench.add_argument("--recording", action="store_true",
+                       help="instead: the cost of recording to Rerun (on vs off, same run) at 1k, 10k, 100k")
+    bench.add_argument("--frames", type=int, default=60, help="frames per recording case (default 60)")
     return parser
 
 
@@ -102,6 +124,8 @@ def main(argv=None) -> int:
         return cmd_run(args)
     if args.command == "bench":
         return cmd_bench(args)
+    if args.command == "replay":
+        return cmd_replay(args)
     return cmd_panel(args)
 
 
@@ -112,9 +136,25 @@ def cmd_run(args) -> int:
         _usage_error(f"--steps-per-frame = {args.steps_per_frame}: must be an integer >= 1")
     if args.verify < 0:
         _usage_error(f"--verify = {args.verify}: must be an integer >= 0 (0 = off)")
+    if args.record_budget is not None and not (0 < args.record_budget <= 1):
+        _usage_error(f"--record-budget = {args.record_budget}: must be in (0, 1]")
     params = params_from_args(args)
     from .headless import run_headless
-    report = run_headless(params, args.frames, args.steps_per_frame, args.verify)
+    recorder = None
+    on_frame = None
+    if args.record is not None or args.spawn or args.connect is not None:
+        recorder, on_frame = _open_recorder(args, params)
+    previous = signal.signal(signal.SIGTERM, _raise_interrupt)
+    try:
+        report = run_headless(params, args.frames, args.steps_per_frame, args.verify, on_frame=on_frame,
+                              sim=recorder.sim if recorder else None)
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+        if recorder is not None:
+            recorder.close()
+    if recorder is not None:
+        report["recording"] = str(recorder.path) if recorder.path else None
+        report["recorded_frames"] = len(recorder.logged_frames)
     if args.json:
         print(json.dumps(report))
     else:
@@ -130,7 +170,54 @@ def cmd_run(args) -> int:
     if report["blowup"]:
         sys.stderr.write(f"particle-lab: {report['blowup']['message']}\n")
         return EXIT_BLOWUP
+    if report["interrupted"]:
+        sys.stderr.write("particle-lab: interrupted; the recording ends at the last complete frame\n")
+        return 130
     return 0
+
+
+def _raise_interrupt(signum, frame):
+    raise KeyboardInterrupt
+
+
+def _open_recorder(args, params):
+    """A Recorder for `run`, and the per-frame hook that feeds it (fps and throughput from wall time)."""
+    import time
+
+    from sim import Simulation
+
+    from .recorder import Recorder, default_recording_path
+    sim = Simulation(params)
+    budget = args.record_budget if args.record_budget is not None else (0.15 if sim.n >= 5000 else None)
+    path = None
+    if args.record is not None:
+        path = args.record or default_recording_path()
+    recorder = Recorder(sim, path=path, spawn=args.spawn and path is None,
+                        connect=(args.connect or "rerun+http://127.0.0.1:9876/proxy")
+                        if args.connect is not None and path is None and not args.spawn else None,
+                        max_arrows=args.max_arrows, budget=budget)
+    recorder.sim = sim
+    last = [time.perf_counter(), 0]
+
+    def on_frame(s):
+        now = time.perf_counter()
+        dt = max(now - last[0], 1e-9)
+        rate = s.n * (s.steps - last[1]) / dt
+        last[0], last[1] = now, s.steps
+        recorder.log_frame(s, fps=1.0 / dt, particle_steps_per_s=rate)
+    recorder.log_frame(sim, force=True)  # frame 0: the initial state
+    return recorder, on_frame
+
+
+def cmd_replay(args) -> int:
+    import pathlib
+    import shutil
+    import subprocess
+    path = pathlib.Path(args.file)
+    if not path.is_file():
+        _usage_error(f"replay: {args.file}: no such file")
+    exe = shutil.which("rerun") or str(pathlib.Path(sys.executable).with_name("rerun"))
+    return subprocess.call([exe, str(path)])
 
 
 def cmd_bench(args) -> int:
@@ -145,6 +232,8 @@ def cmd_bench(args) -> int:
             _usage_error(f"--sizes = {args.sizes!r}: each must be in [1, 4000000]")
     if not (args.seconds > 0):
         _usage_error(f"--seconds = {args.seconds}: must be > 0")
+    if args.recording:
+        return _bench_recording(args, sizes if args.sizes else (1_000, 10_000, 100_000))
     if not args.json:
         print(HEADER)
     rows = bench(sizes, args.seconds, progress=None if args.json else (lambda r: print(format_row(r), flush=True)))
@@ -160,6 +249,23 @@ def cmd_bench(args) -> int:
     return 0
 
 
+def _bench_recording(args, sizes) -> int:
+    from .bench import bench_recording
+    rows = []
+    for n in sizes:
+        for budget in (None, 0.15):
+            row = bench_recording(n, args.frames, budget=budget)
+            rows.append(row)
+            if not args.json:
+                mode = "every frame" if budget is None else f"budget {budget:.0%}"
+                print(f"{row['particles']:>9,d}  {mode:<12}  off {row['wall_off_s']:7.2f} s  on {row['wall_on_s']:7.2f} s"
+                      f"  overhead {100 * row['overhead']:6.1f}%  logged {row['logged_frames']:4d}/{row['frames']}"
+                      f"  {row['rrd_bytes_per_logged_frame'] / 1024:8.1f} KiB/frame", flush=True)
+    if args.json:
+        print(json.dumps(rows))
+    return 0
+
+
 def cmd_panel(args) -> int:
     from .panel import display_available, run_panel
     ok, why = display_available()
@@ -169,4 +275,8 @@ def cmd_panel(args) -> int:
         return EXIT_USAGE
     if args.frames is not None and args.frames < 1:
         _usage_error(f"--frames = {args.frames}: must be an integer >= 1")
-    return run_panel(frames=args.frames, screenshot=args.screenshot)
+    if args.panel_steps_per_frame is not None and args.panel_steps_per_frame < 1:
+        _usage_error(f"--panel-steps-per-frame = {args.panel_steps_per_frame}: must be an integer >= 1")
+    params = params_from_args(args)
+    return run_panel(frames=args.frames, screenshot=args.screenshot, params=params,
+                     steps_per_frame=args.panel_steps_per_frame, report=args.report_fps)

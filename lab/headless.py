@@ -4,8 +4,9 @@ Contract: `run_headless(params, frames, steps_per_frame, verify_every, on_frame)
 `steps_per_frame` steps each and returns a JSON-ready dict (see `particle-lab run --help`). With `verify_every`
 K > 0, the grid forces are compared with the brute-force reference after every K-th step and the largest
 relative deviation (max |F_grid - F_ref| / max |F_ref|) is reported. A blow-up stops the run; the report then has
-`nan: true` and a `blowup` entry naming the particle and the step. `on_frame(sim)` is called after every frame
-(the recorder hooks in there).
+`nan: true` and a `blowup` entry naming the particle and the step. `on_frame(sim)` is called after every
+complete frame (the recorder hooks in there), never after a failed one. KeyboardInterrupt (Ctrl-C, or SIGTERM
+turned into it by the CLI) stops the run between frames; the report then has `interrupted: true`.
 """
 
 from __future__ import annotations
@@ -30,6 +31,7 @@ def run_headless(params: Params, frames: int, steps_per_frame: int = 10, verify_
     e0 = sim.energy()
     max_err = None
     blowup = None
+    interrupted = False
     t0 = time.perf_counter()
     done_since_verify = 0
     try:
@@ -53,6 +55,8 @@ def run_headless(params: Params, frames: int, steps_per_frame: int = 10, verify_
     except BlowUp as exc:
         blowup = {"particle": exc.particle, "step": exc.step, "time": exc.time, "reason": exc.reason,
                   "message": str(exc)}
+    except KeyboardInterrupt:
+        interrupted = True
     wall = time.perf_counter() - t0
     e1 = sim.energy()
     return {
@@ -73,6 +77,7 @@ def run_headless(params: Params, frames: int, steps_per_frame: int = 10, verify_
         "escaped": sim.escaped(),
         "nan": blowup is not None,
         "blowup": blowup,
+        "interrupted": interrupted,
         "params": {k: v for k, v in params.to_dict().items()} | {"r0_in_force": params.spacing},
     }
 

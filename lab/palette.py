@@ -1,0 +1,54 @@
+"""Colours shared by the panel and the recorder: particles by speed, by partition cell, and the picked one.
+
+Contract: every function is vectorised over particles (no Python loop per particle) and returns uint8 RGBA
+arrays of shape (N, 4).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+PICKED = np.array([255, 230, 0, 255], np.uint8)  # the seed's yellow
+# A small qualitative palette; neighbouring cells get different entries (see cell_colors).
+_CELL_PALETTE = np.array([
+    [230, 25, 75], [60, 180, 75], [0, 130, 200], [245, 130, 48], [145, 30, 180], [70, 240, 240],
+    [240, 50, 230], [210, 245, 60], [250, 190, 212], [0, 128, 128], [220, 190, 255], [170, 110, 40],
+], np.uint8)
+# Slow to fast: deep blue, cyan, green, orange, red.
+_SPEED_STOPS = np.array([[40, 70, 200], [40, 190, 230], [70, 200, 90], [250, 160, 40], [220, 40, 40]], np.float64)
+
+
+def speed_colors(vel: np.ndarray, scale: float) -> np.ndarray:
+    """Colour by speed |v| / scale on a blue-to-red ramp (clipped at 1)."""
+    s = np.sqrt(np.einsum("ij,ij->i", vel, vel)) / max(scale, 1e-300)
+    t = np.clip(s, 0.0, 1.0) * (len(_SPEED_STOPS) - 1)
+    i = np.minimum(t.astype(np.int64), len(_SPEED_STOPS) - 2)
+    f = (t - i)[:, None]
+    rgb = _SPEED_STOPS[i] * (1 - f) + _SPEED_STOPS[i + 1] * f
+    out = np.empty((len(vel), 4), np.uint8)
+    out[:, :3] = rgb
+    out[:, 3] = 255
+    return out
+
+
+def cell_colors(cells: np.ndarray, ncx: int) -> np.ndarray:
+    """Colour by partition cell. The colour index (cx mod 3) + 3 (cy mod 3) differs between any two cells of
+    a 3x3 block, so neighbouring cells never share a colour."""
+    cells = np.asarray(cells, np.int64)
+    cy, cx = np.divmod(cells, max(int(ncx), 1))
+    idx = cx % 3 + 3 * (cy % 3)
+    out = np.empty((len(cells), 4), np.uint8)
+    out[:, :3] = _CELL_PALETTE[idx]
+    out[:, 3] = 255
+    return out
+
+
+def particle_colors(sim, show_partition: bool, speed_scale: float, cells=None) -> np.ndarray:
+    """The colours a person sees: by cell with show partition, else by speed; the picked particle yellow."""
+    if show_partition:
+        colors = cell_colors(sim.cell_of() if cells is None else cells, sim.grid[2])
+    else:
+        colors = speed_colors(sim.vel, speed_scale)
+    if sim.picked is not None:
+        colors[sim.picked] = PICKED
+    return colors

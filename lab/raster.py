@@ -1,0 +1,105 @@
+"""Rasterising the scene into an RGBA float32 image, in compiled batches (the panel's canvas).
+
+Contract: the canvas maps world (x, y) to pixel (col, row) = ((x - x0) * scale, (y_top - y) * scale), y up.
+`draw_discs` paints every particle in one compiled call (no draw item per particle); `draw_line` and
+`draw_rect_outline` paint the static scene, the partition grid and the drag spring. All functions write into an
+existing (H, W, 4) float32 image with values in [0, 1] and clip at its edges.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit, prange
+
+
+class View:
+    """The world window shown on a canvas of `size` x `size` pixels."""
+
+    def __init__(self, size: int, lo: float = -0.04, hi: float = 1.04):
+        self.size = int(size)
+        self.lo = lo
+        self.hi = hi
+        self.scale = self.size / (hi - lo)
+
+    def to_pixel(self, x, y):
+        return (x - self.lo) * self.scale, (self.hi - y) * self.scale
+
+    def to_world(self, col, row):
+        return self.lo + col / self.scale, self.hi - row / self.scale
+
+
+@njit(cache=True, parallel=True)
+def draw_discs(img, pos, colors, radius_px, lo, hi, scale):
+    h, w = img.shape[0], img.shape[1]
+    r = max(radius_px, 0.5)
+    r2 = r * r
+    reach = int(math.ceil(r))
+    for i in prange(pos.shape[0]):
+        cx = (pos[i, 0] - lo) * scale
+        cy = (hi - pos[i, 1]) * scale
+        if not (cx > -reach - 1 and cx < w + reach + 1 and cy > -reach - 1 and cy < h + reach + 1):
+            continue
+        c0 = colors[i, 0] / 255.0
+        c1 = colors[i, 1] / 255.0
+        c2 = colors[i, 2] / 255.0
+        ix = int(cx)
+        iy = int(cy)
+        for yy in range(max(iy - reach, 0), min(iy + reach + 1, h)):
+            dy = yy + 0.5 - cy
+            for xx in range(max(ix - reach, 0), min(ix + reach + 1, w)):
+                dx = xx + 0.5 - cx
+                if dx * dx + dy * dy <= r2 or reach <= 1:
+                    img[yy, xx, 0] = c0
+                    img[yy, xx, 1] = c1
+                    img[yy, xx, 2] = c2
+                    img[yy, xx, 3] = 1.0
+
+
+@njit(cache=True)
+def draw_line(img, x0, y0, x1, y1, r, g, b, a):
+    """A 1-pixel line between two pixel positions, alpha-blended."""
+    h, w = img.shape[0], img.shape[1]
+    n = int(max(abs(x1 - x0), abs(y1 - y0))) + 1
+    for k in range(n + 1):
+        t = k / n
+        x = int(x0 + (x1 - x0) * t)
+        y = int(y0 + (y1 - y0) * t)
+        if 0 <= x < w and 0 <= y < h:
+            img[y, x, 0] = img[y, x, 0] * (1 - a) + r * a
+            img[y, x, 1] = img[y, x, 1] * (1 - a) + g * a
+            img[y, x, 2] = img[y, x, 2] * (1 - a) + b * a
+            img[y, x, 3] = 1.0
+
+
+@njit(cache=True)
+def draw_grid(img, x_start, y_start, step, count_x, count_y, r, g, b, a):
+    """Faint partition grid: count_x + 1 vertical and count_y + 1 horizontal lines, in pixels."""
+    h = img.shape[0]
+    w = img.shape[1]
+    for k in range(count_x + 1):
+        x = x_start + k * step
+        draw_line(img, x, max(y_start - count_y * step, 0.0), x, min(y_start, h - 1.0), r, g, b, a)
+    for k in range(count_y + 1):
+        y = y_start - k * step
+        draw_line(img, max(x_start, 0.0), y, min(x_start + count_x * step, w - 1.0), y, r, g, b, a)
+
+
+def draw_rect_outline(img, view: View, xmin, ymin, xmax, ymax, color, fill=None):
+    c0, r0 = view.to_pixel(xmin, ymax)
+    c1, r1 = view.to_pixel(xmax, ymin)
+    if fill is not None:
+        a, b = int(max(c0, 0)), int(min(c1, img.shape[1]))
+        c, d = int(max(r0, 0)), int(min(r1, img.shape[0]))
+        if a < b and c < d:
+            img[c:d, a:b, :3] = fill
+    for (xa, ya, xb, yb) in ((c0, r0, c1, r0), (c1, r0, c1, r1), (c1, r1, c0, r1), (c0, r1, c0, r0)):
+        draw_line(img, xa, ya, xb, yb, *color, 1.0)
+
+
+def blank(size: int, background=(0.08, 0.08, 0.1)) -> np.ndarray:
+    img = np.empty((size, size, 4), np.float32)
+    img[..., :3] = background
+    img[..., 3] = 1.0
+    return img

@@ -1,0 +1,213 @@
+"""The Rerun recorder: every frame of a simulation as Rerun data, to a file, a spawned viewer or a running one.
+
+Contract.
+- `Recorder(sim, path=..., spawn=..., connect=...)` opens a recording with application id `particle_lab` and
+  logs, once and static, the box, the obstacles, the run's parameters and a default blueprint (a 2D view of
+  `world`, time series of the energy terms and of the counters).
+- `log_frame(sim, fps=..., particle_steps_per_s=...)` logs the current frame on the timelines `frame` (sequence:
+  `sim.frame`) and `sim_time` (seconds), one batch per entity:
+  `world/particles` (Points2D: positions, radii, colours by speed or by partition cell, the picked one yellow),
+  `world/forces` (Arrows2D of the net force, scaled by r0^2/lambda and thinned to at most `max_arrows`),
+  `world/partition` (Boxes2D of the cells in use, coloured like their particles), `world/collisions` (Points2D at
+  the contacts of the frame with `particle` and `obstacle` ids; empty on frames without collisions) with
+  `world/collisions/normals` (Arrows2D), `world/drag` (the spring while a particle is dragged, cleared after),
+  and `metrics/...` Scalars: the energy terms, collisions, clamp hits, fps, particle-steps/s.
+- `budget` (a fraction, default None = log every frame): when set, a frame is logged only while the time spent
+  logging stays under `budget` times the time spent simulating, so recording a large run costs at most that.
+- `close()` flushes and closes; the recorder is a context manager, and `close()` is also what the CLI's
+  SIGINT/SIGTERM handling calls, so a recording always ends at a complete frame and passes `rerun rrd verify`.
+"""
+
+from __future__ import annotations
+
+import datetime
+import pathlib
+import time
+import uuid
+
+import numpy as np
+import pyarrow as pa
+import rerun as rr
+import rerun.blueprint as rrb
+
+from sim import Plane2D, Rect
+
+from .palette import cell_colors, particle_colors
+
+APP_ID = "particle_lab"
+RECORDINGS = pathlib.Path("recordings")
+ENERGY_TERMS = ("kinetic", "potential", "gravity", "spring", "ledger", "total", "total_plus_ledger")
+
+
+def default_recording_path() -> pathlib.Path:
+    stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
+    return RECORDINGS / f"{stamp}.rrd"
+
+
+def blueprint() -> rrb.Blueprint:
+    return rrb.Blueprint(
+        rrb.Horizontal(
+            # Origin "/" so the y-up transform logged on "world" applies (an origin's own transform does not).
+            rrb.Spatial2DView(origin="/", contents="/world/**", name="world",
+                              visual_bounds=rrb.VisualBounds2D(x_range=[-0.05, 1.05], y_range=[-0.05, 1.05])),
+            rrb.Vertical(
+                rrb.TimeSeriesView(origin="metrics/energy", name="energy"),
+                rrb.TimeSeriesView(origin="metrics/counters", name="collisions and clamp hits"),
+                rrb.TimeSeriesView(origin="metrics/speed/fps", name="fps"),
+                rrb.TimeSeriesView(origin="metrics/speed/particle_steps_per_s", name="particle-steps/s"),
+            ),
+            column_shares=[3, 2],
+        ),
+        collapse_panels=True,
+    )
+
+
+class Recorder:
+    def __init__(self, sim, path=None, spawn: bool = False, connect: str | None = None, max_arrows: int = 2000,
+                 budget: float | None = None, recording_id: str | None = None):
+        self.rec = rr.RecordingStream(APP_ID, recording_id=recording_id or str(uuid.uuid4()))
+        self.path = None
+        if path is not None:
+            self.path = pathlib.Path(path)
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            self.rec.save(str(self.path), default_blueprint=blueprint())
+        elif spawn:
+            self.rec.spawn(default_blueprint=blueprint())
+        elif connect is not None:
+            self.rec.connect_grpc(connect or None, default_blueprint=blueprint())
+        else:
+            raise ValueError("Recorder needs a path, spawn=True or connect=URL")
+        self.max_arrows = int(max_arrows)
+        self.budget = budget
+        self.logged_frames: list[int] = []
+        self._log_seconds = 0.0
+        self._sim_seconds = 0.0
+        self._last_wall = time.perf_counter()
+        self._dragging = False
+        self.closed = False
+        self.log_static(sim)
+
+    # ------------------------------------------------------------------------------------------- static
+    def log_static(self, sim):
+        rec = self.rec
+        rec.log("world", rr.Transform3D(translation=[0, 1, 0], scale=[1, -1, 1]), static=True)  # y up
+        rec.log("world/box", rr.LineStrips2D([[[0, 0], [1, 0], [1, 1], [0, 1], [0, 0]]], colors=[[90, 90, 90]],
+                                             radii=0.002), static=True)
+        mins, sizes, lines = [], [], []
+        for shape in sim.obstacles:
+            if isinstance(shape, Rect):
+                mins.append([shape.xmin, shape.ymin])
+                sizes.append([shape.xmax - shape.xmin, shape.ymax - shape.ymin])
+            elif isinstance(shape, Plane2D):
+                t = np.array([-shape.normal[1], shape.normal[0]])
+                lines.append([shape.point - 2 * t, shape.point + 2 * t])
+        if mins:
+            rec.log("world/obstacles", rr.Boxes2D(mins=mins, sizes=sizes, colors=[[150, 150, 160]],
+                                                  radii=0.003, draw_order=1.0), static=True)
+        if lines:
+            rec.log("world/boundaries", rr.LineStrips2D(lines, colors=[[120, 120, 120]], radii=0.003), static=True)
+        text = "\n".join(f"{k} = {v}" for k, v in sim.params.to_dict().items())
+        rec.log("params", rr.TextDocument(f"{text}\nr0 in force = {sim.params.spacing}\nparticles = {sim.n}"),
+                static=True)
+
+    # ------------------------------------------------------------------------------------------- frames
+    def should_log(self) -> bool:
+        """With a budget: log only while logging has cost at most `budget` of the simulation's time."""
+        now = time.perf_counter()
+        self._sim_seconds += now - self._last_wall
+        self._last_wall = now
+        if self.budget is None or not self.logged_frames:
+            return True
+        return self._log_seconds <= self.budget * self._sim_seconds
+
+    def log_frame(self, sim, fps: float | None = None, particle_steps_per_s: float | None = None,
+                  force: bool = False):
+        if self.closed or not (force or self.should_log()):
+            return False
+        t0 = time.perf_counter()
+        rec = self.rec
+        p = sim.params
+        rec.set_time("frame", sequence=sim.frame)
+        rec.set_time("sim_time", duration=sim.time)
+        r0 = p.spacing
+        cells = sim.cell_of()
+        colors = particle_colors(sim, p.show_partition, speed_scale=max(1.0, np.sqrt(2 * p.gravity)), cells=cells)
+        radii = np.full(sim.n, 0.4 * r0, np.float32)
+        if sim.picked is not None:
+            radii[sim.picked] = 0.7 * r0
+        rec.log("world/particles", rr.Points2D(sim.pos, radii=radii, colors=colors))
+        self._log_forces(sim, r0)
+        self._log_partition(sim, cells)
+        self._log_collisions(sim, r0)
+        self._log_drag(sim)
+        self._log_metrics(sim, fps, particle_steps_per_s)
+        self.logged_frames.append(sim.frame)
+        self._log_seconds += time.perf_counter() - t0
+        self._last_wall = time.perf_counter()
+        return True
+
+    def _log_forces(self, sim, r0):
+        stride = max(1, -(-sim.n // self.max_arrows))
+        idx = slice(None, None, stride)
+        scale = r0 * r0 / max(sim.params.lambda_, 1e-12)
+        vectors = sim.force_[idx] * scale
+        # Clip long arrows at 2 r0 so one clamped pair does not hide the rest.
+        length = np.linalg.norm(vectors, axis=1, keepdims=True)
+        vectors = np.where(length > 2 * r0, vectors * (2 * r0 / np.maximum(length, 1e-300)), vectors)
+        self.rec.log("world/forces", rr.Arrows2D(origins=sim.pos[idx], vectors=vectors, radii=0.05 * r0,
+                                                 colors=[[200, 200, 255, 160]]))
+
+    def _log_partition(self, sim, cells):
+        ix0, iy0, ncx, ncy, h = sim.grid
+        used = np.unique(cells)
+        cy, cx = np.divmod(used, ncx)
+        mins = np.stack([(ix0 + cx) * h, (iy0 + cy) * h], axis=1)
+        colors = cell_colors(used, ncx)
+        colors[:, 3] = 60
+        self.rec.log("world/partition", rr.Boxes2D(mins=mins, sizes=np.full((len(used), 2), h), colors=colors,
+                                                   radii=0.0005, draw_order=0.5))
+
+    def _log_collisions(self, sim, r0):
+        ev = sim.frame_events()
+        self.rec.log("world/collisions", rr.Points2D(ev["contact"], radii=0.3 * r0, colors=[[255, 80, 80]]),
+                     rr.AnyValues(particle=pa.array(ev["particle"], pa.int64()),
+                                  obstacle=pa.array(ev["obstacle"], pa.int64())))
+        self.rec.log("world/collisions/normals", rr.Arrows2D(origins=ev["contact"], vectors=ev["normal"] * r0,
+                                                            colors=[[255, 120, 120]]))
+
+    def _log_drag(self, sim):
+        if sim.picked is not None:
+            self.rec.log("world/drag", rr.LineStrips2D([[sim.pos[sim.picked], sim.target]], colors=[[255, 230, 0]],
+                                                       radii=0.002))
+            self._dragging = True
+        elif self._dragging:
+            self.rec.log("world/drag", rr.Clear(recursive=False))
+            self._dragging = False
+
+    def _log_metrics(self, sim, fps, rate):
+        rec = self.rec
+        energy = sim.energy()
+        for term in ENERGY_TERMS:
+            rec.log(f"metrics/energy/{term}", rr.Scalars(energy[term]))
+        stats = sim.last_step_stats
+        rec.log("metrics/counters/collisions", rr.Scalars(stats["collisions"]))
+        rec.log("metrics/counters/clamp_hits", rr.Scalars(stats["clamp_hits"]))
+        if fps is not None:
+            rec.log("metrics/speed/fps", rr.Scalars(fps))
+        if rate is not None:
+            rec.log("metrics/speed/particle_steps_per_s", rr.Scalars(rate))
+
+    # ------------------------------------------------------------------------------------------- teardown
+    def close(self):
+        if self.closed:
+            return
+        self.closed = True
+        self.rec.flush()
+        self.rec.disconnect()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+        return False

@@ -1,0 +1,249 @@
+"""The control panel in a real window under Xvfb, driven by real X input events (xdotool)."""
+
+import os
+import shutil
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from conftest import ROOT
+from xvfb import image_stats, xvfb_display
+
+pytestmark = pytest.mark.skipif(shutil.which("xdotool") is None and not os.environ.get("CI"),
+                                reason="xdotool is not installed")
+
+
+@pytest.fixture(scope="module")
+def display():
+    with xvfb_display(1280, 800) as d:
+        old = os.environ.get("DISPLAY")
+        os.environ["DISPLAY"] = d
+        try:
+            yield d
+        finally:
+            if old is None:
+                os.environ.pop("DISPLAY", None)
+            else:
+                os.environ["DISPLAY"] = old
+
+
+def xdo(*args):
+    r = subprocess.run(["xdotool", *map(str, args)], capture_output=True, text=True, timeout=30)
+    assert r.returncode == 0, r.stderr
+    return r.stdout
+
+
+class Driver:
+    """Runs the panel's frames in this process and sends it X events between frames."""
+
+    def __init__(self, panel):
+        self.panel = panel
+        panel.build()
+        self.frames(5)
+        wid = xdo("search", "--sync", "--name", "particle-lab").split()[0]
+        geo = dict(line.split("=") for line in xdo("getwindowgeometry", "--shell", wid).split())
+        self.origin = (int(geo["X"]), int(geo["Y"]))
+
+    def frames(self, n=3):
+        for _ in range(n):
+            self.panel.frame()
+            time.sleep(0.01)
+
+    def screen_of(self, tag):
+        dpg = self.panel.dpg
+        (x0, y0), (x1, y1) = dpg.get_item_rect_min(tag), dpg.get_item_rect_max(tag)
+        return int(self.origin[0] + (x0 + x1) / 2), int(self.origin[1] + (y0 + y1) / 2)
+
+    def click(self, tag):
+        x, y = self.screen_of(tag)
+        xdo("mousemove", x, y)
+        self.frames(2)
+        xdo("click", 1)
+        self.frames(4)
+
+    def type_into(self, tag, text):
+        self.click(tag)
+        xdo("key", "ctrl+a")
+        self.frames(2)
+        for ch in text:  # one key per frame: the window reads its input once per frame
+            xdo("type", "--", ch)
+            self.frames(2)
+        xdo("key", "Return")
+        self.frames(4)
+
+    def world_to_screen(self, x, y):
+        dpg = self.panel.dpg
+        cx, cy = dpg.get_item_rect_min("canvas")
+        col, row = self.panel.view.to_pixel(x, y)
+        return int(self.origin[0] + cx + col), int(self.origin[1] + cy + row)
+
+
+@pytest.fixture(scope="module")
+def shared_driver(display):
+    # One window for the whole module: Dear PyGui does not survive re-creating its context many times in one
+    # process, and one long-lived window is also what a person uses.
+    from lab.panel import Panel
+    panel = Panel(vsync=False)
+    d = Driver(panel)
+    yield d
+    panel.close()
+
+
+def reset(d, **changes):
+    """Test set-up: back to the demo (or the demo with `changes`), running, nothing picked."""
+    from sim import Params
+    panel = d.panel
+    if panel.sim.picked is not None:
+        panel.sim.release()
+    panel.controls.pending = {k: v for k, v in Params(**changes).to_dict().items()
+                              if v != getattr(panel.sim.params, k)}
+    panel.restart()
+    panel.apply_edit("dt", str(Params(**changes).dt))
+    d.frames(3)
+    return panel
+
+
+@pytest.fixture
+def driver(shared_driver):
+    reset(shared_driver)
+    return shared_driver
+
+
+def canvas_pixels(path, panel):
+    from PIL import Image
+    img = np.asarray(Image.open(path).convert("RGB")).astype(int)
+    x0, y0 = (int(v) for v in panel.dpg.get_item_rect_min("canvas"))
+    return img[y0:y0 + panel.view.size, x0:x0 + panel.view.size]
+
+
+def test_starts_with_the_demo_and_shows_particles_and_obstacles(driver, output_dir):
+    panel = driver.panel
+    assert panel.sim.n == 9 and panel.sim.params.obstacles_on
+    driver.frames(30)
+    assert panel.sim.frame >= 30 and panel.sim.time > 0  # it is running
+    shot = panel.screenshot(output_dir / "panel-demo.png")
+    w, h, distinct, std = image_stats(shot)
+    assert w >= 1000 and distinct > 30 and std > 5
+    canvas = canvas_pixels(shot, panel)
+    obstacle_fill = np.all(np.abs(canvas - [56, 56, 66]) <= 3, axis=2)
+    assert obstacle_fill.sum() > 2000  # the two obstacles are drawn (filled)
+    bluish = (canvas[..., 2] > 150) & (canvas[..., 0] < 120)
+    assert bluish.sum() > 9 * 50  # nine particles of more than 50 pixels each, coloured by speed
+
+
+def test_grid_size_30_and_restart_gives_900_particles(driver, output_dir):
+    driver.type_into("input:grid_size", "30")
+    panel = driver.panel
+    assert panel.sim.n == 9  # grid size waits for Restart...
+    assert "pending" in panel.dpg.get_value("msg:grid_size")
+    driver.click("button:restart")
+    assert panel.sim.n == 900 and panel.sim.params.grid_size == 30
+    assert panel.dpg.get_value("msg:grid_size") == ""
+    driver.frames(20)
+    panel.screenshot(output_dir / "panel-30x30.png")
+
+
+def test_toggle_gravity_applies_at_once(driver):
+    panel = driver.panel
+    assert panel.sim.params.gravity_on
+    driver.click("check:gravity_on")
+    assert panel.sim.params.gravity_on is False
+    driver.click("check:gravity_on")
+    assert panel.sim.params.gravity_on is True
+
+
+def test_invalid_time_step_keeps_the_old_value_and_says_why(driver, output_dir):
+    panel = driver.panel
+    old = panel.sim.params.dt
+    for bad in ("-1", "abc", "nan"):
+        driver.type_into("input:dt", bad)
+        assert panel.sim.params.dt == old
+        assert panel.dpg.get_value("input:dt") == f"{old:g}"
+        msg = panel.dpg.get_value("msg:dt")
+        assert msg.startswith("dt") and "must be" in msg
+    driver.type_into("input:grid_size", "5000")
+    assert "grid_size" in panel.dpg.get_value("msg:grid_size") and panel.controls.pending == {}
+    panel.screenshot(output_dir / "panel-invalid-input.png")
+    driver.type_into("input:dt", "0.0002")  # a valid one applies at once (dt is live)
+    assert panel.sim.params.dt == 0.0002 and panel.dpg.get_value("msg:dt") == ""
+
+
+def test_press_on_a_particle_and_drag_it(driver, output_dir):
+    panel = driver.panel
+    panel.toggle_pause()  # set-up: hold the block still so we know where the particle is
+    assert panel.paused
+    i = 4  # the centre of the 3x3 block
+    x, y = panel.sim.pos[i]
+    sx, sy = driver.world_to_screen(x, y)
+    xdo("mousemove", sx + 2, sy + 1)
+    driver.frames(2)
+    xdo("mousedown", 1)
+    driver.frames(3)
+    assert panel.sim.picked == i
+    target = (0.25, 0.55)
+    tx, ty = driver.world_to_screen(*target)
+    for k in range(1, 6):
+        xdo("mousemove", sx + (tx - sx) * k // 5, sy + (ty - sy) * k // 5)
+        driver.frames(2)
+    assert panel.sim.target == pytest.approx(target, abs=3 / panel.view.scale)
+    panel.toggle_pause()  # resume (the mouse is busy holding the particle): the spring pulls it to the cursor
+    start = np.linalg.norm(panel.sim.pos[i] - target)
+    driver.frames(40)
+    shot = panel.screenshot(output_dir / "panel-drag.png")
+    assert np.linalg.norm(panel.sim.pos[i] - target) < 0.7 * start
+    canvas = canvas_pixels(shot, panel)
+    yellow = (canvas[..., 0] > 230) & (canvas[..., 1] > 200) & (canvas[..., 2] < 60)
+    assert yellow.sum() > 30  # the picked particle (and the spring line) in yellow
+    xdo("mouseup", 1)
+    driver.frames(3)
+    assert panel.sim.picked is None
+
+
+def test_picking_works_at_100x100(shared_driver):
+    d = shared_driver
+    panel = reset(d, grid_size=100)
+    try:
+        d.click("button:pause")
+        i = 5050
+        sx, sy = d.world_to_screen(*panel.sim.pos[i])
+        xdo("mousemove", sx, sy)
+        d.frames(2)
+        xdo("mousedown", 1)
+        d.frames(2)
+        picked = panel.sim.picked
+        assert picked is not None
+        # The nearest particle to the cursor, within a pixel of the one aimed at.
+        assert np.linalg.norm(panel.sim.pos[picked] - panel.sim.pos[i]) <= 1.5 / panel.view.scale + 1e-12
+        xdo("mouseup", 1)
+        d.frames(2)
+        assert panel.sim.picked is None
+    finally:
+        if panel.paused:
+            panel.toggle_pause()
+
+
+def test_blowup_pauses_and_says_what_to_try(shared_driver):
+    d = shared_driver
+    panel = reset(d, grid_size=6, lambda_=100.0, force_limit=1e12, dt=0.01, integrator="euler",
+                  gravity_on=False, boundary_on=False, obstacles_on=False)
+    d.frames(200)
+    assert panel.paused
+    status = panel.dpg.get_value("text:status")
+    assert "blow-up" in status and "particle" in status and "time step" in status
+    assert np.all(np.isfinite(panel.sim.pos))
+
+
+def test_screenshot_cli_and_no_display_message(display, output_dir, tmp_path):
+    shot = output_dir / "panel-cli.png"
+    r = subprocess.run([sys.executable, "-m", "lab", "--frames", "30", "--screenshot", str(shot)], cwd=ROOT,
+                       capture_output=True, text=True, timeout=180, env={**os.environ, "DISPLAY": display})
+    assert r.returncode == 0, r.stderr
+    assert image_stats(shot)[2] > 30
+    env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
+    r = subprocess.run([sys.executable, "-m", "lab"], cwd=ROOT, capture_output=True, text=True, timeout=60, env=env)
+    assert r.returncode == 2
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and "no display" in lines[0] and "particle-lab run" in lines[0]

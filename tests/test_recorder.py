@@ -1,0 +1,157 @@
+"""Recordings: read back with Rerun's own reader and checked against the simulation; `rerun rrd verify`
+accepts every one, interrupted or not; the real viewer opens one and shows it."""
+
+import os
+import pathlib
+import shutil
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+import rerun as rr
+
+from conftest import ROOT, run_cli
+from lab.recorder import Recorder
+from sim import Params, Simulation
+from xvfb import image_stats, xvfb_display
+
+RERUN = str(pathlib.Path(sys.executable).with_name("rerun"))
+
+
+@pytest.fixture(scope="module", autouse=True)
+def no_analytics():
+    subprocess.run([RERUN, "analytics", "disable"], capture_output=True)
+
+
+def verify(path):
+    r = subprocess.run([RERUN, "rrd", "verify", str(path)], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stdout + r.stderr
+
+
+def read_frames(path):
+    """Rows of the recording indexed by frame, through Rerun's catalog server and its DataFusion reader."""
+    with rr.server.Server(host="127.0.0.1", datasets={"run": [str(path)]}) as server:
+        client = server.client()  # client and dataset must stay alive while the query runs
+        dataset = client.get_dataset("run")
+        reader = dataset.reader(index="frame")
+        table = reader.to_arrow_table()
+    rows = table.to_pylist()
+    return {row["frame"]: row for row in rows}
+
+
+def test_recording_reads_back_as_the_simulation(tmp_path):
+    sim = Simulation(Params())
+    path = tmp_path / "run.rrd"
+    truth = {}
+    with Recorder(sim, path=path) as rec:
+        rec.log_frame(sim, force=True)
+        truth[sim.frame] = (sim.pos.copy(), sim.energy(), 0)
+        for _ in range(120):
+            sim.step(150)
+            rec.log_frame(sim)
+            truth[sim.frame] = (sim.pos.copy(), sim.energy(), sim.last_step_stats["collisions"])
+    verify(path)
+    frames = read_frames(path)
+    assert sorted(frames) == list(range(121))  # frame 0 (the initial state) and 120 stepped frames
+    for f in (0, 1, 60, 120):
+        pos = np.array(frames[f]["/world/particles:Points2D:positions"])
+        np.testing.assert_allclose(pos, truth[f][0], rtol=1e-6, atol=1e-7)  # stored as float32
+    collided = [f for f in truth if truth[f][2] > 0]
+    assert len(collided) >= 10 and len(collided) < len(truth) - 10  # frames with and without collisions
+    for f, (_, energy, ncoll) in truth.items():
+        logged = frames[f]["/world/collisions:Points2D:positions"] or []
+        assert (len(logged) > 0) == (ncoll > 0), f
+        if ncoll:
+            ids = frames[f]["/world/collisions:particle"]
+            assert set(ids) <= set(range(sim.n)) and len(ids) == len(logged)
+            assert set(frames[f]["/world/collisions:obstacle"]) <= set(range(len(sim.obstacles)))
+        for term in ("kinetic", "potential", "gravity", "total", "total_plus_ledger"):
+            value = frames[f][f"/metrics/energy/{term}:Scalars:scalars"][0]
+            assert value == pytest.approx(energy[term], rel=1e-12, abs=1e-12)
+
+
+def test_partition_colours_and_picked_particle_are_recorded(tmp_path):
+    sim = Simulation(Params(grid_size=10, show_partition=True))
+    sim.pick(*sim.pos[42])
+    sim.drag_to(0.2, 0.2)
+    path = tmp_path / "pick.rrd"
+    with Recorder(sim, path=path) as rec:
+        sim.step(20)
+        rec.log_frame(sim)
+    verify(path)
+    row = read_frames(path)[1]
+    colors = np.array(row["/world/particles:Points2D:colors"], dtype=np.uint32)
+    assert colors[42] == 0xFFE600FF  # yellow, RGBA packed
+    cells = sim.cell_of()
+    others = np.delete(np.arange(sim.n), 42)
+    # Same cell, same colour; the partition boxes are logged too.
+    same = others[cells[others] == cells[others[0]]]
+    assert len(set(colors[same])) == 1
+    assert len(row["/world/partition:Boxes2D:half_sizes"]) == len(np.unique(cells))
+    assert row["/world/drag:LineStrips2D:strips"]
+
+
+def wait_for_growth(path, min_bytes, timeout=120):
+    end = time.time() + timeout
+    while time.time() < end:
+        if path.exists() and path.stat().st_size >= min_bytes:
+            return
+        time.sleep(0.1)
+    pytest.fail(f"{path} never reached {min_bytes} bytes")
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_interrupted_recording_still_verifies(tmp_path, sig):
+    path = tmp_path / "interrupted.rrd"
+    proc = subprocess.Popen([sys.executable, "-m", "lab", "run", "--frames", "1000000", "--grid-size", "20",
+                             "--record", str(path)], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)
+    wait_for_growth(path, 300_000)
+    proc.send_signal(sig)
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    assert "interrupted" in err
+    verify(path)
+    frames = read_frames(path)
+    assert len(frames) > 5 and sorted(frames) == list(range(len(frames)))  # complete frames, no gaps
+
+
+def test_blowup_mid_run_leaves_a_good_recording(tmp_path):
+    path = tmp_path / "blowup.rrd"
+    r = run_cli("run", "--frames", 500, "--integrator", "euler", "--dt", "0.01", "--lambda", "100",
+                "--force-limit", "1e12", "--grid-size", "6", "--no-gravity", "--record", path)
+    assert r.returncode == 3
+    verify(path)
+    frames = read_frames(path)
+    assert all(np.all(np.isfinite(np.array(row["/world/particles:Points2D:positions"]))) for row in frames.values())
+
+
+def test_record_without_path_writes_into_recordings(tmp_path):
+    env = dict(os.environ)
+    work = tmp_path / "cwd"
+    (work / "recordings").mkdir(parents=True)
+    r = subprocess.run([sys.executable, "-m", "lab", "run", "--frames", "3", "--record", "--json"], cwd=work,
+                       capture_output=True, text=True, env={**env, "PYTHONPATH": str(ROOT)}, timeout=120)
+    assert r.returncode == 0, r.stderr
+    made = list((work / "recordings").glob("*.rrd"))
+    assert len(made) == 1
+    verify(made[0])
+
+
+def test_viewer_opens_the_recording_and_shows_it(tmp_path, output_dir):
+    path = tmp_path / "view.rrd"
+    r = run_cli("run", "--frames", 400, "--steps-per-frame", 25, "--record", path)
+    assert r.returncode == 0, r.stderr
+    shot = output_dir / "rerun-viewer.png"
+    shot.unlink(missing_ok=True)
+    with xvfb_display() as display:
+        env = {**os.environ, "DISPLAY": display}
+        v = subprocess.run([RERUN, str(path), "--window-size", "1280x800", "--screenshot-to", str(shot)], env=env,
+                           capture_output=True, text=True, timeout=180)
+    assert v.returncode == 0, v.stderr[-2000:]
+    w, h, distinct, std = image_stats(shot)
+    assert w >= 1280 and h >= 800
+    assert distinct > 50 and std > 5  # a real picture (panels, plots, particles), not a blank frame
