@@ -7,7 +7,9 @@ which compiles or loads numba's cache, timed apart), `peak_rss_mb` (of the whole
 The scene is the seed's n x n block with gravity on and the boundary on, obstacles off (on as well, at the
 sizes in `obstacles_compare`, to show what collision handling costs), the default parameters otherwise, and a
 small random thermal velocity (1% of the velocity scale sqrt(lambda)) so that the lattice is not a perfectly
-symmetric, unrepresentative case. After the compile call, a warm-up of a few steps, then steps in calls of
+symmetric, unrepresentative case. The time step is the one molecular dynamics uses in Lennard-Jones units,
+0.005 tau with tau = sigma sqrt(m / lambda) and sigma = r0 / 2^(1/6) (`lj_time_step`): the same physics at every
+size (a fixed dt would be 14 times too coarse for the 1M block, whose r0 is 10 times smaller). After the compile call, a warm-up of a few steps, then steps in calls of
 `steps_per_call` until `seconds` have passed. Figures are wall-clock on a shared machine: compare rows of one
 run with each other, as ratios.
 """
@@ -25,10 +27,17 @@ from sim import Params, Simulation
 DEFAULT_SIZES = (1_000, 10_000, 100_000, 1_000_000)
 
 
-def bench_case(n_particles: int, obstacles: bool, seconds: float = 2.0, seed: int = 0) -> dict:
+def lj_time_step(params: Params, fraction: float = 0.005) -> float:
+    sigma = params.spacing / 2 ** (1 / 6)
+    return fraction * sigma / math.sqrt(params.lambda_)
+
+
+def bench_case(n_particles: int, obstacles: bool, seconds: float = 2.0, seed: int = 0,
+               force_path: str = "auto") -> dict:
     grid_size = max(1, int(round(math.sqrt(n_particles))))
     params = Params(grid_size=grid_size, obstacles_on=obstacles)
-    sim = Simulation(params)
+    params = params.replace(dt=min(lj_time_step(params), params.dt))
+    sim = Simulation(params, force_path=force_path)
     rng = np.random.default_rng(seed)
     sim.vel = rng.normal(0.0, 0.01 * math.sqrt(params.lambda_), sim.vel.shape)
     t0 = time.perf_counter()
@@ -45,7 +54,9 @@ def bench_case(n_particles: int, obstacles: bool, seconds: float = 2.0, seed: in
         if wall >= seconds:
             break
     rate = sim.n * steps / wall
-    return {"particles": sim.n, "grid_size": grid_size, "obstacles": obstacles, "steps": steps, "wall_s": wall,
+    return {"particles": sim.n, "grid_size": grid_size, "obstacles": obstacles, "force_path": sim.force_path,
+            "dt": params.dt,
+            "list_rebuilds": sim.list_rebuilds, "steps": steps, "wall_s": wall,
             "particle_steps_per_s": rate, "ns_per_particle_step": 1e9 / rate, "compile_s": compile_s,
             "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0}
 
@@ -61,13 +72,40 @@ def bench(sizes=DEFAULT_SIZES, seconds: float = 2.0, obstacles_compare=(10_000,)
     return rows
 
 
+PATH_SIZES = (4, 16, 36, 64, 100, 196, 400, 1024, 4096)
+
+
+def bench_paths(sizes=PATH_SIZES, seconds: float = 0.5, progress=None) -> list[dict]:
+    """Each force path at each size, to find where the grid starts paying for itself."""
+    rows = []
+    for n in sizes:
+        for path in ("brute", "cells", "neighbor_list"):
+            row = bench_case(n, obstacles=True, seconds=seconds, force_path=path)
+            rows.append(row)
+            if progress:
+                progress(row)
+    return rows
+
+
+def crossover(rows) -> dict:
+    """The smallest N at which each grid path beats brute force (None if it never does)."""
+    by_n = {}
+    for r in rows:
+        by_n.setdefault(r["particles"], {})[r["force_path"]] = r["particle_steps_per_s"]
+    out = {}
+    for path in ("cells", "neighbor_list"):
+        wins = [n for n, rates in sorted(by_n.items()) if rates.get(path, 0) > rates.get("brute", float("inf"))]
+        out[path] = wins[0] if wins else None
+    return out
+
+
 def format_row(row: dict) -> str:
     return (f"{row['particles']:>9,d}  {'on ' if row['obstacles'] else 'off'}  {row['particle_steps_per_s']:>12.3e}"
             f"  {row['ns_per_particle_step']:>8.1f}  {row['steps']:>7d}  {row['compile_s']:>8.2f}"
-            f"  {row['peak_rss_mb']:>8.0f}")
+            f"  {row['peak_rss_mb']:>6.0f}  {row['force_path']}")
 
 
-HEADER = ("particles  obst  p-steps/s     ns/p-step    steps  compile_s  rss_MB")
+HEADER = ("particles  obst  p-steps/s     ns/p-step    steps  compile_s  rss_MB  path")
 
 
 def bench_recording(n_particles: int, frames: int, steps_per_frame: int = 10, budget: float | None = None,

@@ -114,6 +114,8 @@ def build_parser():
     bench.add_argument("--recording", action="store_true",
                        help="instead: the cost of recording to Rerun (on vs off, same run) at 1k, 10k, 100k")
     bench.add_argument("--frames", type=int, default=60, help="frames per recording case (default 60)")
+    bench.add_argument("--paths", action="store_true",
+                       help="instead: brute force vs cell list vs neighbour list at small N (the crossover)")
     return parser
 
 
@@ -234,6 +236,19 @@ def cmd_bench(args) -> int:
         _usage_error(f"--seconds = {args.seconds}: must be > 0")
     if args.recording:
         return _bench_recording(args, sizes if args.sizes else (1_000, 10_000, 100_000))
+    if args.paths:
+        from .bench import PATH_SIZES, bench_paths, crossover
+        if not args.json:
+            print(HEADER)
+        rows = bench_paths(sizes if args.sizes else PATH_SIZES, seconds=min(args.seconds, 0.5),
+                           progress=None if args.json else (lambda r: print(format_row(r), flush=True)))
+        cross = crossover(rows)
+        if args.json:
+            print(json.dumps({"rows": rows, "crossover": cross}))
+        else:
+            print(f"grid beats brute force from N = {cross['cells']} (cells), {cross['neighbor_list']} "
+                  f"(neighbour list)")
+        return 0
     if not args.json:
         print(HEADER)
     rows = bench(sizes, args.seconds, progress=None if args.json else (lambda r: print(format_row(r), flush=True)))

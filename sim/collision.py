@@ -21,6 +21,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
+from .partition import axis_cell
 from .shapes import pack_shapes
 
 MAX_PASSES = 4
@@ -211,11 +212,12 @@ def handle_collision_reference(old_pos, old_vel, new_pos, new_vel, friction, obs
 
 
 @njit(cache=True, parallel=True)
-def collide_step(old_pos, old_vel, pos, vel, force, kick, friction, table, all_bits, cell_of,
-                 masks, ix0, iy0, ncx, h, far, hit_obstacle, hit_contact, hit_normal):
+def collide_step(old_pos, old_vel, pos, vel, force, kick, friction, table, all_bits, masks, ix0, iy0, ncx, ncy,
+                 h, far, hit_obstacle, hit_contact, hit_normal):
     """The per-step pass of the simulation, fused: finish the step's velocity (vel += kick * force, velocity
     Verlet's second half kick; kick = 0 for the other integrators), resolve collisions against the obstacles
-    of each particle's cell, and check the particle is finite and not flung out.
+    of each particle's cell (of the partition ix0, iy0, ncx, ncy, h), and check the particle is finite and not
+    flung out.
 
     Returns (collisions, energy removed by collisions, max penetration left, the lowest index of a bad particle
     or -1)."""
@@ -233,14 +235,13 @@ def collide_step(old_pos, old_vel, pos, vel, force, kick, friction, table, all_b
         y = pos[i, 1]
         ox = old_pos[i, 0]
         oy = old_pos[i, 1]
-        c = cell_of[i]
-        bits = masks[c]
-        cy = c // ncx
-        cx = c - cy * ncx
+        cx = axis_cell(x, h, ix0, ncx)
+        cy = axis_cell(y, h, iy0, ncy)
+        bits = masks[cy * ncx + cx]
         x0 = (ix0 + cx) * h
         y0 = (iy0 + cy) * h
         if not (x0 <= x <= x0 + h and y0 <= y <= y0 + h):
-            bits = all_bits  # clamped into an edge cell: its list does not describe where the particle is
+            bits = all_bits  # outside the partition (clamped into an edge cell): test every obstacle
         if bits != 0:
             nx_, ny_, nvx, nvy, nresp, last, nnx, nny = resolve_particle(
                 i, table, bits, all_bits, ox, oy, old_vel[i, 0], old_vel[i, 1], x, y, vx, vy, friction,

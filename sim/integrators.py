@@ -26,16 +26,24 @@ from __future__ import annotations
 from numba import njit, prange
 
 from .collision import collide_step
-from .forces import grid_pair_forces, spring_force
+from .forces import brute_pair_forces, grid_pair_forces, spring_force
+from .neighbors import build_list, gather_and_check, half_list_forces, sum_buffers
 from .partition import build_cells, cell_obstacle_masks, grid_geometry
 
 INTEGRATOR_CODES = {"euler": 0, "symplectic_euler": 1, "verlet": 2, "rk4": 3}
 
 # Float parameters (fp) and integer parameters (ip) of one call.
-FP_LAM, FP_R0, FP_FLIMIT, FP_G, FP_FRICTION, FP_DT, FP_K, FP_C, FP_REST, FP_TX, FP_TY, FP_HMIN, FP_FAR = range(13)
-N_FP = 13
-IP_PICKED, IP_INTEGRATOR, IP_MAXCELLS, IP_ALLBITS = range(4)
-N_IP = 4
+(FP_LAM, FP_R0, FP_FLIMIT, FP_G, FP_FRICTION, FP_DT, FP_K, FP_C, FP_REST, FP_TX, FP_TY, FP_HMIN, FP_FAR,
+ FP_SKIN) = range(14)
+N_FP = 14
+IP_PICKED, IP_INTEGRATOR, IP_MAXCELLS, IP_ALLBITS, IP_PATH = range(5)
+N_IP = 5
+# Force paths: all pairs (small N), the seed's cell list sorted every evaluation, the Verlet neighbour list.
+PATH_BRUTE, PATH_CELLS, PATH_NEIGHBOR_LIST = 0, 1, 2
+PATH_CODES = {"brute": PATH_BRUTE, "cells": PATH_CELLS, "neighbor_list": PATH_NEIGHBOR_LIST}
+# Neighbour-list state (ws[13]): valid, rebuilds, largest neighbour count at the last build, list grid ncx, ncy.
+NL_VALID, NL_REBUILDS, NL_WORST = 0, 1, 2
+N_NL = 5
 # Accumulated statistics of one call.
 (S_STEPS, S_CLAMPS, S_COLLISIONS, S_LOSS_COLLISION, S_LOSS_DAMPING, S_MAX_PEN, S_STATUS, S_BAD_PARTICLE,
  S_BAD_STEP) = range(9)
@@ -60,12 +68,12 @@ def _scatter(sforce, order, g, force):
 
 
 @njit(cache=True)
-def update_partition(pos, ws, fp, ip):
-    """Choose the grid for pos and counting-sort the particles into it; refresh the cells' obstacle lists
-    only when the grid changed. Returns (ncx, ncy)."""
-    cell_of, cell_start, order, spos, scell, sforce, masks, geom, table = ws
-    ix0, iy0, ncx, ncy, h = grid_geometry(pos, fp[FP_HMIN], ip[IP_MAXCELLS])
-    build_cells(pos, ix0, iy0, ncx, ncy, h, cell_of, cell_start, order)
+def _set_partition(ws, ix0, iy0, ncx, ncy, h):
+    """Make (ix0, iy0, ncx, ncy, h) the partition of the collision step; refresh the cells' obstacle lists only
+    when it changed."""
+    masks = ws[6]
+    geom = ws[7]
+    table = ws[8]
     if not (geom[5] == 1.0 and geom[0] == ix0 and geom[1] == iy0 and geom[2] == ncx and geom[3] == ncy
             and geom[4] == h):
         cell_obstacle_masks(table, ix0, iy0, ncx, ncy, h, masks)
@@ -75,19 +83,78 @@ def update_partition(pos, ws, fp, ip):
         geom[3] = ncy
         geom[4] = h
         geom[5] = 1.0
+
+
+@njit(cache=True)
+def update_partition(pos, ws, fp, ip):
+    """The seed's partition: cells of the cutoff 2 r0 for pos, particles counting-sorted into them, obstacle
+    lists refreshed when the grid changed. Returns (ncx, ncy)."""
+    cell_of = ws[0]
+    cell_start = ws[1]
+    order = ws[2]
+    ix0, iy0, ncx, ncy, h = grid_geometry(pos, fp[FP_HMIN], ip[IP_MAXCELLS])
+    build_cells(pos, ix0, iy0, ncx, ncy, h, cell_of, cell_start, order)
+    _set_partition(ws, ix0, iy0, ncx, ncy, h)
     return ncx, ncy
+
+
+@njit(cache=True)
+def _rebuild_list(pos, ws, fp, ip):
+    """Sort into cells of rc + skin, gather, and build the half list; also re-choose the collision partition.
+    Returns (ncx, ncy) of the list's grid."""
+    cell_of, cell_start, order, spos, scell, sforce, masks, geom, table, nbr, cnt, ref_pos, buf, nl = ws
+    pix0, piy0, pncx, pncy, ph = grid_geometry(pos, fp[FP_HMIN], ip[IP_MAXCELLS])
+    _set_partition(ws, pix0, piy0, pncx, pncy, ph)
+    rl = fp[FP_HMIN] + fp[FP_SKIN]
+    ix0, iy0, ncx, ncy, h = grid_geometry(pos, rl, ip[IP_MAXCELLS])
+    build_cells(pos, ix0, iy0, ncx, ncy, h, cell_of, cell_start, order)
+    _gather(pos, order, cell_of, spos, scell)
+    worst = build_list(spos, scell, cell_start, ncx, ncy, rl * rl, nbr, cnt, ref_pos)
+    nl[NL_REBUILDS] += 1
+    nl[NL_WORST] = worst
+    nl[NL_VALID] = 1.0 if worst <= nbr.shape[1] else 0.0
+    nl[3] = ncx
+    nl[4] = ncy
+    return ncx, ncy
+
+
+@njit(cache=True, parallel=True)
+def _add_gravity(force, g):
+    for i in prange(force.shape[0]):
+        force[i, 1] -= g
 
 
 @njit(cache=True)
 def compute_forces(pos, vel, ws, fp, ip, force, damp):
     """force = pair + gravity + spring at (pos, vel); damp[2:4] = the spring's damping force. Returns the
     number of clamped pairs."""
-    cell_of, cell_start, order, spos, scell, sforce, masks, geom, table = ws
-    ncx, ncy = update_partition(pos, ws, fp, ip)
-    _gather(pos, order, cell_of, spos, scell)
-    clamps = grid_pair_forces(spos, scell, cell_start, ncx, ncy, fp[FP_LAM], fp[FP_R0], fp[FP_FLIMIT],
-                              sforce)
-    _scatter(sforce, order, fp[FP_G], force)
+    cell_of, cell_start, order, spos, scell, sforce, masks, geom, table, nbr, cnt, ref_pos, buf, nl = ws
+    path = ip[IP_PATH]
+    if path == PATH_BRUTE:
+        update_partition(pos, ws, fp, ip)  # the collision step still reads the cells' obstacle lists
+        clamps = brute_pair_forces(pos, fp[FP_LAM], fp[FP_R0], fp[FP_FLIMIT], force)
+        _add_gravity(force, fp[FP_G])
+    elif path == PATH_NEIGHBOR_LIST:
+        fresh = False
+        if nl[NL_VALID] == 1.0:
+            half = 0.5 * fp[FP_SKIN]
+            fresh = gather_and_check(pos, order, ref_pos, spos) <= half * half
+        if not fresh:
+            _rebuild_list(pos, ws, fp, ip)
+        if nl[NL_VALID] == 1.0:
+            clamps = half_list_forces(spos, nbr, cnt, fp[FP_LAM], fp[FP_R0], fp[FP_FLIMIT], buf)
+            sum_buffers(buf, order, fp[FP_G], force)
+        else:
+            # Too many neighbours for the list: the cell list over the same (larger) cells is still exact.
+            clamps = grid_pair_forces(spos, scell, cell_start, int(nl[3]), int(nl[4]), fp[FP_LAM], fp[FP_R0],
+                                      fp[FP_FLIMIT], sforce)
+            _scatter(sforce, order, fp[FP_G], force)
+    else:
+        ncx, ncy = update_partition(pos, ws, fp, ip)
+        _gather(pos, order, cell_of, spos, scell)
+        clamps = grid_pair_forces(spos, scell, cell_start, ncx, ncy, fp[FP_LAM], fp[FP_R0], fp[FP_FLIMIT],
+                                  sforce)
+        _scatter(sforce, order, fp[FP_G], force)
     p = ip[IP_PICKED]
     damp[2] = 0.0
     damp[3] = 0.0
@@ -157,7 +224,9 @@ def _save(pos, vel, old_pos, old_vel):
 @njit(cache=True)
 def advance(state, ws, rk, hits, fp, ip, nsteps, stats):
     pos, vel, force, old_pos, old_vel, damp = state
-    cell_of, cell_start, order, spos, scell, sforce, masks, geom, table = ws
+    masks = ws[6]
+    geom = ws[7]
+    table = ws[8]
     accx, accv = rk
     hit_obstacle, hit_contact, hit_normal = hits
     dt = fp[FP_DT]
@@ -186,13 +255,10 @@ def advance(state, ws, rk, hits, fp, ip, nsteps, stats):
                                             + (damp[1] + damp[3]) * (pos[p, 1] - old_pos[p, 1]))
         damp[0] = damp[2]
         damp[1] = damp[3]
-        ix0 = int(geom[0])
-        iy0 = int(geom[1])
-        ncx = int(geom[2])
-        h = geom[4]
         ncoll, removed, max_pen, bad = collide_step(
-            old_pos, old_vel, pos, vel, force, kick, fp[FP_FRICTION], table, ip[IP_ALLBITS],
-            cell_of, masks, ix0, iy0, ncx, h, fp[FP_FAR], hit_obstacle, hit_contact, hit_normal)
+            old_pos, old_vel, pos, vel, force, kick, fp[FP_FRICTION], table, ip[IP_ALLBITS], masks,
+            int(geom[0]), int(geom[1]), int(geom[2]), int(geom[3]), geom[4], fp[FP_FAR], hit_obstacle,
+            hit_contact, hit_normal)
         stats[S_CLAMPS] += clamps
         stats[S_COLLISIONS] += ncoll
         stats[S_LOSS_COLLISION] += removed

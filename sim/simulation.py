@@ -26,8 +26,8 @@ import numpy as np
 
 from . import forces as F
 from .integrators import (FP_C, FP_DT, FP_FAR, FP_FLIMIT, FP_FRICTION, FP_G, FP_HMIN, FP_K, FP_LAM, FP_R0,
-                          FP_REST, FP_TX, FP_TY, INTEGRATOR_CODES, IP_ALLBITS, IP_INTEGRATOR, IP_MAXCELLS,
-                          IP_PICKED, N_FP, N_IP, N_STATS, S_CLAMPS, S_COLLISIONS, S_LOSS_COLLISION,
+                          FP_REST, FP_SKIN, FP_TX, FP_TY, INTEGRATOR_CODES, IP_ALLBITS, IP_INTEGRATOR, IP_MAXCELLS,
+                          IP_PATH, IP_PICKED, N_FP, N_IP, N_NL, NL_VALID, NL_WORST, PATH_CODES, N_STATS, S_CLAMPS, S_COLLISIONS, S_LOSS_COLLISION,
                           S_LOSS_DAMPING, S_MAX_PEN, S_STATUS, S_BAD_PARTICLE, S_BAD_STEP, _gather, advance,
                           compute_forces, update_partition)
 from .forces import clamped_law
@@ -39,6 +39,10 @@ FAR = 100.0  # a particle this far from the box (100 box widths) has been flung 
 # Below this many particles one thread is faster: waking a second thread costs more than it saves (measured:
 # 1 thread wins at 100 particles, 2 threads from 400).
 SERIAL_BELOW = 256
+# Below this many particles all pairs are cheaper than any grid (measured with `particle-lab bench --paths`).
+BRUTE_BELOW = 64
+SKIN = 0.3  # neighbour-list skin, in units of r0: the list holds pairs within (2 + SKIN) r0
+FORCE_PATHS = ("auto", "brute", "cells", "neighbor_list")
 
 
 class BlowUp(RuntimeError):
@@ -54,8 +58,14 @@ class BlowUp(RuntimeError):
 
 
 class Simulation:
-    def __init__(self, params: Params | None = None, positions=None, velocities=None):
-        """`positions` (and `velocities`), (N, 2), replace the initial block: any N, for tests and scenes."""
+    def __init__(self, params: Params | None = None, positions=None, velocities=None, force_path: str = "auto"):
+        """`positions` (and `velocities`), (N, 2), replace the initial block: any N, for tests and scenes.
+        `force_path`: "brute" (all pairs), "cells" (the seed's cell list, sorted every evaluation),
+        "neighbor_list" (Verlet list with skin and Newton's third law), or "auto" (brute below BRUTE_BELOW
+        particles, else the neighbour list). Every path gives the same forces to rounding."""
+        if force_path not in FORCE_PATHS:
+            raise ValueError(f"force_path = {force_path!r}: must be one of {', '.join(FORCE_PATHS)}")
+        self.requested_force_path = force_path
         self._initial = None
         if positions is not None:
             pos = _as_state(positions, np.shape(positions), "positions")
@@ -90,9 +100,14 @@ class Simulation:
         self.obstacle_names = [name for name, _ in named]
         self.obstacles = [shape for _, shape in named]
         self.obstacle_table = pack_shapes(self.obstacles)
-        self._ws = (np.zeros(n, np.int64), np.zeros(self.max_cells + 1, np.int64), np.zeros(n, np.int64),
-                    np.zeros((n, 2)), np.zeros(n, np.int64), np.zeros((n, 2)),
-                    np.zeros(self.max_cells, np.int64), np.zeros(6), self.obstacle_table)
+        if self.requested_force_path == "auto":
+            self.force_path = "brute" if n < BRUTE_BELOW else "neighbor_list"
+        else:
+            self.force_path = self.requested_force_path
+        self._ws = self._workspace(n, list_width=24 if self.force_path == "neighbor_list" else 0)
+        # The diagnostics (energy, cells for display) sort into their own arrays, so they never disturb the
+        # neighbour list's order between steps.
+        self._diag = self._workspace(n, list_width=0)
         rk_n = n if params.integrator == "rk4" else 0
         self._rk = (np.zeros((rk_n, 2)), np.zeros((rk_n, 2)))
         self._hits = (np.full(n, -1, np.int64), np.zeros((n, 2)), np.zeros((n, 2)))
@@ -111,6 +126,23 @@ class Simulation:
         self.last_step_stats = {"steps": 0, "clamp_hits": 0, "collisions": 0, "max_penetration": 0.0}
         self._load_params()
 
+    def _workspace(self, n, list_width):
+        threads = numba.config.NUMBA_NUM_THREADS if list_width else 0
+        m = n if list_width else 0
+        return (np.zeros(n, np.int64), np.zeros(self.max_cells + 1, np.int64), np.zeros(n, np.int64),
+                np.zeros((n, 2)), np.zeros(n, np.int64), np.zeros((n, 2)), np.zeros(self.max_cells, np.int64),
+                np.zeros(6), self.obstacle_table, np.zeros((m, list_width), np.int32), np.zeros(m, np.int32),
+                np.zeros((m, 2)), np.zeros((threads, m, 2)), np.zeros(N_NL))
+
+    def _grow_list_if_needed(self):
+        nl = self._ws[13]
+        width = self._ws[9].shape[1]
+        if self.force_path == "neighbor_list" and nl[NL_WORST] > width:
+            ws = list(self._ws)
+            ws[9] = np.zeros((self.n, int(nl[NL_WORST] * 1.25) + 4), np.int32)
+            nl[NL_VALID] = 0.0
+            self._ws = tuple(ws)
+
     def _load_params(self):
         p = self.params
         fp = self._fp
@@ -126,7 +158,9 @@ class Simulation:
         fp[FP_TX], fp[FP_TY] = self.target
         fp[FP_HMIN] = p.cutoff
         fp[FP_FAR] = FAR
+        fp[FP_SKIN] = SKIN * p.spacing
         ip = self._ip
+        ip[IP_PATH] = PATH_CODES[self.force_path]
         ip[IP_PICKED] = -1 if self.picked is None else self.picked
         ip[IP_INTEGRATOR] = INTEGRATOR_CODES[p.integrator]
         ip[IP_MAXCELLS] = self.max_cells
@@ -173,19 +207,24 @@ class Simulation:
 
     @property
     def grid(self):
-        """(ix0, iy0, ncx, ncy, h) of the partition built by the last force computation."""
-        g = self._ws[7]
+        """(ix0, iy0, ncx, ncy, h) of the seed's partition (cells of 2 r0) last built by `cell_of`."""
+        g = self._diag[7]
         return int(g[0]), int(g[1]), int(g[2]), int(g[3]), float(g[4])
 
     def cell_of(self) -> np.ndarray:
         """Each particle's partition cell (index into the grid of `grid`), for the current positions."""
-        update_partition(self._pos, self._ws, self._fp, self._ip)
-        return self._ws[0].copy()
+        update_partition(self._pos, self._diag, self._fp, self._ip)
+        return self._diag[0].copy()
 
     def cell_obstacles(self) -> np.ndarray:
-        """Bits of the obstacles overlapping each cell of `grid` (after `cell_of` or a step)."""
+        """Bits of the obstacles overlapping each cell of `grid` (after `cell_of`)."""
         ncx, ncy = self.grid[2], self.grid[3]
-        return self._ws[6][: ncx * ncy].copy()
+        return self._diag[6][: ncx * ncy].copy()
+
+    @property
+    def list_rebuilds(self) -> int:
+        """How often the neighbour list was rebuilt (0 on the other force paths)."""
+        return int(self._ws[13][1])
 
     # ----------------------------------------------------------------------------------------------- forces
     def _refresh_forces(self):
@@ -226,6 +265,7 @@ class Simulation:
         stats = np.zeros(N_STATS)
         state = (self._pos, self._vel, self.force_, self._old_pos, self._old_vel, self._damp)
         advance(state, self._ws, self._rk, self._hits, self._fp, self._ip, n, stats)
+        self._grow_list_if_needed()
         if stats[S_STATUS] != 0:
             particle = int(stats[S_BAD_PARTICLE])
             bad_step = int(stats[S_BAD_STEP])
@@ -307,8 +347,8 @@ class Simulation:
 
     # ----------------------------------------------------------------------------------------------- diagnostics
     def pair_energy(self) -> float:
-        update_partition(self._pos, self._ws, self._fp, self._ip)
-        ws = self._ws
+        update_partition(self._pos, self._diag, self._fp, self._ip)
+        ws = self._diag
         _gather(self._pos, ws[2], ws[0], ws[3], ws[4])
         g = ws[7]
         return F.grid_pair_energy(ws[3], ws[4], ws[1], int(g[2]), int(g[3]), self.params.lambda_,

@@ -94,17 +94,56 @@ def random_config(rng, n, spread):
     return pos
 
 
+@pytest.mark.parametrize("path", ["cells", "neighbor_list"])
 @pytest.mark.parametrize("n", [1, 2, 3, 17, 200, 1500, 6000, 20000])
-def test_grid_matches_brute_force(rng, n):
+def test_grid_matches_brute_force(rng, n, path):
     pos = random_config(rng, n, spread=3.0 if n < 5000 else 0.5)
     params = Params(r0=R0, lambda_=0.7, force_limit=50.0, **FREE)
-    sim = Simulation(params, positions=pos)
+    sim = Simulation(params, positions=pos, force_path=path)
     grid = sim.forces()
     ref = sim.forces_reference()
     scale = max(np.abs(ref).max(), 1e-300)
     assert np.abs(grid - ref).max() <= 1e-10 * scale
     if n >= 200:
         assert np.count_nonzero(ref) > 0  # the configuration has interacting pairs
+
+
+def test_neighbor_list_stays_exact_while_particles_move(rng):
+    # A hot crystal: particles move, the list is reused between rebuilds and rebuilt when the skin is used up.
+    params = Params(grid_size=30, **FREE)
+    sim = Simulation(params, force_path="neighbor_list")
+    sim.vel = rng.normal(0, 0.05, sim.vel.shape)
+    worst = 0.0
+    for _ in range(30):
+        sim.step(7)
+        ref = sim.forces_reference()
+        worst = max(worst, np.abs(sim.forces() - ref).max() / np.abs(ref).max())
+    assert worst <= 1e-10
+    assert 1 <= sim.list_rebuilds < sim.steps  # it was reused, and it was rebuilt
+
+
+def test_neighbor_list_overflow_falls_back_and_grows():
+    # 400 particles in a tiny clump: far more neighbours than the list has room for.
+    pos = 0.5 + np.random.default_rng(5).normal(0, 0.3 * R0, (400, 2))
+    sim = Simulation(Params(r0=R0, lambda_=0.01, force_limit=5.0, **FREE), positions=pos,
+                     force_path="neighbor_list")
+    width = sim._ws[9].shape[1]
+    f = sim.forces()
+    assert np.abs(f - sim.forces_reference()).max() <= 1e-10 * np.abs(f).max()
+    sim.step(1)
+    assert sim._ws[9].shape[1] > width  # grown for next time
+    sim.step(1)
+    assert np.abs(sim.forces() - sim.forces_reference()).max() <= 1e-10 * np.abs(sim.forces()).max()
+
+
+@pytest.mark.parametrize("path", ["brute", "cells", "neighbor_list"])
+def test_every_force_path_steps_the_same(path):
+    # Ten steps of the demo block: every path gives the same trajectory to rounding.
+    ref = Simulation(Params(grid_size=12), force_path="brute")
+    sim = Simulation(Params(grid_size=12), force_path=path)
+    ref.step(10)
+    sim.step(10)
+    np.testing.assert_allclose(sim.pos, ref.pos, rtol=0, atol=1e-12)
 
 
 def test_grid_matches_brute_force_far_outside_the_partition_region(rng):

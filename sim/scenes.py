@@ -1,0 +1,148 @@
+"""Named scenes for speed-against-accuracy studies, each with an accuracy measure that means something.
+
+Contract. `SCENES[name]` is a `Scene`: `make(dt, integrator)` returns a ready Simulation, `horizon` is the
+simulated time every run goes to, and `exact(t)` (where there is one) the closed-form positions. Scenes:
+
+- `spring`: one particle on the drag spring (stiffness k, no damping, rest length 0), no gravity, no walls. A
+  harmonic oscillator of angular frequency omega = sqrt(k): x(t) = x0 cos(omega t). Stability theory for a step
+  z = omega dt: explicit Euler is unstable for every dt, symplectic Euler and velocity Verlet are stable for
+  z < 2, RK4 for z < 2 sqrt(2).
+- `crystal`: a free 10 x 10 Lennard-Jones block with small thermal noise: error against a fine reference and the
+  energy drift.
+- `drop`: the seed's demo (gravity, boundary, obstacles), to a fixed time that includes collisions.
+
+`stable(scene, integrator, dt)` is the blow-up criterion of the stability map: over `STABILITY_STEPS` steps (or
+to the horizon, whichever is longer) the run must stay finite and in reach (the simulation's blow-up guard: no
+NaN, no particle flung out), no particle may escape the box where the boundary is on, and the energy must not
+run away. For `spring`, the largest oscillator energy of the second half of the run must stay below
+`ENERGY_GROWTH` times that of the first half: a stable method's orbit is bounded (however distorted near its
+limit), an unstable one grows geometrically. For the others the ledger-corrected total must stay within
+`ENERGY_DRIFT` * |E0| of its start.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+
+from .params import Params
+from .simulation import BlowUp, Simulation
+
+STABILITY_STEPS = 4000
+ENERGY_GROWTH = 2.0
+ENERGY_DRIFT = 0.5
+SPRING_K = 1e5            # omega = 316 rad/s: every stability limit lies inside Params' dt range (<= 0.01 s)
+SPRING_X0 = 0.1
+SPRING_CENTRE = (0.5, 0.5)
+
+
+@dataclass(frozen=True)
+class Scene:
+    name: str
+    make: Callable[[float, str], Simulation]
+    horizon: float
+    exact: Callable[[float], np.ndarray] | None = None
+    omega: float | None = None
+    description: str = ""
+
+
+def _spring(dt: float, integrator: str) -> Simulation:
+    p = Params(grid_size=1, gravity_on=False, boundary_on=False, obstacles_on=False, spring_k=SPRING_K,
+               spring_damping=0.0, spring_rest_length=0.0, dt=dt, integrator=integrator)
+    sim = Simulation(p, positions=np.array([[SPRING_CENTRE[0] + SPRING_X0, SPRING_CENTRE[1]]]))
+    sim.pick(*sim.pos[0])
+    sim.drag_to(*SPRING_CENTRE)
+    return sim
+
+
+def _spring_exact(t: float) -> np.ndarray:
+    w = math.sqrt(SPRING_K)
+    return np.array([[SPRING_CENTRE[0] + SPRING_X0 * math.cos(w * t), SPRING_CENTRE[1]]])
+
+
+def _crystal(dt: float, integrator: str) -> Simulation:
+    p = Params(grid_size=10, gravity_on=False, boundary_on=False, obstacles_on=False, dt=min(dt, 0.01),
+               integrator=integrator)
+    sim = Simulation(p)
+    sim.vel = np.random.default_rng(2024).normal(0.0, 0.02, sim.vel.shape)
+    return sim
+
+
+def _drop(dt: float, integrator: str) -> Simulation:
+    return Simulation(Params(dt=dt, integrator=integrator))
+
+
+SCENES = {
+    "spring": Scene("spring", _spring, horizon=0.1, exact=_spring_exact, omega=math.sqrt(SPRING_K),
+                    description="one particle on the drag spring: a harmonic oscillator"),
+    "crystal": Scene("crystal", _crystal, horizon=0.1, description="free 10x10 LJ crystal with thermal noise"),
+    "drop": Scene("drop", _drop, horizon=1.2, description="the seed demo: gravity, boundary, obstacles"),
+}
+
+THEORY_LIMIT = {  # largest stable omega * dt for the undamped oscillator
+    "euler": 0.0, "symplectic_euler": 2.0, "verlet": 2.0, "rk4": 2.0 * math.sqrt(2.0),
+}
+
+
+def steps_for(horizon: float, dt: float) -> int:
+    return max(1, int(round(horizon / dt)))
+
+
+def run_to(sim: Simulation, steps: int, chunk: int = 2000):
+    """Advance `steps` steps in calls of `chunk`; raises BlowUp like `Simulation.step`."""
+    left = steps
+    while left > 0:
+        k = min(chunk, left)
+        sim.step(k)
+        left -= k
+
+
+def stable(scene: str, integrator: str, dt: float) -> bool:
+    """The blow-up criterion of the stability map (see module docstring)."""
+    sc = SCENES[scene]
+    sim = sc.make(dt, integrator)
+    e0 = _watched_energy(scene, sim)
+    steps = max(STABILITY_STEPS, steps_for(sc.horizon, dt))
+    chunk = max(1, steps // 40)
+    peaks = []
+    try:
+        for _ in range(40):
+            sim.step(chunk)
+            e = _watched_energy(scene, sim)
+            if not math.isfinite(e):
+                return False
+            if scene != "spring" and abs(e - e0) > ENERGY_DRIFT * abs(e0):
+                return False
+            if sim.params.boundary_on and sim.escaped() > 0:
+                return False
+            peaks.append(e)
+    except BlowUp:
+        return False
+    if scene == "spring":
+        return max(peaks[20:]) <= ENERGY_GROWTH * max(max(peaks[:20]), e0)
+    return True
+
+
+def _watched_energy(scene: str, sim: Simulation) -> float:
+    e = sim.energy()
+    return e["kinetic"] + e["spring"] if scene == "spring" else e["total_plus_ledger"]
+
+
+def largest_stable_dt(scene: str, integrator: str, lo: float = 1e-6, hi: float = 0.01, iterations: int = 30):
+    """Bisection (in log dt) on `stable`: the largest dt that passes. Returns (dt, hit_upper_bound)."""
+    if stable(scene, integrator, hi):
+        return hi, True
+    if not stable(scene, integrator, lo):
+        return 0.0, False
+    for _ in range(iterations):
+        mid = math.sqrt(lo * hi)
+        if stable(scene, integrator, mid):
+            lo = mid
+        else:
+            hi = mid
+        if hi / lo < 1.001:
+            break
+    return lo, False
