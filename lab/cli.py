@@ -45,7 +45,7 @@ PARAM_FLAGS = {
 def _add_param_args(p):
     p.add_argument("--grid-size", type=int, help="n for the n x n block (default 3)")
     p.add_argument("--integrator", choices=INTEGRATORS, help="time integrator (default verlet)")
-    p.add_argument("--dt", type=float, help="time step in seconds")
+    p.add_argument("--dt", type=_dt_arg, help="time step in seconds, or 'auto' (see sim.timestep)")
     p.add_argument("--lambda", type=float, help="pair potential depth")
     p.add_argument("--r0", type=float, help="equilibrium distance (default: fits the block)")
     p.add_argument("--force-limit", type=float, help="largest pair force magnitude")
@@ -59,6 +59,15 @@ def _add_param_args(p):
     p.add_argument("--no-obstacles", action="store_true", help="no square and floating rectangle")
 
 
+def _dt_arg(text):
+    if text.strip().lower() == "auto":
+        return "auto"
+    try:
+        return float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"invalid time step {text!r}: a number or 'auto'") from None
+
+
 def params_from_args(args) -> Params:
     changes = {field: getattr(args, flag) for flag, field in PARAM_FLAGS.items() if getattr(args, flag) is not None}
     if args.no_gravity:
@@ -68,6 +77,11 @@ def params_from_args(args) -> Params:
     if args.no_obstacles:
         changes["obstacles_on"] = False
     try:
+        if changes.get("dt") == "auto":
+            from sim.timestep import auto_dt
+            changes.pop("dt")
+            params = Params(**changes)
+            return params.replace(dt=auto_dt(params))
         return Params(**changes)
     except ValueError as exc:
         # Show the flag's spelling, not the Python field name.
@@ -102,6 +116,16 @@ def build_parser():
     run.add_argument("--max-arrows", type=int, default=2000, help="force arrows logged per frame (thinned)")
     _add_param_args(run)
 
+    chart = sub.add_parser("chart", help="work-precision chart and stability map (dask)")
+    chart.error = parser.error
+    chart.add_argument("--scene", action="append", choices=("spring", "crystal", "drop"),
+                       help="scene to sweep (repeatable; default all)")
+    chart.add_argument("--integrators", nargs="+", choices=INTEGRATORS, help="default: all four")
+    chart.add_argument("--dts", nargs="+", type=float, help="time steps (default: per scene)")
+    chart.add_argument("--out", default="chart", help="output folder (default ./chart)")
+    chart.add_argument("--quick", action="store_true", help="a smaller sweep (under 2 minutes on 2 cores)")
+    chart.add_argument("--scheduler", default=None, help="address of a running dask scheduler")
+
     replay = sub.add_parser("replay", help="open a recording in the Rerun viewer")
     replay.error = parser.error
     replay.add_argument("file", help="a .rrd file")
@@ -128,6 +152,11 @@ def main(argv=None) -> int:
         return cmd_bench(args)
     if args.command == "replay":
         return cmd_replay(args)
+    if args.command == "chart":
+        if args.dts and any(not (0 < d <= 0.01) for d in args.dts):
+            _usage_error(f"--dts = {args.dts}: each must be a finite number in (0, 0.01]")
+        from .chart import main_chart
+        return main_chart(args)
     return cmd_panel(args)
 
 

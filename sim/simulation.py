@@ -39,8 +39,10 @@ FAR = 100.0  # a particle this far from the box (100 box widths) has been flung 
 # Below this many particles one thread is faster: waking a second thread costs more than it saves (measured:
 # 1 thread wins at 100 particles, 2 threads from 400).
 SERIAL_BELOW = 256
-# Below this many particles all pairs are cheaper than any grid (measured with `particle-lab bench --paths`).
-BRUTE_BELOW = 64
+# Below this many particles all pairs cost no more than any grid (`particle-lab bench --paths`, 2 cores: brute
+# force, cell list and neighbour list within 10% of each other up to 16 particles; from 36 the neighbour list
+# wins by 20% and more, the cell list from 64), so the simplest path is used.
+BRUTE_BELOW = 16
 SKIN = 0.3  # neighbour-list skin, in units of r0: the list holds pairs within (2 + SKIN) r0
 FORCE_PATHS = ("auto", "brute", "cells", "neighbor_list")
 
@@ -275,11 +277,18 @@ class Simulation:
                 reason = f"was flung out of the box (to ({x:.3g}, {y:.3g}))"
             else:
                 reason = "became non-finite (NaN or inf)"
-            # Replay the good steps from the backup: the stepping is deterministic, so this lands exactly on
-            # the last state where every particle was finite.
-            self._pos[...] = bpos
-            self._vel[...] = bvel
-            good = self._advance_quietly(bad_step)
+            # Replay the good steps from the backup. The brute-force and cell paths are deterministic, so the
+            # replay lands exactly on the last state where every particle was finite. The neighbour list may be
+            # rebuilt at other steps in the replay (other rounding): should the replay fail earlier, go back
+            # again, so the state kept is always finite.
+            while True:
+                self._pos[...] = bpos
+                self._vel[...] = bvel
+                self._ws[13][NL_VALID] = 0.0
+                good = self._advance_quietly(bad_step)
+                if good[S_STATUS] == 0:
+                    break
+                bad_step = int(good[S_BAD_STEP])
             self._account(good, bad_step, count_frame)
             raise BlowUp(particle, self.steps + 1, reason, self.time + self.params.dt)
         self._account(stats, n, count_frame)

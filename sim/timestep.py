@@ -1,0 +1,38 @@
+"""The `auto` time step: no smaller than stability and a stated accuracy target need.
+
+Contract. `auto_dt(params, spring_on, n_particles)` returns dt = ACCURACY / omega_max, capped to Params' range, where
+omega_max is the fastest angular frequency the scene can have:
+
+- pairs: the stiffest point of the clamped pair force is where the clamp starts (r_rep), k = |dF/dr| there; a
+  particle squeezed by COORDINATION such neighbours has omega = sqrt(COORDINATION * k) (unit mass);
+- the drag spring (when a particle is, or may be, picked): omega = sqrt(spring_k).
+
+ACCURACY = omega dt = 0.2 keeps velocity Verlet's energy error for that mode near (omega dt)^2 / 8 = 0.5%, ten
+times inside its stability limit omega dt < 2 (see sim.scenes.THEORY_LIMIT).
+"""
+
+from __future__ import annotations
+
+import math
+
+from .forces import _smoothed_force, clamped_law
+from .params import MAX_DT, Params
+
+ACCURACY = 0.2
+COORDINATION = 4
+
+
+def pair_omega(params: Params, n_particles: int | None = None) -> float:
+    if params.lambda_ == 0.0 or (n_particles if n_particles is not None else params.n_particles) < 2:
+        return 0.0
+    r0 = params.spacing
+    law = clamped_law(params.lambda_, r0, params.force_limit)
+    r = law[0]
+    h = 1e-6 * r
+    k = abs(_smoothed_force(r + h, params.lambda_, r0) - _smoothed_force(r - h, params.lambda_, r0)) / (2 * h)
+    return math.sqrt(COORDINATION * k)
+
+
+def auto_dt(params: Params, spring_on: bool = True, n_particles: int | None = None) -> float:
+    omega = max(pair_omega(params, n_particles), math.sqrt(params.spring_k) if spring_on else 0.0, 1e-12)
+    return min(MAX_DT, ACCURACY / omega)

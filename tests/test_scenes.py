@@ -1,0 +1,120 @@
+"""Speed against accuracy: stability limits against theory, orders of convergence, the blow-up guard beyond the
+limits, the auto time step, and the chart command."""
+
+import csv
+import math
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from conftest import ROOT
+from sim import BlowUp, Params, Simulation
+from sim.collision import collide_step
+from sim.scenes import SCENES, THEORY_LIMIT, largest_stable_dt, run_to, steps_for
+from sim.timestep import auto_dt
+
+SPRING = SCENES["spring"]
+
+
+@pytest.mark.parametrize("integrator", ["symplectic_euler", "verlet", "rk4"])
+def test_spring_stability_limit_agrees_with_theory(integrator):
+    dt, capped = largest_stable_dt("spring", integrator)
+    assert not capped
+    measured = SPRING.omega * dt
+    assert measured == pytest.approx(THEORY_LIMIT[integrator], rel=0.05)
+
+
+def test_explicit_euler_is_unstable_for_every_dt():
+    # On the oscillator, explicit Euler multiplies the energy by exactly (1 + (omega dt)^2) every step.
+    for z, steps in ((0.01, 2000), (0.1, 200), (0.5, 20)):
+        dt = z / SPRING.omega
+        sim = SPRING.make(dt, "euler")
+        e0 = sim.energy()["kinetic"] + sim.energy()["spring"]
+        sim.step(steps)
+        e = sim.energy()["kinetic"] + sim.energy()["spring"]
+        assert e / e0 == pytest.approx((1 + z * z) ** steps, rel=1e-6)
+        assert e / e0 > 1.2  # it grew: no dt is small enough to stop it
+    # ... so the "largest stable dt" found only reflects how long the run is watched: tiny.
+    dt, _ = largest_stable_dt("spring", "euler")
+    assert SPRING.omega * dt < 0.05
+
+
+def spring_error(integrator, dt):
+    sim = SPRING.make(dt, integrator)
+    run_to(sim, steps_for(SPRING.horizon, dt))
+    return float(np.abs(sim.pos - SPRING.exact(sim.time)).max())
+
+
+@pytest.mark.parametrize("integrator,order", [("euler", 1), ("symplectic_euler", 1), ("verlet", 2), ("rk4", 4)])
+def test_each_integrator_converges_at_its_order(integrator, order):
+    # Halving dt divides the error by 2^p; measured on omega dt from 0.04 to 0.01 (800 to 3200 steps that end
+    # exactly at the horizon), where the methods are in their asymptotic range and the RK4 error is still far
+    # above rounding; explicit Euler's growing amplitude needs 4x smaller steps to get there. Tolerance: the
+    # ratio within 15% of 2^p.
+    first = 3200 if integrator == "euler" else 800
+    dts = [SPRING.horizon / (first * 2 ** k) for k in range(3)]
+    errors = [spring_error(integrator, dt) for dt in dts]
+    ratios = [errors[k] / errors[k + 1] for k in range(2)]
+    for r in ratios:
+        assert r == pytest.approx(2 ** order, rel=0.15)
+
+
+@pytest.mark.parametrize("integrator", ["euler", "symplectic_euler", "verlet", "rk4"])
+def test_beyond_the_limit_the_guard_catches_it(integrator):
+    limit = max(THEORY_LIMIT[integrator], 0.5) / SPRING.omega
+    dt = min(1.1 * limit, 0.01)
+    sim = SPRING.make(dt, integrator)
+    with pytest.raises(BlowUp) as exc:
+        run_to(sim, 100_000)
+    msg = str(exc.value)
+    assert "particle 0" in msg and "step" in msg and "time step" in msg
+    assert np.all(np.isfinite(sim.pos)) and np.all(np.isfinite(sim.vel))  # never a silent NaN
+
+
+def test_auto_time_step_is_stable_and_no_smaller_than_needed():
+    for n in (3, 30, 100):
+        p = Params(grid_size=n)
+        dt = auto_dt(p)
+        sim = Simulation(p.replace(dt=dt))
+        sim.step(2000)  # no blow-up
+        assert 0 < dt <= 0.01
+    # One particle alone: only the spring sets the step; no pairs.
+    assert auto_dt(Params(grid_size=1, spring_k=1e4)) == pytest.approx(0.2 / 100.0)
+
+
+def test_collision_tests_only_the_obstacles_listed_for_the_cell():
+    # A particle under the floor is resolved when its cell lists the floor, and left alone when the (wrong on
+    # purpose) list is empty: the kernel really looks only at the cell's obstacles.
+    from sim.scene import FLOOR
+    from sim.shapes import pack_shapes
+    table = pack_shapes([FLOOR])
+    for mask, expect_moved in ((1, True), (0, False)):
+        old = np.array([[0.5, 0.01]])
+        pos = np.array([[0.5, -0.01]])
+        vel = np.array([[0.0, -1.0]])
+        hits = (np.full(1, -1, np.int64), np.zeros((1, 2)), np.zeros((1, 2)))
+        ncoll, removed, pen, bad = collide_step(old, vel.copy(), pos, vel, np.zeros((1, 2)), 0.0, 0.5, table, 1,
+                                                np.array([mask], np.int64), 0, -1, 1, 1, 10.0, 100.0, *hits)
+        assert (pos[0, 1] == 0.0) == expect_moved and (ncoll == 1) == expect_moved
+
+
+def test_chart_quick_writes_every_row(tmp_path):
+    out = tmp_path / "chart"
+    r = subprocess.run([sys.executable, "-m", "lab", "chart", "--quick", "--out", str(out)], cwd=ROOT,
+                       capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-3000:]
+    for name in ("sweep.csv", "stability.csv", "stability.md", "work_precision.png", "work_precision.svg",
+                 "stability.png", "stability.svg", "chart.rrd"):
+        assert (out / name).stat().st_size > 0, name
+    rows = list(csv.DictReader(open(out / "sweep.csv")))
+    from lab.chart import QUICK_DTS
+    expected = {(s, i, float(dt)) for s, dts in QUICK_DTS.items() for i in
+                ("euler", "symplectic_euler", "verlet", "rk4") for dt in dts}
+    got = {(r["scene"], r["integrator"], float(r["dt"])) for r in rows if r["mode"] == "fixed"}
+    assert got == expected
+    assert sum(r["mode"] == "auto" for r in rows) == 3
+    stab = list(csv.DictReader(open(out / "stability.csv")))
+    assert len(stab) == 12
+    assert "[" in r.stderr or "/" in r.stderr  # progress was shown
