@@ -138,6 +138,9 @@ def build_parser():
     bench.add_argument("--recording", action="store_true",
                        help="instead: the cost of recording to Rerun (on vs off, same run) at 1k, 10k, 100k")
     bench.add_argument("--frames", type=int, default=60, help="frames per recording case (default 60)")
+    bench.add_argument("--vs-lammps", action="store_true",
+                       help="instead: the same 2D LJ box in particle-lab and LAMMPS (needs the [bench] extra)")
+    bench.add_argument("--repeats", type=int, default=3, help="repeats per size for --vs-lammps (default 3)")
     bench.add_argument("--paths", action="store_true",
                        help="instead: brute force vs cell list vs neighbour list at small N (the crossover)")
     return parser
@@ -265,6 +268,8 @@ def cmd_bench(args) -> int:
         _usage_error(f"--seconds = {args.seconds}: must be > 0")
     if args.recording:
         return _bench_recording(args, sizes if args.sizes else (1_000, 10_000, 100_000))
+    if args.vs_lammps:
+        return _bench_vs_lammps(args, sizes if args.sizes else (10_000, 1_000_000))
     if args.paths:
         from .bench import PATH_SIZES, bench_paths, crossover
         if not args.json:
@@ -290,6 +295,28 @@ def cmd_bench(args) -> int:
                 ratio = on[r["particles"]]["particle_steps_per_s"] / r["particle_steps_per_s"]
                 print(f"obstacles on/off at {r['particles']:,d}: {ratio:.3f} (collision handling costs "
                       f"{100 * (1 - ratio):.1f}%)")
+    return 0
+
+
+def _bench_vs_lammps(args, sizes) -> int:
+    from .vs_lammps import find_lammps, vs_lammps
+    if find_lammps() is None:
+        sys.stderr.write("particle-lab: LAMMPS is not installed; pip install -e '.[bench]' adds it "
+                         "(PyPI packages lammps and mpich)\n")
+        return 1
+    rows = vs_lammps(sizes, repeats=max(1, args.repeats),
+                     progress=None if args.json else (lambda m: print(m, flush=True)))
+    if args.json:
+        print(json.dumps(rows))
+        return 0
+    print("particles   particle-lab p-steps/s   LAMMPS p-steps/s   ratio   KE/N ours|LAMMPS   PE/N ours|LAMMPS")
+    for r in rows:
+        print(f"{r['particles']:>9,d}   {r['particle_lab_steps_per_s']:>12.3e}        {r['lammps_steps_per_s']:>12.3e}"
+              f"    {r['ratio']:5.2f}   {r['particle_lab_ke']:.4f}|{r['lammps_ke']:.4f}"
+              f"     {r['particle_lab_pe']:.3f}|{r['lammps_pe']:.3f}")
+    if len(rows) >= 2:
+        print(f"cost per particle-step at {rows[-1]['particles']:,d} / at {rows[0]['particles']:,d}: "
+              f"{rows[-1]['particle_lab_ns_per_step'] / rows[0]['particle_lab_ns_per_step']:.2f}")
     return 0
 
 

@@ -102,7 +102,7 @@ def update_partition(pos, ws, fp, ip):
 def _rebuild_list(pos, ws, fp, ip):
     """Sort into cells of rc + skin, gather, and build the half list; also re-choose the collision partition.
     Returns (ncx, ncy) of the list's grid."""
-    cell_of, cell_start, order, spos, scell, sforce, masks, geom, table, nbr, cnt, ref_pos, buf, nl = ws
+    cell_of, cell_start, order, spos, scell, sforce, masks, geom, table, nbr, cnt, ref_pos, buf, nl, spans = ws
     pix0, piy0, pncx, pncy, ph = grid_geometry(pos, fp[FP_HMIN], ip[IP_MAXCELLS])
     _set_partition(ws, pix0, piy0, pncx, pncy, ph)
     rl = fp[FP_HMIN] + fp[FP_SKIN]
@@ -128,7 +128,7 @@ def _add_gravity(force, g):
 def compute_forces(pos, vel, ws, fp, ip, force, damp):
     """force = pair + gravity + spring at (pos, vel); damp[2:4] = the spring's damping force. Returns the
     number of clamped pairs."""
-    cell_of, cell_start, order, spos, scell, sforce, masks, geom, table, nbr, cnt, ref_pos, buf, nl = ws
+    cell_of, cell_start, order, spos, scell, sforce, masks, geom, table, nbr, cnt, ref_pos, buf, nl, spans = ws
     path = ip[IP_PATH]
     if path == PATH_BRUTE:
         update_partition(pos, ws, fp, ip)  # the collision step still reads the cells' obstacle lists
@@ -142,8 +142,9 @@ def compute_forces(pos, vel, ws, fp, ip, force, damp):
         if not fresh:
             _rebuild_list(pos, ws, fp, ip)
         if nl[NL_VALID] == 1.0:
-            clamps = half_list_forces(spos, nbr, cnt, fp[FP_LAM], fp[FP_R0], fp[FP_FLIMIT], buf)
-            sum_buffers(buf, order, fp[FP_G], force)
+            spans = ws[14]
+            clamps = half_list_forces(spos, nbr, cnt, fp[FP_LAM], fp[FP_R0], fp[FP_FLIMIT], buf, spans)
+            sum_buffers(buf, spans, order, fp[FP_G], force)
         else:
             # Too many neighbours for the list: the cell list over the same (larger) cells is still exact.
             clamps = grid_pair_forces(spos, scell, cell_start, int(nl[3]), int(nl[4]), fp[FP_LAM], fp[FP_R0],

@@ -9,7 +9,8 @@ Contract.
   returns the largest displacement, and the caller rebuilds when it passes skin / 2.
 - `half_list_forces` computes each pair once and applies +F to one particle and -F to the other. Threads never
   write the same element: thread t owns the contiguous block t of slots and accumulates into its own buffer
-  `buf[t]`; the buffers are summed afterwards (`sum_buffers`). No atomics, no races, deterministic.
+  `buf[t]` (only over the span of slots its block reaches, `spans[t]`); the buffers are summed afterwards
+  (`sum_buffers`). No atomics, no races, deterministic.
 - A particle with more than `nbr.shape[1]` neighbours makes `build_list` report overflow; the caller then uses
   the plain cell path for that step and grows the list.
 Forces equal the brute-force reference to rounding (tests hold them to 1e-10 relative).
@@ -72,8 +73,13 @@ def gather_and_check(pos, order, ref_pos, spos):
     return worst
 
 
-@njit(cache=True, parallel=True)
-def half_list_forces(spos, nbr, cnt, lam, r0, flimit, buf):
+# contract (fused multiply-add) and arcp (x / y as x * (1 / y)) only: no reassociation, so sums keep their order
+# and the result stays deterministic.
+@njit(cache=True, parallel=True, fastmath={"contract", "arcp"})
+def half_list_forces(spos, nbr, cnt, lam, r0, flimit, buf, spans):
+    """Pair forces from the half list into the per-thread buffers. Thread t owns slots [lo_t, hi_t) and writes
+    only buf[t, lo_t:top_t] (top_t: one past the highest neighbour slot of its block, recorded in spans[t]), so
+    it zeroes and the sum reads only that span instead of every slot."""
     r0sq, rc2, uc, gc = lj_constants(lam, r0)
     flimit2 = flimit * flimit
     n = spos.shape[0]
@@ -81,11 +87,18 @@ def half_list_forces(spos, nbr, cnt, lam, r0, flimit, buf):
     clamps = 0
     for t in prange(threads):
         b = buf[t]
-        for k in range(n):
-            b[k, 0] = 0.0
-            b[k, 1] = 0.0
         lo = t * n // threads
         hi = (t + 1) * n // threads
+        top = hi
+        for k in range(lo, hi):
+            c = cnt[k]
+            if c > 0:
+                top = max(top, nbr[k, c - 1] + 1)  # neighbours are stored in ascending slot order
+        for k in range(lo, top):
+            b[k, 0] = 0.0
+            b[k, 1] = 0.0
+        spans[t, 0] = lo
+        spans[t, 1] = top
         for k in range(lo, hi):
             xi = spos[k, 0]
             yi = spos[k, 1]
@@ -112,15 +125,17 @@ def half_list_forces(spos, nbr, cnt, lam, r0, flimit, buf):
 
 
 @njit(cache=True, parallel=True)
-def sum_buffers(buf, order, g, force):
-    """force[order[k]] = sum over threads of buf[t, k], minus gravity (the scatter back to particle order)."""
+def sum_buffers(buf, spans, order, g, force):
+    """force[order[k]] = sum of buf[t, k] over the threads whose span holds k, minus gravity (the scatter back
+    to particle order)."""
     threads = buf.shape[0]
     for k in prange(buf.shape[1]):
         fx = 0.0
         fy = 0.0
         for t in range(threads):
-            fx += buf[t, k, 0]
-            fy += buf[t, k, 1]
+            if spans[t, 0] <= k < spans[t, 1]:
+                fx += buf[t, k, 0]
+                fy += buf[t, k, 1]
         i = order[k]
         force[i, 0] = fx
         force[i, 1] = fy - g

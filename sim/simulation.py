@@ -134,7 +134,7 @@ class Simulation:
         return (np.zeros(n, np.int64), np.zeros(self.max_cells + 1, np.int64), np.zeros(n, np.int64),
                 np.zeros((n, 2)), np.zeros(n, np.int64), np.zeros((n, 2)), np.zeros(self.max_cells, np.int64),
                 np.zeros(6), self.obstacle_table, np.zeros((m, list_width), np.int32), np.zeros(m, np.int32),
-                np.zeros((m, 2)), np.zeros((threads, m, 2)), np.zeros(N_NL))
+                np.zeros((m, 2)), np.zeros((threads, m, 2)), np.zeros(N_NL), np.zeros((max(threads, 1), 2), np.int64))
 
     def _grow_list_if_needed(self):
         nl = self._ws[13]
