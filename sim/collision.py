@@ -213,28 +213,28 @@ def handle_collision_reference(old_pos, old_vel, new_pos, new_vel, friction, obs
 
 @njit(cache=True, parallel=True)
 def collide_step(old_pos, old_vel, pos, vel, force, kick, friction, table, all_bits, masks, ix0, iy0, ncx, ncy,
-                 h, far, hit_obstacle, hit_contact, hit_normal):
+                 h, far, hit_obstacle, hit_contact, hit_normal, no_events, no_count):
     """The per-step pass of the simulation, fused: finish the step's velocity (vel += kick * force, velocity
     Verlet's second half kick; kick = 0 for the other integrators), resolve collisions against the obstacles
     of each particle's cell (of the partition ix0, iy0, ncx, ncy, h), and check the particle is finite and not
     flung out.
 
     Returns (collisions, energy removed by collisions, max penetration left, the lowest index of a bad particle
-    or -1)."""
+    or -1). `no_events` (0 rows) and `no_count` are the caller's, so the step allocates nothing."""
     n = pos.shape[0]
     collisions = 0
     removed = 0.0
     max_pen = 0.0
     bad = n
-    no_events = np.empty((0, 6))
-    no_count = np.zeros(1, dtype=np.int64)
     for i in prange(n):
-        vx = vel[i, 0] + kick * force[i, 0]
-        vy = vel[i, 1] + kick * force[i, 1]
+        vx = vel[i, 0]
+        vy = vel[i, 1]
+        if kick != 0.0:
+            vx += kick * force[i, 0]
+            vy += kick * force[i, 1]
         x = pos[i, 0]
         y = pos[i, 1]
-        ox = old_pos[i, 0]
-        oy = old_pos[i, 1]
+        changed = kick != 0.0
         cx = axis_cell(x, h, ix0, ncx)
         cy = axis_cell(y, h, iy0, ncy)
         bits = masks[cy * ncx + cx]
@@ -244,8 +244,8 @@ def collide_step(old_pos, old_vel, pos, vel, force, kick, friction, table, all_b
             bits = all_bits  # outside the partition (clamped into an edge cell): test every obstacle
         if bits != 0:
             nx_, ny_, nvx, nvy, nresp, last, nnx, nny = resolve_particle(
-                i, table, bits, all_bits, ox, oy, old_vel[i, 0], old_vel[i, 1], x, y, vx, vy, friction,
-                no_events, no_count)
+                i, table, bits, all_bits, old_pos[i, 0], old_pos[i, 1], old_vel[i, 0], old_vel[i, 1], x, y, vx,
+                vy, friction, no_events, no_count)
             if nresp > 0:
                 collisions += nresp
                 # Energy before minus after: kinetic, plus the potential change of the projection to first
@@ -256,6 +256,7 @@ def collide_step(old_pos, old_vel, pos, vel, force, kick, friction, table, all_b
                 y = ny_
                 vx = nvx
                 vy = nvy
+                changed = True
                 pos[i, 0] = x
                 pos[i, 1] = y
                 hit_obstacle[i] = last
@@ -267,8 +268,9 @@ def collide_step(old_pos, old_vel, pos, vel, force, kick, friction, table, all_b
             for m in range(table.shape[0]):
                 if (bits >> m) & 1:
                     max_pen = max(max_pen, penetration_depth(table, m, x, y))
-        vel[i, 0] = vx
-        vel[i, 1] = vy
+        if changed:  # particles that neither collided nor got a kick here are left untouched (less traffic)
+            vel[i, 0] = vx
+            vel[i, 1] = vy
         ok = (np.isfinite(x) and np.isfinite(y) and np.isfinite(vx) and np.isfinite(vy)
               and abs(x) < far and abs(y) < far)
         if not ok:

@@ -27,7 +27,7 @@ from numba import njit, prange
 
 from .collision import collide_step
 from .forces import brute_pair_forces, grid_pair_forces, spring_force
-from .neighbors import build_list, gather_and_check, half_list_forces, sum_buffers
+from .neighbors import build_list, drift_and_gather, gather_and_check, half_list_forces, sum_buffers
 from .partition import build_cells, cell_obstacle_masks, grid_geometry
 
 INTEGRATOR_CODES = {"euler": 0, "symplectic_euler": 1, "verlet": 2, "rk4": 3}
@@ -125,11 +125,14 @@ def _add_gravity(force, g):
 
 
 @njit(cache=True)
-def compute_forces(pos, vel, ws, fp, ip, force, damp):
-    """force = pair + gravity + spring at (pos, vel); damp[2:4] = the spring's damping force. Returns the
-    number of clamped pairs."""
+def compute_forces(pos, vel, ws, fp, ip, force, damp, kick=0.0, gathered_d2=-1.0):
+    """force = pair + gravity + spring at (pos, vel); damp[2:4] = the spring's damping force. Returns (clamped
+    pairs, kicked). On the neighbour-list path the velocity kick (vel += kick * force) is fused into the scatter
+    and `kicked` is True; elsewhere the caller kicks. `gathered_d2` >= 0: the caller already gathered the
+    positions into sorted order (drift_and_gather) and measured this displacement."""
     cell_of, cell_start, order, spos, scell, sforce, masks, geom, table, nbr, cnt, ref_pos, buf, nl, spans = ws
     path = ip[IP_PATH]
+    kicked = False
     if path == PATH_BRUTE:
         update_partition(pos, ws, fp, ip)  # the collision step still reads the cells' obstacle lists
         clamps = brute_pair_forces(pos, fp[FP_LAM], fp[FP_R0], fp[FP_FLIMIT], force)
@@ -138,13 +141,14 @@ def compute_forces(pos, vel, ws, fp, ip, force, damp):
         fresh = False
         if nl[NL_VALID] == 1.0:
             half = 0.5 * fp[FP_SKIN]
-            fresh = gather_and_check(pos, order, ref_pos, spos) <= half * half
+            d2 = gathered_d2 if gathered_d2 >= 0.0 else gather_and_check(pos, order, ref_pos, spos)
+            fresh = d2 <= half * half
         if not fresh:
             _rebuild_list(pos, ws, fp, ip)
         if nl[NL_VALID] == 1.0:
-            spans = ws[14]
             clamps = half_list_forces(spos, nbr, cnt, fp[FP_LAM], fp[FP_R0], fp[FP_FLIMIT], buf, spans)
-            sum_buffers(buf, spans, order, fp[FP_G], force)
+            sum_buffers(buf, spans, order, fp[FP_G], force, vel, kick)
+            kicked = True
         else:
             # Too many neighbours for the list: the cell list over the same (larger) cells is still exact.
             clamps = grid_pair_forces(spos, scell, cell_start, int(nl[3]), int(nl[4]), fp[FP_LAM], fp[FP_R0],
@@ -160,12 +164,18 @@ def compute_forces(pos, vel, ws, fp, ip, force, damp):
     damp[2] = 0.0
     damp[3] = 0.0
     if p >= 0:
+        if kicked:  # the spring below is evaluated at the velocity before this kick, as on the other paths
+            vel[p, 0] -= kick * force[p, 0]
+            vel[p, 1] -= kick * force[p, 1]
         ex, ey, dx, dy = spring_force(pos, vel, p, fp[FP_TX], fp[FP_TY], fp[FP_K], fp[FP_C], fp[FP_REST])
         force[p, 0] += ex + dx
         force[p, 1] += ey + dy
         damp[2] = dx
         damp[3] = dy
-    return clamps
+        if kicked:
+            vel[p, 0] += kick * force[p, 0]
+            vel[p, 1] += kick * force[p, 1]
+    return clamps, kicked
 
 
 @njit(cache=True, parallel=True)
@@ -229,15 +239,23 @@ def advance(state, ws, rk, hits, fp, ip, nsteps, stats):
     geom = ws[7]
     table = ws[8]
     accx, accv = rk
-    hit_obstacle, hit_contact, hit_normal = hits
+    hit_obstacle, hit_contact, hit_normal, no_events, no_count = hits
     dt = fp[FP_DT]
     mode = ip[IP_INTEGRATOR]
     p = ip[IP_PICKED]
+    nl = ws[13]
     for s in range(nsteps):
-        if mode <= 2:
+        if mode == 2 and ip[IP_PATH] == PATH_NEIGHBOR_LIST and nl[NL_VALID] == 1.0:
+            # The hot path, fused: drift + gather in one pass, kick in the scatter.
+            d2 = drift_and_gather(pos, vel, force, old_pos, old_vel, dt, ws[2], ws[11], ws[3])
+            clamps, kicked = compute_forces(pos, vel, ws, fp, ip, force, damp, 0.5 * dt, d2)
+            kick = 0.0 if kicked else 0.5 * dt
+        elif mode <= 2:
             _first_half(pos, vel, force, old_pos, old_vel, dt, mode)
-            clamps = compute_forces(pos, vel, ws, fp, ip, force, damp)
             kick = 0.5 * dt if mode == 2 else 0.0
+            clamps, kicked = compute_forces(pos, vel, ws, fp, ip, force, damp, kick)
+            if kicked:
+                kick = 0.0
         else:
             # Classical RK4; k1 is the force already held for the current state.
             _save(pos, vel, old_pos, old_vel)
@@ -248,7 +266,7 @@ def advance(state, ws, rk, hits, fp, ip, nsteps, stats):
             _rk_stage(pos, vel, force, old_pos, old_vel, accx, accv, dt / 3.0, dt, False)
             compute_forces(pos, vel, ws, fp, ip, force, damp)
             _rk_stage(pos, vel, force, old_pos, old_vel, accx, accv, dt / 6.0, -1.0, False)
-            clamps = compute_forces(pos, vel, ws, fp, ip, force, damp)
+            clamps, kicked = compute_forces(pos, vel, ws, fp, ip, force, damp)
             kick = 0.0
         # The spring damping's work over the step (trapezoid), booked before the velocities change.
         if p >= 0:
@@ -259,7 +277,7 @@ def advance(state, ws, rk, hits, fp, ip, nsteps, stats):
         ncoll, removed, max_pen, bad = collide_step(
             old_pos, old_vel, pos, vel, force, kick, fp[FP_FRICTION], table, ip[IP_ALLBITS], masks,
             int(geom[0]), int(geom[1]), int(geom[2]), int(geom[3]), geom[4], fp[FP_FAR], hit_obstacle,
-            hit_contact, hit_normal)
+            hit_contact, hit_normal, no_events, no_count)
         stats[S_CLAMPS] += clamps
         stats[S_COLLISIONS] += ncoll
         stats[S_LOSS_COLLISION] += removed

@@ -125,9 +125,42 @@ def half_list_forces(spos, nbr, cnt, lam, r0, flimit, buf, spans):
 
 
 @njit(cache=True, parallel=True)
-def sum_buffers(buf, spans, order, g, force):
+def drift_and_gather(pos, vel, force, old_pos, old_vel, dt, order, ref_pos, spos):
+    """Velocity Verlet's first half (save the old state, v += F dt/2, x += v dt) done in sorted order and fused
+    with the gather of the new positions; returns the largest squared displacement from ref_pos (as
+    gather_and_check). One pass over the particles instead of two."""
+    worst = 0.0
+    for k in prange(pos.shape[0]):
+        i = order[k]
+        x = pos[i, 0]
+        y = pos[i, 1]
+        vx = vel[i, 0]
+        vy = vel[i, 1]
+        old_pos[i, 0] = x
+        old_pos[i, 1] = y
+        old_vel[i, 0] = vx
+        old_vel[i, 1] = vy
+        vx += 0.5 * dt * force[i, 0]
+        vy += 0.5 * dt * force[i, 1]
+        x += dt * vx
+        y += dt * vy
+        vel[i, 0] = vx
+        vel[i, 1] = vy
+        pos[i, 0] = x
+        pos[i, 1] = y
+        spos[k, 0] = x
+        spos[k, 1] = y
+        dx = x - ref_pos[k, 0]
+        dy = y - ref_pos[k, 1]
+        d2 = dx * dx + dy * dy
+        worst = max(worst, d2 if d2 == d2 else 1e300)
+    return worst
+
+
+@njit(cache=True, parallel=True)
+def sum_buffers(buf, spans, order, g, force, vel, kick):
     """force[order[k]] = sum of buf[t, k] over the threads whose span holds k, minus gravity (the scatter back
-    to particle order)."""
+    to particle order); then vel += kick * force (velocity Verlet's second half kick, fused; kick = 0: none)."""
     threads = buf.shape[0]
     for k in prange(buf.shape[1]):
         fx = 0.0
@@ -137,5 +170,8 @@ def sum_buffers(buf, spans, order, g, force):
                 fx += buf[t, k, 0]
                 fy += buf[t, k, 1]
         i = order[k]
+        fy -= g
         force[i, 0] = fx
-        force[i, 1] = fy - g
+        force[i, 1] = fy
+        vel[i, 0] += kick * fx
+        vel[i, 1] += kick * fy

@@ -112,7 +112,8 @@ class Simulation:
         self._diag = self._workspace(n, list_width=0)
         rk_n = n if params.integrator == "rk4" else 0
         self._rk = (np.zeros((rk_n, 2)), np.zeros((rk_n, 2)))
-        self._hits = (np.full(n, -1, np.int64), np.zeros((n, 2)), np.zeros((n, 2)))
+        self._hits = (np.full(n, -1, np.int64), np.zeros((n, 2)), np.zeros((n, 2)), np.empty((0, 6)),
+                      np.zeros(1, np.int64))
         self._fp = np.zeros(N_FP)
         self._ip = np.zeros(N_IP, np.int64)
         self.picked: int | None = None
@@ -230,7 +231,7 @@ class Simulation:
 
     # ----------------------------------------------------------------------------------------------- forces
     def _refresh_forces(self):
-        clamps = compute_forces(self._pos, self._vel, self._ws, self._fp, self._ip, self.force_, self._damp)
+        clamps, _ = compute_forces(self._pos, self._vel, self._ws, self._fp, self._ip, self.force_, self._damp)
         self._damp[0:2] = self._damp[2:4]
         return clamps
 
@@ -316,7 +317,7 @@ class Simulation:
 
     def frame_events(self) -> dict:
         """The collisions of the last `step` call: for each particle that collided, its last contact."""
-        obstacle, contact, normal = self._hits
+        obstacle, contact, normal = self._hits[:3]
         idx = np.flatnonzero(obstacle >= 0)
         return {"particle": idx, "obstacle": obstacle[idx].copy(), "contact": contact[idx].copy(),
                 "normal": normal[idx].copy()}
