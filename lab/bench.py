@@ -61,6 +61,34 @@ def bench_case(n_particles: int, obstacles: bool, seconds: float = 2.0, seed: in
             "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0}
 
 
+def bench_obstacles(n_particles: int, seconds: float = 4.0, rounds: int = 8, seed: int = 0) -> dict:
+    """Obstacles on against off at one size, interleaved: both simulations advance in alternating short
+    rounds, so a noisy moment of the machine hits both alike. Returns the two rates and their ratio."""
+    grid_size = max(1, int(round(math.sqrt(n_particles))))
+    sims = {}
+    for obstacles in (False, True):
+        params = Params(grid_size=grid_size, obstacles_on=obstacles)
+        sim = Simulation(params.replace(dt=min(lj_time_step(params), params.dt)))
+        sim.vel = np.random.default_rng(seed).normal(0.0, 0.01 * math.sqrt(params.lambda_), sim.vel.shape)
+        sim.step(3)
+        sims[obstacles] = sim
+    steps_per_call = max(1, min(200, int(2e6 / sims[False].n)))
+    walls = {False: [], True: []}
+    per_round = seconds / (2 * rounds)
+    for _ in range(rounds):
+        for obstacles, sim in sims.items():
+            t0 = time.perf_counter()
+            steps = 0
+            while time.perf_counter() - t0 < per_round:
+                sim.step(steps_per_call)
+                steps += steps_per_call
+            walls[obstacles].append(sim.n * steps / (time.perf_counter() - t0))
+    off = float(np.median(walls[False]))
+    on = float(np.median(walls[True]))
+    return {"particles": sims[False].n, "rate_obstacles_off": off, "rate_obstacles_on": on, "ratio_on_off": on / off,
+            "collisions": sims[True].collisions}
+
+
 def bench(sizes=DEFAULT_SIZES, seconds: float = 2.0, obstacles_compare=(10_000,), progress=None) -> list[dict]:
     rows = []
     for n in sizes:

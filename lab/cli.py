@@ -286,15 +286,14 @@ def cmd_bench(args) -> int:
     if not args.json:
         print(HEADER)
     rows = bench(sizes, args.seconds, progress=None if args.json else (lambda r: print(format_row(r), flush=True)))
+    from .bench import bench_obstacles
+    pair = bench_obstacles(10_000) if 10_000 in sizes else None
     if args.json:
-        print(json.dumps(rows))
-    else:
-        on = {r["particles"]: r for r in rows if r["obstacles"]}
-        for r in rows:
-            if not r["obstacles"] and r["particles"] in on:
-                ratio = on[r["particles"]]["particle_steps_per_s"] / r["particle_steps_per_s"]
-                print(f"obstacles on/off at {r['particles']:,d}: {ratio:.3f} (collision handling costs "
-                      f"{100 * (1 - ratio):.1f}%)")
+        print(json.dumps(rows if pair is None else rows + [dict(pair, kind="obstacles_on_off")]))
+    elif pair is not None:
+        print(f"obstacles on/off at {pair['particles']:,d}, interleaved rounds: on {pair['rate_obstacles_on']:.3e}, "
+              f"off {pair['rate_obstacles_off']:.3e} particle-steps/s, ratio {pair['ratio_on_off']:.3f} "
+              f"(collision handling costs {100 * (1 - pair['ratio_on_off']):.1f}%)")
     return 0
 
 

@@ -32,6 +32,7 @@ from .palette import particle_colors
 from .raster import View, blank, draw_discs, draw_grid, draw_line, draw_rect_outline
 
 CANVAS_PX = 600
+WARMUP_FRAMES = 20  # frames before the steady frame rate is measured (start-up, first compiles)
 PICK_PIXELS = 6           # "within a few pixels" of the particle's edge
 FRAME_BUDGET_S = 0.004    # auto steps per frame: at most this much stepping per frame (keeps 60 fps)...
 REAL_TIME_FRAME_S = 1 / 60  # ...and no more simulated time than real time at 60 fps
@@ -66,6 +67,7 @@ class Panel:
         self._energy = collections.deque(maxlen=600)
         self._background = None
         self._built = False
+        self._steady_start = None
 
     # ----------------------------------------------------------------------------------------------- layout
     def build(self):
@@ -74,7 +76,10 @@ class Panel:
         dpg.create_context()
         self._canvas = blank(CANVAS_PX)
         with dpg.texture_registry():
-            dpg.add_dynamic_texture(CANVAS_PX, CANVAS_PX, self._canvas.reshape(-1), tag="canvas_texture")
+            # A raw texture reads our float32 buffer in place: drawing into self._canvas is all a frame needs, no
+            # copy through set_value (which cost ~4.5 ms a frame at 600 x 600).
+            dpg.add_raw_texture(CANVAS_PX, CANVAS_PX, self._canvas.reshape(-1), format=dpg.mvFormat_Float_rgb,
+                                tag="canvas_texture")
         with dpg.theme(tag="theme:pending"):
             with dpg.theme_component(dpg.mvAll):
                 dpg.add_theme_color(dpg.mvThemeCol_Text, AMBER)
@@ -307,7 +312,6 @@ class Panel:
             draw_line(img, a[0], a[1], b[0], b[1], 1.0, 0.9, 0.0, 1.0)
             draw_discs(img, sim.pos[sim.picked:sim.picked + 1], colors[sim.picked:sim.picked + 1],
                        max(self._radius_px(), 3.0), v.lo, v.hi, v.scale)
-        self.dpg.set_value("canvas_texture", img.reshape(-1))
 
     # ----------------------------------------------------------------------------------------------- frame loop
     def steps_this_frame(self) -> int:
@@ -407,6 +411,8 @@ class Panel:
         try:
             while self.running() and (frames is None or self.frames_shown < frames):
                 self.frame()
+                if self.frames_shown == WARMUP_FRAMES:
+                    self._steady_start = (time.perf_counter(), self.frames_shown)
             if screenshot:
                 self.screenshot(screenshot)
         finally:
@@ -417,10 +423,11 @@ class Panel:
 def run_panel(frames=None, screenshot=None, params: Params | None = None, steps_per_frame=None,
               report=False) -> int:
     panel = Panel(params, steps_per_frame=steps_per_frame, vsync=frames is None)
-    t0 = time.perf_counter()
     code = panel.run(frames=frames, screenshot=screenshot)
-    if report:
-        wall = time.perf_counter() - t0
-        print(f"{panel.frames_shown} frames in {wall:.2f} s: {panel.frames_shown / wall:.1f} frames/s with "
-              f"{panel.sim.n:,d} particles, {panel.sim.steps} steps")
+    if report and panel._steady_start is not None:
+        t0, f0 = panel._steady_start
+        wall = panel._frame_times[-1] - t0
+        shown = panel.frames_shown - f0
+        print(f"{shown} frames after {f0} of warm-up in {wall:.2f} s: {shown / wall:.1f} frames/s with "
+              f"{panel.sim.n:,d} particles, {panel.sim.steps} steps in all")
     return code

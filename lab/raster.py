@@ -3,7 +3,7 @@
 Contract: the canvas maps world (x, y) to pixel (col, row) = ((x - x0) * scale, (y_top - y) * scale), y up.
 `draw_discs` paints every particle in one compiled call (no draw item per particle); `draw_line` and
 `draw_rect_outline` paint the static scene, the partition grid and the drag spring. All functions write into an
-existing (H, W, 4) float32 image with values in [0, 1] and clip at its edges.
+existing (H, W, 3) float32 RGB image with values in [0, 1] and clip at its edges.
 """
 
 from __future__ import annotations
@@ -54,7 +54,6 @@ def draw_discs(img, pos, colors, radius_px, lo, hi, scale):
                     img[yy, xx, 0] = c0
                     img[yy, xx, 1] = c1
                     img[yy, xx, 2] = c2
-                    img[yy, xx, 3] = 1.0
 
 
 @njit(cache=True)
@@ -70,7 +69,6 @@ def draw_line(img, x0, y0, x1, y1, r, g, b, a):
             img[y, x, 0] = img[y, x, 0] * (1 - a) + r * a
             img[y, x, 1] = img[y, x, 1] * (1 - a) + g * a
             img[y, x, 2] = img[y, x, 2] * (1 - a) + b * a
-            img[y, x, 3] = 1.0
 
 
 @njit(cache=True)
@@ -99,7 +97,7 @@ def draw_rect_outline(img, view: View, xmin, ymin, xmax, ymax, color, fill=None)
 
 
 def blank(size: int, background=(0.08, 0.08, 0.1)) -> np.ndarray:
-    img = np.empty((size, size, 4), np.float32)
-    img[..., :3] = background
-    img[..., 3] = 1.0
+    """An opaque RGB canvas (no alpha channel: a quarter less to upload every frame)."""
+    img = np.empty((size, size, 3), np.float32)
+    img[...] = background
     return img

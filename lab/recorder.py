@@ -11,9 +11,11 @@ Contract.
   `world/partition` (Boxes2D of the cells in use, coloured like their particles), `world/collisions` (Points2D at
   the contacts of the frame with `particle` and `obstacle` ids; empty on frames without collisions) with
   `world/collisions/normals` (Arrows2D), `world/drag` (the spring while a particle is dragged, cleared after),
-  and `metrics/...` Scalars: the energy terms, collisions, clamp hits, fps, particle-steps/s.
-- `budget` (a fraction, default None = log every frame): when set, a frame is logged only while the time spent
-  logging stays under `budget` times the time spent simulating, so recording a large run costs at most that.
+  and `metrics/...` Scalars: `metrics/energy` (the terms of ENERGY_TERMS, in that order, as one batch),
+  `metrics/counters` (collisions, clamp hits), `metrics/speed/fps`, `metrics/speed/particle_steps_per_s`.
+- `budget` (a fraction, default None = log every frame): when set, a frame is logged only if the time spent
+  logging, this frame included (estimated by the last one), stays under `budget` times the time spent
+  simulating, so recording a run costs at most that (plus the first frame, always logged).
 - `close()` flushes and closes; the recorder is a context manager, and `close()` is also what the CLI's
   SIGINT/SIGTERM handling calls, so a recording always ends at a complete frame and passes `rerun rrd verify`.
 """
@@ -36,6 +38,7 @@ from .palette import cell_colors, particle_colors
 
 APP_ID = "particle_lab"
 RECORDINGS = pathlib.Path("recordings")
+BACKGROUND_FACTOR = 1.5
 ENERGY_TERMS = ("kinetic", "potential", "gravity", "spring", "ledger", "total", "total_plus_ledger")
 
 
@@ -81,6 +84,7 @@ class Recorder:
         self.budget = budget
         self.logged_frames: list[int] = []
         self._log_seconds = 0.0
+        self._last_cost = 0.0
         self._sim_seconds = 0.0
         self._last_wall = time.perf_counter()
         self._dragging = False
@@ -106,19 +110,24 @@ class Recorder:
                                                   radii=0.003, draw_order=1.0), static=True)
         if lines:
             rec.log("world/boundaries", rr.LineStrips2D(lines, colors=[[120, 120, 120]], radii=0.003), static=True)
+        rec.log("metrics/energy", rr.SeriesLines(names=list(ENERGY_TERMS)), static=True)
+        rec.log("metrics/counters", rr.SeriesLines(names=["collisions", "clamp_hits"]), static=True)
         text = "\n".join(f"{k} = {v}" for k, v in sim.params.to_dict().items())
         rec.log("params", rr.TextDocument(f"{text}\nr0 in force = {sim.params.spacing}\nparticles = {sim.n}"),
                 static=True)
 
     # ------------------------------------------------------------------------------------------- frames
     def should_log(self) -> bool:
-        """With a budget: log only while logging has cost at most `budget` of the simulation's time."""
+        """With a budget: log a frame only if, counting what it will cost (the last logged frame's cost),
+        logging stays within `budget` of the simulation's time so far."""
         now = time.perf_counter()
         self._sim_seconds += now - self._last_wall
         self._last_wall = now
         if self.budget is None or not self.logged_frames:
             return True
-        return self._log_seconds <= self.budget * self._sim_seconds
+        # Rerun encodes and writes on background threads, which compete with the simulation for the cores and
+        # do not show in the time measured here (measured: a third to a half more); keep that in reserve.
+        return self._log_seconds + self._last_cost <= self.budget / BACKGROUND_FACTOR * self._sim_seconds
 
     def log_frame(self, sim, fps: float | None = None, particle_steps_per_s: float | None = None,
                   force: bool = False):
@@ -142,7 +151,8 @@ class Recorder:
         self._log_drag(sim)
         self._log_metrics(sim, fps, particle_steps_per_s)
         self.logged_frames.append(sim.frame)
-        self._log_seconds += time.perf_counter() - t0
+        self._last_cost = time.perf_counter() - t0
+        self._log_seconds += self._last_cost
         self._last_wall = time.perf_counter()
         return True
 
@@ -187,11 +197,10 @@ class Recorder:
     def _log_metrics(self, sim, fps, rate):
         rec = self.rec
         energy = sim.energy()
-        for term in ENERGY_TERMS:
-            rec.log(f"metrics/energy/{term}", rr.Scalars(energy[term]))
+        # One batch per series group: the energy terms are the components of one Scalars, named by SeriesLines.
+        rec.log("metrics/energy", rr.Scalars([energy[term] for term in ENERGY_TERMS]))
         stats = sim.last_step_stats
-        rec.log("metrics/counters/collisions", rr.Scalars(stats["collisions"]))
-        rec.log("metrics/counters/clamp_hits", rr.Scalars(stats["clamp_hits"]))
+        rec.log("metrics/counters", rr.Scalars([stats["collisions"], stats["clamp_hits"]]))
         if fps is not None:
             rec.log("metrics/speed/fps", rr.Scalars(fps))
         if rate is not None:

@@ -64,3 +64,19 @@ def test_bench_json_rows():
 def test_bench_bad_sizes():
     r = run_cli("bench", "--sizes", "ten")
     assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1
+
+
+def test_bench_vs_lammps_runs_both_codes_or_says_what_is_missing():
+    from lab.vs_lammps import find_lammps
+    r = run_cli("bench", "--vs-lammps", "--sizes", "400", "--repeats", "1", "--json", timeout=600)
+    if find_lammps() is None:
+        assert r.returncode == 1 and "LAMMPS is not installed" in r.stderr and "[bench]" in r.stderr
+        return
+    assert r.returncode == 0, r.stderr[-2000:]
+    row = json.loads(r.stdout)[0]
+    assert row["particles"] == 400 and row["atoms_match"]
+    assert row["particle_lab_steps_per_s"] > 0 and row["lammps_steps_per_s"] > 0
+    # The same physics: after the run both codes hold the same kind of state (a cold, bound crystal).
+    assert row["particle_lab_ke"] == pytest.approx(row["lammps_ke"], rel=0.5)
+    assert row["particle_lab_pe"] < 0 and row["lammps_pe"] < 0
+    assert row["particle_lab_pe"] == pytest.approx(row["lammps_pe"], rel=0.3)

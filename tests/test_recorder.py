@@ -14,7 +14,7 @@ import pytest
 import rerun as rr
 
 from conftest import ROOT, run_cli
-from lab.recorder import Recorder
+from lab.recorder import ENERGY_TERMS, Recorder
 from sim import Params, Simulation
 from xvfb import image_stats, xvfb_display
 
@@ -68,8 +68,9 @@ def test_recording_reads_back_as_the_simulation(tmp_path):
             ids = frames[f]["/world/collisions:particle"]
             assert set(ids) <= set(range(sim.n)) and len(ids) == len(logged)
             assert set(frames[f]["/world/collisions:obstacle"]) <= set(range(len(sim.obstacles)))
-        for term in ("kinetic", "potential", "gravity", "total", "total_plus_ledger"):
-            value = frames[f][f"/metrics/energy/{term}:Scalars:scalars"][0]
+        logged = frames[f]["/metrics/energy:Scalars:scalars"]
+        assert len(logged) == len(ENERGY_TERMS)
+        for term, value in zip(ENERGY_TERMS, logged):
             assert value == pytest.approx(energy[term], rel=1e-12, abs=1e-12)
 
 
