@@ -74,6 +74,9 @@ class Panel:
         import dearpygui.dearpygui as dpg
         self.dpg = dpg
         dpg.create_context()
+        # Callbacks run on this thread, between frames (Dear PyGui would otherwise run them on a thread of its
+        # own, racing the simulation step).
+        dpg.configure_app(manual_callback_management=True)
         self._canvas = blank(CANVAS_PX)
         with dpg.texture_registry():
             # A raw texture reads our float32 buffer in place: drawing into self._canvas is all a frame needs, no
@@ -380,6 +383,7 @@ class Panel:
         self.draw()
         self._update_widgets()
         self.dpg.render_dearpygui_frame()
+        self.dpg.run_callbacks(self.dpg.get_callback_queue())
         self.frames_shown += 1
         self._frame_times.append(time.perf_counter())
 

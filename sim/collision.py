@@ -213,11 +213,12 @@ def handle_collision_reference(old_pos, old_vel, new_pos, new_vel, friction, obs
 
 @njit(cache=True, parallel=True)
 def collide_step(old_pos, old_vel, pos, vel, force, kick, friction, table, all_bits, masks, ix0, iy0, ncx, ncy,
-                 h, far, hit_obstacle, hit_contact, hit_normal, no_events, no_count):
+                 h, far, vfar, hit_obstacle, hit_contact, hit_normal, no_events, no_count):
     """The per-step pass of the simulation, fused: finish the step's velocity (vel += kick * force, velocity
     Verlet's second half kick; kick = 0 for the other integrators), resolve collisions against the obstacles
     of each particle's cell (of the partition ix0, iy0, ncx, ncy, h), and check the particle is finite and not
-    flung out.
+    flung out: farther than `far` from the origin, or faster than `vfar` (a box width per step: walls would
+    hide such a particle inside the box, but it is no longer physics).
 
     Returns (collisions, energy removed by collisions, max penetration left, the lowest index of a bad particle
     or -1). `no_events` (0 rows) and `no_count` are the caller's, so the step allocates nothing."""
@@ -272,7 +273,7 @@ def collide_step(old_pos, old_vel, pos, vel, force, kick, friction, table, all_b
             vel[i, 0] = vx
             vel[i, 1] = vy
         ok = (np.isfinite(x) and np.isfinite(y) and np.isfinite(vx) and np.isfinite(vy)
-              and abs(x) < far and abs(y) < far)
+              and abs(x) < far and abs(y) < far and abs(vx) < vfar and abs(vy) < vfar)
         if not ok:
             bad = min(bad, i)
     return collisions, removed, max_pen, (bad if bad < n else -1)

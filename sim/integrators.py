@@ -15,7 +15,8 @@ which moves a particle by at most its penetration). Integrators (unit mass, a = 
     verlet            v* = v + a(x) dt/2,     x' = x + v* dt,  v' = v* + a(x') dt/2  order 2, symplectic
     rk4               classical Runge-Kutta on (x, v)                                 order 4, not symplectic
 
-The loop stops early at the first step that leaves a particle non-finite or farther than `far` from the origin;
+The loop stops early at the first step that leaves a particle non-finite, farther than `far` from the origin or
+faster than `vfar` (a box width per step);
 `stats[S_STATUS]` is then 1 and `stats[S_BAD_PARTICLE]`, `stats[S_BAD_STEP]` say which (the step counts from 0
 within this call). `stats` accumulates over the call: steps done, clamp hits, collisions, the energy removed by
 collisions and by the spring's damping, the largest penetration left after any step.
@@ -34,8 +35,8 @@ INTEGRATOR_CODES = {"euler": 0, "symplectic_euler": 1, "verlet": 2, "rk4": 3}
 
 # Float parameters (fp) and integer parameters (ip) of one call.
 (FP_LAM, FP_R0, FP_FLIMIT, FP_G, FP_FRICTION, FP_DT, FP_K, FP_C, FP_REST, FP_TX, FP_TY, FP_HMIN, FP_FAR,
- FP_SKIN) = range(14)
-N_FP = 14
+ FP_SKIN, FP_VFAR) = range(15)
+N_FP = 15
 IP_PICKED, IP_INTEGRATOR, IP_MAXCELLS, IP_ALLBITS, IP_PATH = range(5)
 N_IP = 5
 # Force paths: all pairs (small N), the seed's cell list sorted every evaluation, the Verlet neighbour list.
@@ -276,7 +277,7 @@ def advance(state, ws, rk, hits, fp, ip, nsteps, stats):
         damp[1] = damp[3]
         ncoll, removed, max_pen, bad = collide_step(
             old_pos, old_vel, pos, vel, force, kick, fp[FP_FRICTION], table, ip[IP_ALLBITS], masks,
-            int(geom[0]), int(geom[1]), int(geom[2]), int(geom[3]), geom[4], fp[FP_FAR], hit_obstacle,
+            int(geom[0]), int(geom[1]), int(geom[2]), int(geom[3]), geom[4], fp[FP_FAR], fp[FP_VFAR], hit_obstacle,
             hit_contact, hit_normal, no_events, no_count)
         stats[S_CLAMPS] += clamps
         stats[S_COLLISIONS] += ncoll

@@ -4,15 +4,16 @@ Contract.
 - `Simulation(params)` starts the scene of `params` (default: the seed's demo). `.pos` and `.vel` are writable
   (N, 2) float64 arrays (assigning copies into them); `.params` is the Params in force; `.time` (simulated
   seconds), `.frame` (calls to `step`) and `.steps` count what has been done.
-- `.step(n)` advances n time steps in one compiled call (seed A's animate()). The forces are recomputed at the
-  start of each call, so positions or velocities written between calls are honoured.
+- `.step(n)` advances n time steps in one compiled call (seed A's animate()). Positions or velocities written
+  between calls (and live parameter changes) are honoured: the forces are then recomputed first.
 - `.forces()` is the net force (pair + gravity + spring) by the grid path, `.forces_reference()` the same by brute
   force over all pairs (seed A's animate2()).
 - `.energy()` returns kinetic, potential (pair, with the force limit's potential: see sim.forces), gravity,
   spring, total, and the ledger: the energy removed by collisions, the spring's damping and external changes (moving the spring's target, picking,
   releasing, switching gravity or changing the spring live). `total + ledger` is what the physics conserves; for
   velocity Verlet it stays constant up to the integration error.
-- Blow-up guard: if a step leaves a particle non-finite or flung farther than `FAR` from the origin, `step`
+- Blow-up guard: if a step leaves a particle non-finite, flung farther than `FAR` from the origin or moving
+  faster than a box width per step, `step`
   raises `BlowUp` naming the particle, the step (counted from the start of the run) and what happened; the state
   is rolled back to the last step where every particle was finite, so nothing non-finite is ever passed on.
 """
@@ -25,7 +26,7 @@ import numba
 import numpy as np
 
 from . import forces as F
-from .integrators import (FP_C, FP_DT, FP_FAR, FP_FLIMIT, FP_FRICTION, FP_G, FP_HMIN, FP_K, FP_LAM, FP_R0,
+from .integrators import (FP_C, FP_DT, FP_FAR, FP_VFAR, FP_FLIMIT, FP_FRICTION, FP_G, FP_HMIN, FP_K, FP_LAM, FP_R0,
                           FP_REST, FP_SKIN, FP_TX, FP_TY, INTEGRATOR_CODES, IP_ALLBITS, IP_INTEGRATOR, IP_MAXCELLS,
                           IP_PATH, IP_PICKED, N_FP, N_IP, N_NL, NL_VALID, NL_WORST, PATH_CODES, N_STATS, S_CLAMPS, S_COLLISIONS, S_LOSS_COLLISION,
                           S_LOSS_DAMPING, S_MAX_PEN, S_STATUS, S_BAD_PARTICLE, S_BAD_STEP, _gather, advance,
@@ -116,6 +117,9 @@ class Simulation:
                       np.zeros(1, np.int64))
         self._fp = np.zeros(N_FP)
         self._ip = np.zeros(N_IP, np.int64)
+        self._fp_end = np.zeros(N_FP)
+        self._ip_end = np.zeros(N_IP, np.int64)
+        self._end_state_saved = False
         self.picked: int | None = None
         self.target = (0.0, 0.0)
         self.time = 0.0
@@ -161,6 +165,7 @@ class Simulation:
         fp[FP_TX], fp[FP_TY] = self.target
         fp[FP_HMIN] = p.cutoff
         fp[FP_FAR] = FAR
+        fp[FP_VFAR] = 1.0 / p.dt  # one box width per step
         fp[FP_SKIN] = SKIN * p.spacing
         ip = self._ip
         ip[IP_PATH] = PATH_CODES[self.force_path]
@@ -260,10 +265,16 @@ class Simulation:
             raise ValueError(f"n = {n}: must be an integer >= 0")
         self._load_params()
         numba.set_num_threads(1 if self.n < SERIAL_BELOW else numba.config.NUMBA_NUM_THREADS)
-        self._refresh_forces()
         bpos, bvel = self._backup
-        bpos[...] = self._pos
-        bvel[...] = self._vel
+        # The forces held are those the last call ended with. They are recomputed only if the state or the
+        # parameters changed since (a write into pos or vel, a live edit, picking or dragging): comparing is a
+        # cheap pass, recomputing a full force evaluation (and it keeps step(10) equal to step(5) + step(5)).
+        unchanged = (self._end_state_saved and np.array_equal(bpos, self._pos) and np.array_equal(bvel, self._vel)
+                     and np.array_equal(self._fp_end, self._fp) and np.array_equal(self._ip_end, self._ip))
+        if not unchanged:
+            self._refresh_forces()
+            bpos[...] = self._pos
+            bvel[...] = self._vel
         self._hits[0][:] = -1
         stats = np.zeros(N_STATS)
         state = (self._pos, self._vel, self.force_, self._old_pos, self._old_vel, self._damp)
@@ -274,10 +285,12 @@ class Simulation:
             bad_step = int(stats[S_BAD_STEP])
             x, y = self._pos[particle]
             vx, vy = self._vel[particle]
-            if all(math.isfinite(v) for v in (x, y, vx, vy)):
-                reason = f"was flung out of the box (to ({x:.3g}, {y:.3g}))"
-            else:
+            if not all(math.isfinite(v) for v in (x, y, vx, vy)):
                 reason = "became non-finite (NaN or inf)"
+            elif max(abs(vx), abs(vy)) * self.params.dt >= 1.0:
+                reason = f"moved faster than a box width per step (|v| = {math.hypot(vx, vy):.3g})"
+            else:
+                reason = f"was flung out of the box (to ({x:.3g}, {y:.3g}))"
             # Replay the good steps from the backup. The brute-force and cell paths are deterministic, so the
             # replay lands exactly on the last state where every particle was finite. The neighbour list may be
             # rebuilt at other steps in the replay (other rounding): should the replay fail earlier, go back
@@ -291,8 +304,14 @@ class Simulation:
                     break
                 bad_step = int(good[S_BAD_STEP])
             self._account(good, bad_step, count_frame)
+            self._end_state_saved = False
             raise BlowUp(particle, self.steps + 1, reason, self.time + self.params.dt)
         self._account(stats, n, count_frame)
+        bpos[...] = self._pos  # the backup of the next call, and the "unchanged" test above
+        bvel[...] = self._vel
+        self._fp_end[...] = self._fp
+        self._ip_end[...] = self._ip
+        self._end_state_saved = True
         return dict(self.last_step_stats)
 
     def _advance_quietly(self, n):

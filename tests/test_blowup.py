@@ -51,9 +51,19 @@ def test_nan_in_place_is_caught_at_the_next_step():
 
 def test_flung_out_particle_is_caught():
     sim = Simulation(Params(grid_size=2, boundary_on=False, obstacles_on=False, gravity_on=False))
-    sim.vel[2] = (5e4, 0.0)  # leaves 100 box widths in a few steps
+    sim.vel[2] = (5e3, 0.0)  # half a box width per step: past 100 box widths within 200 steps
     with pytest.raises(BlowUp) as exc:
         sim.step(1000)
     assert exc.value.particle == 2
     assert "flung out" in exc.value.reason
     assert np.all(np.abs(sim.pos) < 100)
+
+
+def test_runaway_speed_inside_walls_is_caught():
+    # With the boundary on, walls keep even an exploded particle inside the box; its speed gives it away.
+    sim = Simulation(Params(grid_size=2, obstacles_on=False, gravity_on=False))
+    sim.vel[1] = (0.0, 3e4)  # three box widths per step
+    with pytest.raises(BlowUp) as exc:
+        sim.step(10)
+    assert exc.value.particle == 1 and exc.value.step == 1
+    assert "faster than a box width per step" in exc.value.reason

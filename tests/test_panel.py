@@ -247,3 +247,33 @@ def test_screenshot_cli_and_no_display_message(display, output_dir, tmp_path):
     assert r.returncode == 2
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and "no display" in lines[0] and "particle-lab run" in lines[0]
+
+
+def test_show_partition_colours_by_cell_and_draws_the_grid(driver, output_dir):
+    panel = reset(driver, grid_size=20)
+    driver.frames(5)
+    before = canvas_pixels(panel.screenshot(output_dir / "panel-speed-colours.png"), panel)
+    driver.click("check:show_partition")
+    assert panel.sim.params.show_partition is True  # applies at once
+    driver.frames(5)
+    after = canvas_pixels(panel.screenshot(output_dir / "panel-partition.png"), panel)
+    distinct = lambda img: len(np.unique(img.reshape(-1, 3) // 16, axis=0))
+    assert distinct(after) > distinct(before)  # nine cell colours instead of a speed ramp, plus the grid lines
+    driver.click("check:show_partition")
+    assert panel.sim.params.show_partition is False
+
+
+def test_record_toggle_saves_a_verifiable_recording(driver):
+    import pathlib
+    panel = driver.panel
+    driver.click("check:record")
+    assert panel.recorder is not None, panel.dpg.get_value("text:record")
+    assert panel.recorder.path is not None
+    path = pathlib.Path(panel.recorder.path)
+    driver.frames(30)
+    driver.click("check:record")
+    assert panel.recorder is None and "saved" in panel.dpg.get_value("text:record")
+    rerun = str(pathlib.Path(sys.executable).with_name("rerun"))
+    r = subprocess.run([rerun, "rrd", "verify", str(path)], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    path.unlink()

@@ -96,7 +96,7 @@ def test_collision_tests_only_the_obstacles_listed_for_the_cell():
         vel = np.array([[0.0, -1.0]])
         hits = (np.full(1, -1, np.int64), np.zeros((1, 2)), np.zeros((1, 2)))
         ncoll, removed, pen, bad = collide_step(old, vel.copy(), pos, vel, np.zeros((1, 2)), 0.0, 0.5, table, 1,
-                                                np.array([mask], np.int64), 0, -1, 1, 1, 10.0, 100.0, *hits,
+                                                np.array([mask], np.int64), 0, -1, 1, 1, 10.0, 100.0, 1e9, *hits,
                                                 np.empty((0, 6)), np.zeros(1, np.int64))
         assert (pos[0, 1] == 0.0) == expect_moved and (ncoll == 1) == expect_moved
 
