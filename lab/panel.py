@@ -34,7 +34,7 @@ from .raster import View, blank, draw_discs, draw_grid, draw_line, draw_rect_out
 CANVAS_PX = 600
 WARMUP_FRAMES = 20  # frames before the steady frame rate is measured (start-up, first compiles)
 PICK_PIXELS = 6           # "within a few pixels" of the particle's edge
-FRAME_BUDGET_S = 0.004    # auto steps per frame: at most this much stepping per frame (keeps 60 fps)...
+FRAME_BUDGET_S = 0.0025   # auto steps per frame: at most this much stepping per frame (keeps 60 fps)...
 REAL_TIME_FRAME_S = 1 / 60  # ...and no more simulated time than real time at 60 fps
 AMBER = (240, 180, 40)
 RED = (255, 90, 90)
