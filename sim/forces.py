@@ -34,6 +34,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
+from .partition import neighbour_rows, row_span
+
 
 @njit(cache=True, inline="always")
 def lj_constants(lam, r0):
@@ -138,19 +140,13 @@ def grid_pair_forces(spos, scell, cell_start, ncx, ncy, lam, r0, flimit, sforce)
     n = spos.shape[0]
     clamps = 0
     for k in prange(n):
-        c = scell[k]
-        cy = c // ncx
-        cx = c - cy * ncx
+        cx, cy, row0, row1 = neighbour_rows(scell[k], ncx, ncy)
         xi = spos[k, 0]
         yi = spos[k, 1]
         fx = 0.0
         fy = 0.0
-        x_lo = max(cx - 1, 0)
-        x_hi = min(cx + 1, ncx - 1)
-        for ry in range(max(cy - 1, 0), min(cy + 1, ncy - 1) + 1):
-            # Cells x_lo..x_hi of one row are contiguous in the sorted order.
-            start = cell_start[ry * ncx + x_lo]
-            stop = cell_start[ry * ncx + x_hi + 1]
+        for ry in range(row0, row1):
+            start, stop = row_span(cell_start, ncx, cx, ry)
             for m in range(start, stop):
                 dx = xi - spos[m, 0]
                 dy = yi - spos[m, 1]
@@ -201,14 +197,11 @@ def grid_pair_energy(spos, scell, cell_start, ncx, ncy, lam, r0, law):
     n = spos.shape[0]
     total = 0.0
     for k in prange(n):
-        c = scell[k]
-        cy = c // ncx
-        cx = c - cy * ncx
-        x_lo = max(cx - 1, 0)
-        x_hi = min(cx + 1, ncx - 1)
+        cx, cy, row0, row1 = neighbour_rows(scell[k], ncx, ncy)
         e = 0.0
-        for ry in range(max(cy - 1, 0), min(cy + 1, ncy - 1) + 1):
-            for m in range(cell_start[ry * ncx + x_lo], cell_start[ry * ncx + x_hi + 1]):
+        for ry in range(row0, row1):
+            start, stop = row_span(cell_start, ncx, cx, ry)
+            for m in range(start, stop):
                 dx = spos[k, 0] - spos[m, 0]
                 dy = spos[k, 1] - spos[m, 1]
                 r2 = dx * dx + dy * dy

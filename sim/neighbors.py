@@ -21,6 +21,7 @@ from __future__ import annotations
 from numba import njit, prange
 
 from .forces import limited, lj_constants, pair_ff
+from .partition import neighbour_rows, row_span
 
 
 @njit(cache=True, parallel=True)
@@ -31,17 +32,12 @@ def build_list(spos, scell, cell_start, ncx, ncy, rl2, nbr, cnt, ref_pos):
     cap = nbr.shape[1]
     worst = 0
     for k in prange(n):
-        c = scell[k]
-        cy = c // ncx
-        cx = c - cy * ncx
+        cx, cy, row0, row1 = neighbour_rows(scell[k], ncx, ncy)
         xi = spos[k, 0]
         yi = spos[k, 1]
         count = 0
-        x_lo = max(cx - 1, 0)
-        x_hi = min(cx + 1, ncx - 1)
-        for ry in range(max(cy - 1, 0), min(cy + 1, ncy - 1) + 1):
-            start = cell_start[ry * ncx + x_lo]
-            stop = cell_start[ry * ncx + x_hi + 1]
+        for ry in range(row0, row1):
+            start, stop = row_span(cell_start, ncx, cx, ry)
             for m in range(max(start, k + 1), stop):
                 dx = xi - spos[m, 0]
                 dy = yi - spos[m, 1]

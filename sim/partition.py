@@ -135,6 +135,20 @@ def cell_obstacle_masks(table, ix0, iy0, ncx, ncy, h, masks):
             masks[cy * ncx + cx] = bits
 
 
+@njit(cache=True, inline="always")
+def neighbour_rows(c, ncx, ncy):
+    """(cx, cy, first row, one past the last row) of the 3 x 3 block of cells around cell c."""
+    cy = c // ncx
+    cx = c - cy * ncx
+    return cx, cy, max(cy - 1, 0), min(cy + 1, ncy - 1) + 1
+
+
+@njit(cache=True, inline="always")
+def row_span(cell_start, ncx, cx, ry):
+    """The slots of cells cx-1 .. cx+1 of row ry: contiguous in the sorted order, so one range."""
+    return cell_start[ry * ncx + max(cx - 1, 0)], cell_start[ry * ncx + min(cx + 1, ncx - 1) + 1]
+
+
 def cell_box(ix0, iy0, ncx, h, c):
     """The closed box (xmin, ymin, xmax, ymax) of cell c, for tests and drawing."""
     cy, cx = divmod(int(c), int(ncx))
