@@ -289,7 +289,11 @@ def cmd_bench(args) -> int:
     from .bench import bench_obstacles
     pair = bench_obstacles(10_000) if 10_000 in sizes else None
     if args.json:
-        print(json.dumps(rows if pair is None else rows + [dict(pair, kind="obstacles_on_off")]))
+        if pair is not None:  # the interleaved comparison goes with the 10k rows it compares
+            for r in rows:
+                if r["particles"] == pair["particles"]:
+                    r["interleaved_ratio_obstacles_on_off"] = pair["ratio_on_off"]
+        print(json.dumps(rows))
     elif pair is not None:
         print(f"obstacles on/off at {pair['particles']:,d}, interleaved rounds: on {pair['rate_obstacles_on']:.3e}, "
               f"off {pair['rate_obstacles_off']:.3e} particle-steps/s, ratio {pair['ratio_on_off']:.3f} "

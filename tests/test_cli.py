@@ -61,6 +61,11 @@ def test_bench_json_rows():
     assert all(row["particle_steps_per_s"] > 0 and row["compile_s"] >= 0 for row in rows)
 
 
+def test_replay_of_a_missing_file_is_a_one_line_error(tmp_path):
+    r = run_cli("replay", tmp_path / "nothing.rrd")
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1 and "no such file" in r.stderr
+
+
 def test_bench_bad_sizes():
     r = run_cli("bench", "--sizes", "ten")
     assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1
