@@ -1,6 +1,5 @@
 """The pair law, the grid path against brute force, and Newton's third law."""
 
-import math
 
 import numpy as np
 import pytest

@@ -3,7 +3,6 @@ accepts every one, interrupted or not; the real viewer opens one and shows it.""
 
 import os
 import pathlib
-import shutil
 import signal
 import subprocess
 import sys

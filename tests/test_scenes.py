@@ -2,7 +2,6 @@
 limits, the auto time step, and the chart command."""
 
 import csv
-import math
 import subprocess
 import sys
 
