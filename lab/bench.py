@@ -32,14 +32,21 @@ def lj_time_step(params: Params, fraction: float = 0.005) -> float:
     return fraction * sigma / math.sqrt(params.lambda_)
 
 
-def bench_case(n_particles: int, obstacles: bool, seconds: float = 2.0, seed: int = 0,
-               force_path: str = "auto") -> dict:
+def bench_scene(n_particles: int, obstacles: bool, seed: int = 0, force_path: str = "auto") -> Simulation:
+    """The benchmark scene of the module docstring, ready to step."""
     grid_size = max(1, int(round(math.sqrt(n_particles))))
     params = Params(grid_size=grid_size, obstacles_on=obstacles)
     params = params.replace(dt=min(lj_time_step(params), params.dt))
     sim = Simulation(params, force_path=force_path)
-    rng = np.random.default_rng(seed)
-    sim.vel = rng.normal(0.0, 0.01 * math.sqrt(params.lambda_), sim.vel.shape)
+    sim.vel = np.random.default_rng(seed).normal(0.0, 0.01 * math.sqrt(params.lambda_), sim.vel.shape)
+    return sim
+
+
+def bench_case(n_particles: int, obstacles: bool, seconds: float = 2.0, seed: int = 0,
+               force_path: str = "auto") -> dict:
+    sim = bench_scene(n_particles, obstacles, seed, force_path)
+    grid_size = sim.params.grid_size
+    params = sim.params
     t0 = time.perf_counter()
     sim.step(1)
     compile_s = time.perf_counter() - t0
@@ -64,12 +71,9 @@ def bench_case(n_particles: int, obstacles: bool, seconds: float = 2.0, seed: in
 def bench_obstacles(n_particles: int, seconds: float = 4.0, rounds: int = 8, seed: int = 0) -> dict:
     """Obstacles on against off at one size, interleaved: both simulations advance in alternating short
     rounds, so a noisy moment of the machine hits both alike. Returns the two rates and their ratio."""
-    grid_size = max(1, int(round(math.sqrt(n_particles))))
     sims = {}
     for obstacles in (False, True):
-        params = Params(grid_size=grid_size, obstacles_on=obstacles)
-        sim = Simulation(params.replace(dt=min(lj_time_step(params), params.dt)))
-        sim.vel = np.random.default_rng(seed).normal(0.0, 0.01 * math.sqrt(params.lambda_), sim.vel.shape)
+        sim = bench_scene(n_particles, obstacles, seed)
         sim.step(3)
         sims[obstacles] = sim
     steps_per_call = max(1, min(200, int(2e6 / sims[False].n)))

@@ -135,7 +135,9 @@ def compute_forces(pos, vel, ws, fp, ip, force, damp, kick=0.0, gathered_d2=-1.0
     path = ip[IP_PATH]
     kicked = False
     if path == PATH_BRUTE:
-        update_partition(pos, ws, fp, ip)  # the collision step still reads the cells' obstacle lists
+        # No sort needed: only the collision step's cells and their obstacle lists.
+        ix0, iy0, ncx, ncy, h = grid_geometry(pos, fp[FP_HMIN], ip[IP_MAXCELLS])
+        _set_partition(ws, ix0, iy0, ncx, ncy, h)
         clamps = brute_pair_forces(pos, fp[FP_LAM], fp[FP_R0], fp[FP_FLIMIT], force)
         _add_gravity(force, fp[FP_G])
     elif path == PATH_NEIGHBOR_LIST:
