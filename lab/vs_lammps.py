@@ -118,6 +118,7 @@ def run_ours(n, steps):
     sim = scene(n)
     sim.step(1)  # compile / load numba's cache outside the timing
     sim = scene(n)
+    sim.step(0, count_frame=False)  # the set-up (first list, first forces): LAMMPS' loop time leaves it out too
     t0 = time.perf_counter()
     left = steps
     while left > 0:

@@ -211,9 +211,57 @@ def handle_collision_reference(old_pos, old_vel, new_pos, new_vel, friction, obs
     return events_from_rows(np.array(rows, dtype=np.float64).reshape(-1, 6))
 
 
+@njit(cache=True, inline="always")
+def collide_particle(i, j, x, y, vx, vy, old_pos, old_vel, force, friction, table, all_bits, masks, ix0, iy0, ncx,
+                     ncy, h, hit_obstacle, hit_contact, hit_normal, no_events, no_count):
+    """The collision rule for row i (particle j) at (x, y) with velocity (vx, vy), against the obstacles of its
+    cell of the partition (ix0, iy0, ncx, ncy, h); records a hit of particle j. Returns (x, y, vx, vy, responses,
+    energy removed, penetration left)."""
+    cx = axis_cell(x, h, ix0, ncx)
+    cy = axis_cell(y, h, iy0, ncy)
+    bits = masks[cy * ncx + cx]
+    x0 = (ix0 + cx) * h
+    y0 = (iy0 + cy) * h
+    if not (x0 <= x <= x0 + h and y0 <= y <= y0 + h):
+        bits = all_bits  # outside the partition (clamped into an edge cell): test every obstacle
+    removed = 0.0
+    pen = 0.0
+    nresp = 0
+    if bits != 0:
+        nx_, ny_, nvx, nvy, nresp, last, nnx, nny = resolve_particle(
+            j, table, bits, all_bits, old_pos[i, 0], old_pos[i, 1], old_vel[i, 0], old_vel[i, 1], x, y, vx, vy,
+            friction, no_events, no_count)
+        if nresp > 0:
+            # Energy before minus after: kinetic, plus the potential change of the projection to first order
+            # (-F . dx; exact for gravity, which is linear).
+            removed = (0.5 * (vx * vx + vy * vy - nvx * nvx - nvy * nvy)
+                       + force[i, 0] * (nx_ - x) + force[i, 1] * (ny_ - y))
+            x = nx_
+            y = ny_
+            vx = nvx
+            vy = nvy
+            hit_obstacle[j] = last
+            hit_contact[j, 0] = x
+            hit_contact[j, 1] = y
+            hit_normal[j, 0] = nnx
+            hit_normal[j, 1] = nny
+            bits = all_bits
+        for m in range(table.shape[0]):
+            if (bits >> m) & 1:
+                pen = max(pen, penetration_depth(table, m, x, y))
+    return x, y, vx, vy, nresp, removed, pen
+
+
+@njit(cache=True, inline="always")
+def is_sane(x, y, vx, vy, far, vfar):
+    """Finite, nearer than `far` to the origin and slower than `vfar` (the blow-up guard's test)."""
+    return (np.isfinite(x) and np.isfinite(y) and np.isfinite(vx) and np.isfinite(vy)
+            and abs(x) < far and abs(y) < far and abs(vx) < vfar and abs(vy) < vfar)
+
+
 @njit(cache=True, parallel=True)
 def collide_step(old_pos, old_vel, pos, vel, force, kick, friction, table, all_bits, masks, ix0, iy0, ncx, ncy,
-                 h, far, vfar, hit_obstacle, hit_contact, hit_normal, no_events, no_count):
+                 h, far, vfar, hit_obstacle, hit_contact, hit_normal, no_events, no_count, ids=None):
     """The per-step pass of the simulation, fused: finish the step's velocity (vel += kick * force, velocity
     Verlet's second half kick; kick = 0 for the other integrators), resolve collisions against the obstacles
     of each particle's cell (of the partition ix0, iy0, ncx, ncy, h), and check the particle is finite and not
@@ -221,59 +269,33 @@ def collide_step(old_pos, old_vel, pos, vel, force, kick, friction, table, all_b
     hide such a particle inside the box, but it is no longer physics).
 
     Returns (collisions, energy removed by collisions, max penetration left, the lowest index of a bad particle
-    or -1). `no_events` (0 rows) and `no_count` are the caller's, so the step allocates nothing."""
+    or -1). `no_events` (0 rows) and `no_count` are the caller's, so the step allocates nothing. `ids`: row i of
+    the state arrays is particle ids[i]; the hit arrays and the bad particle are by particle. None: rows are
+    particles."""
     n = pos.shape[0]
     collisions = 0
     removed = 0.0
     max_pen = 0.0
     bad = n
     for i in prange(n):
+        j = np.int64(i if ids is None else ids[i])
         vx = vel[i, 0]
         vy = vel[i, 1]
         if kick != 0.0:
             vx += kick * force[i, 0]
             vy += kick * force[i, 1]
-        x = pos[i, 0]
-        y = pos[i, 1]
-        changed = kick != 0.0
-        cx = axis_cell(x, h, ix0, ncx)
-        cy = axis_cell(y, h, iy0, ncy)
-        bits = masks[cy * ncx + cx]
-        x0 = (ix0 + cx) * h
-        y0 = (iy0 + cy) * h
-        if not (x0 <= x <= x0 + h and y0 <= y <= y0 + h):
-            bits = all_bits  # outside the partition (clamped into an edge cell): test every obstacle
-        if bits != 0:
-            nx_, ny_, nvx, nvy, nresp, last, nnx, nny = resolve_particle(
-                i, table, bits, all_bits, old_pos[i, 0], old_pos[i, 1], old_vel[i, 0], old_vel[i, 1], x, y, vx,
-                vy, friction, no_events, no_count)
-            if nresp > 0:
-                collisions += nresp
-                # Energy before minus after: kinetic, plus the potential change of the projection to first
-                # order (-F . dx; exact for gravity, which is linear).
-                removed += (0.5 * (vx * vx + vy * vy - nvx * nvx - nvy * nvy)
-                            + force[i, 0] * (nx_ - x) + force[i, 1] * (ny_ - y))
-                x = nx_
-                y = ny_
-                vx = nvx
-                vy = nvy
-                changed = True
-                pos[i, 0] = x
-                pos[i, 1] = y
-                hit_obstacle[i] = last
-                hit_contact[i, 0] = x
-                hit_contact[i, 1] = y
-                hit_normal[i, 0] = nnx
-                hit_normal[i, 1] = nny
-                bits = all_bits
-            for m in range(table.shape[0]):
-                if (bits >> m) & 1:
-                    max_pen = max(max_pen, penetration_depth(table, m, x, y))
-        if changed:  # particles that neither collided nor got a kick here are left untouched (less traffic)
+        x, y, vx, vy, nresp, rem, pen = collide_particle(
+            i, j, pos[i, 0], pos[i, 1], vx, vy, old_pos, old_vel, force, friction, table, all_bits, masks, ix0, iy0,
+            ncx, ncy, h, hit_obstacle, hit_contact, hit_normal, no_events, no_count)
+        collisions += nresp
+        removed += rem
+        max_pen = max(max_pen, pen)
+        if nresp > 0:
+            pos[i, 0] = x
+            pos[i, 1] = y
+        if nresp > 0 or kick != 0.0:  # untouched particles are not written back (less traffic)
             vel[i, 0] = vx
             vel[i, 1] = vy
-        ok = (np.isfinite(x) and np.isfinite(y) and np.isfinite(vx) and np.isfinite(vy)
-              and abs(x) < far and abs(y) < far and abs(vx) < vfar and abs(vy) < vfar)
-        if not ok:
-            bad = min(bad, i)
+        if not is_sane(x, y, vx, vy, far, vfar):
+            bad = min(bad, j)
     return collisions, removed, max_pen, (bad if bad < n else -1)

@@ -20,6 +20,11 @@ faster than `vfar` (a box width per step);
 `stats[S_STATUS]` is then 1 and `stats[S_BAD_PARTICLE]`, `stats[S_BAD_STEP]` say which (the step counts from 0
 within this call). `stats` accumulates over the call: steps done, clamp hits, collisions, the energy removed by
 collisions and by the spring's damping, the largest penetration left after any step.
+
+The hot path (velocity Verlet on the neighbour list, `_advance_verlet_sorted`) computes the same steps with the
+state held in slot (cell) order for the whole call, two passes a step; it is indistinguishable from outside
+(tests/test_fast_path.py): particle indices, events and the guard's report are by particle, and a run split
+into calls gives the same bits as one call.
 """
 
 from __future__ import annotations
@@ -28,8 +33,10 @@ from numba import njit, prange
 
 from .collision import collide_step
 from .forces import brute_pair_forces, grid_pair_forces, spring_force
-from .neighbors import build_list, drift_and_gather, gather_and_check, half_list_forces, sum_buffers
-from .partition import build_cells, cell_obstacle_masks, grid_geometry
+from .collision import collide_particle, is_sane
+from .neighbors import (build_list, displacement2, drift, drift_particle, gather, gather_and_check, half_list_forces,
+                        permute_in_place, scatter)
+from .partition import axis_cell, build_cells, cell_obstacle_masks, grid_geometry
 
 INTEGRATOR_CODES = {"euler": 0, "symplectic_euler": 1, "verlet": 2, "rk4": 3}
 
@@ -42,9 +49,10 @@ N_IP = 5
 # Force paths: all pairs (small N), the seed's cell list sorted every evaluation, the Verlet neighbour list.
 PATH_BRUTE, PATH_CELLS, PATH_NEIGHBOR_LIST = 0, 1, 2
 PATH_CODES = {"brute": PATH_BRUTE, "cells": PATH_CELLS, "neighbor_list": PATH_NEIGHBOR_LIST}
-# Neighbour-list state (ws[13]): valid, rebuilds, largest neighbour count at the last build, list grid ncx, ncy.
-NL_VALID, NL_REBUILDS, NL_WORST = 0, 1, 2
-N_NL = 5
+# Neighbour-list state (ws[13]): valid, rebuilds, capacity of `flat` the last build needed, the list grid's
+# ix0, iy0, ncx, ncy, h.
+NL_VALID, NL_REBUILDS, NL_NEED, NL_IX0, NL_IY0, NL_NCX, NL_NCY, NL_H = range(8)
+N_NL = 8
 # Accumulated statistics of one call.
 (S_STEPS, S_CLAMPS, S_COLLISIONS, S_LOSS_COLLISION, S_LOSS_DAMPING, S_MAX_PEN, S_STATUS, S_BAD_PARTICLE,
  S_BAD_STEP) = range(9)
@@ -61,11 +69,18 @@ def _gather(pos, order, cell_of, spos, scell):
 
 
 @njit(cache=True, parallel=True)
-def _scatter(sforce, order, g, force):
+def _scatter_and_kick(sforce, order, g, force, vel, kick):
+    """force[order[k]] = sforce[k] minus gravity (slot order back to particle order); vel += kick * force on the
+    way (velocity Verlet's second half kick, fused; kick = 0: none)."""
     for k in prange(sforce.shape[0]):
         i = order[k]
-        force[i, 0] = sforce[k, 0]
-        force[i, 1] = sforce[k, 1] - g
+        fx = sforce[k, 0]
+        fy = sforce[k, 1] - g
+        force[i, 0] = fx
+        force[i, 1] = fy
+        if kick != 0.0:
+            vel[i, 0] += kick * fx
+            vel[i, 1] += kick * fy
 
 
 @njit(cache=True)
@@ -100,23 +115,81 @@ def update_partition(pos, ws, fp, ip):
 
 
 @njit(cache=True)
-def _rebuild_list(pos, ws, fp, ip):
-    """Sort into cells of rc + skin, gather, and build the half list; also re-choose the collision partition.
-    Returns (ncx, ncy) of the list's grid."""
-    cell_of, cell_start, order, spos, scell, sforce, masks, geom, table, nbr, cnt, ref_pos, buf, nl, spans = ws
-    pix0, piy0, pncx, pncy, ph = grid_geometry(pos, fp[FP_HMIN], ip[IP_MAXCELLS])
-    _set_partition(ws, pix0, piy0, pncx, pncy, ph)
+def _build(ws, fp, ix0, iy0, ncx, ncy, h):
+    """Build the half list over the sorted positions (ws[3], cells ws[4]) and record its state."""
+    cell_of, cell_start, order, spos, scell, sforce, masks, geom, table, flat, cnt, ref_pos, side, nl, spans, \
+        first, svel = ws
     rl = fp[FP_HMIN] + fp[FP_SKIN]
-    ix0, iy0, ncx, ncy, h = grid_geometry(pos, rl, ip[IP_MAXCELLS])
+    need = build_list(spos, scell, cell_start, ncx, ncy, rl * rl, flat, first, cnt, ref_pos, spans)
+    nl[NL_REBUILDS] += 1
+    nl[NL_NEED] = need
+    nl[NL_VALID] = 1.0 if need <= flat.shape[0] else 0.0
+    nl[NL_IX0] = ix0
+    nl[NL_IY0] = iy0
+    nl[NL_NCX] = ncx
+    nl[NL_NCY] = ncy
+    nl[NL_H] = h
+
+
+@njit(cache=True)
+def _list_geometry(pos, ws, fp, ip):
+    """Re-choose the collision partition for pos, and return the list's grid (cells of rc + skin)."""
+    ix0, iy0, ncx, ncy, h = grid_geometry(pos, fp[FP_HMIN], ip[IP_MAXCELLS])
+    _set_partition(ws, ix0, iy0, ncx, ncy, h)
+    return grid_geometry(pos, fp[FP_HMIN] + fp[FP_SKIN], ip[IP_MAXCELLS])
+
+
+@njit(cache=True)
+def _rebuild_list(pos, ws, fp, ip):
+    """From particle order: sort into cells of rc + skin, gather the positions into slot order, build the list."""
+    cell_of, cell_start, order, spos, scell, sforce, masks, geom, table, flat, cnt, ref_pos, side, nl, spans, \
+        first, svel = ws
+    ix0, iy0, ncx, ncy, h = _list_geometry(pos, ws, fp, ip)
     build_cells(pos, ix0, iy0, ncx, ncy, h, cell_of, cell_start, order)
     _gather(pos, order, cell_of, spos, scell)
-    worst = build_list(spos, scell, cell_start, ncx, ncy, rl * rl, nbr, cnt, ref_pos)
-    nl[NL_REBUILDS] += 1
-    nl[NL_WORST] = worst
-    nl[NL_VALID] = 1.0 if worst <= nbr.shape[1] else 0.0
-    nl[3] = ncx
-    nl[4] = ncy
-    return ncx, ncy
+    _build(ws, fp, ix0, iy0, ncx, ncy, h)
+
+
+@njit(cache=True, parallel=True)
+def _compose(order, perm, tmp):
+    for k in prange(order.shape[0]):
+        tmp[k] = order[perm[k]]
+    for k in prange(order.shape[0]):
+        order[k] = tmp[k]
+
+
+@njit(cache=True, parallel=True)
+def _slot_cells(spos, ix0, iy0, ncx, ncy, h, scell):
+    for k in prange(spos.shape[0]):
+        scell[k] = axis_cell(spos[k, 1], h, iy0, ncy) * ncx + axis_cell(spos[k, 0], h, ix0, ncx)
+
+
+@njit(cache=True)
+def _resort_and_rebuild(ws, sold_pos, sold_vel, fp, ip):
+    """In slot order: re-sort the state held in slot order (positions, velocities, and the step's saved old
+    state) into the cells of the current positions, carry `order` along, and build the list. Particles move
+    little between rebuilds, so the permutation is nearly local and cheap on the cache."""
+    cell_of, cell_start, order, spos, scell, sforce, masks, geom, table, flat, cnt, ref_pos, side, nl, spans, \
+        first, svel = ws
+    ix0, iy0, ncx, ncy, h = _list_geometry(spos, ws, fp, ip)
+    perm = scell  # scratch until the cells are written below
+    build_cells(spos, ix0, iy0, ncx, ncy, h, cell_of, cell_start, perm)
+    # The force in slot order is about to be recomputed, so its array serves as the scratch of the permutations.
+    for a in (spos, svel, sold_pos, sold_vel):
+        permute_in_place(a, perm, sforce)
+    _compose(order, perm, cell_of)
+    _slot_cells(spos, ix0, iy0, ncx, ncy, h, scell)
+    _build(ws, fp, ix0, iy0, ncx, ncy, h)
+
+
+@njit(cache=True)
+def _slot_of(order, p):
+    if p < 0:
+        return -1
+    for k in range(order.shape[0]):
+        if order[k] == p:
+            return k
+    return -1
 
 
 @njit(cache=True, parallel=True)
@@ -126,12 +199,46 @@ def _add_gravity(force, g):
 
 
 @njit(cache=True)
-def compute_forces(pos, vel, ws, fp, ip, force, damp, kick=0.0, gathered_d2=-1.0):
-    """force = pair + gravity + spring at (pos, vel); damp[2:4] = the spring's damping force. Returns (clamped
-    pairs, kicked). On the neighbour-list path the velocity kick (vel += kick * force) is fused into the scatter
-    and `kicked` is True; elsewhere the caller kicks. `gathered_d2` >= 0: the caller already gathered the
-    positions into sorted order (drift_and_gather) and measured this displacement."""
-    cell_of, cell_start, order, spos, scell, sforce, masks, geom, table, nbr, cnt, ref_pos, buf, nl, spans = ws
+def _listed_pair_forces(ws, fp):
+    """Pair forces over the neighbour list into ws[5] (slot order, sorted positions in ws[3]). With an incomplete
+    list (overflow) the cell list over the list's (larger) cells is used, still exact. Returns clamped pairs."""
+    cell_of, cell_start, order, spos, scell, sforce, masks, geom, table, flat, cnt, ref_pos, side, nl, spans, \
+        first, svel = ws
+    if nl[NL_VALID] == 1.0:
+        return half_list_forces(spos, flat, first, cnt, fp[FP_LAM], fp[FP_R0], fp[FP_FLIMIT], sforce, side, spans)
+    return grid_pair_forces(spos, scell, cell_start, int(nl[NL_NCX]), int(nl[NL_NCY]), fp[FP_LAM], fp[FP_R0],
+                            fp[FP_FLIMIT], sforce)
+
+
+@njit(cache=True)
+def _add_spring(pos, vel, p, fp, force, damp, kick, kicked):
+    """Add the drag spring's force on particle (or slot) p; damp[2:4] = its damping part. A velocity already
+    kicked by kick * force is kicked again with the spring included, so the spring is evaluated at the velocity
+    before the kick, as on every path."""
+    damp[2] = 0.0
+    damp[3] = 0.0
+    if p < 0:
+        return
+    if kicked:
+        vel[p, 0] -= kick * force[p, 0]
+        vel[p, 1] -= kick * force[p, 1]
+    ex, ey, dx, dy = spring_force(pos, vel, p, fp[FP_TX], fp[FP_TY], fp[FP_K], fp[FP_C], fp[FP_REST])
+    force[p, 0] += ex + dx
+    force[p, 1] += ey + dy
+    damp[2] = dx
+    damp[3] = dy
+    if kicked:
+        vel[p, 0] += kick * force[p, 0]
+        vel[p, 1] += kick * force[p, 1]
+
+
+@njit(cache=True)
+def compute_forces(pos, vel, ws, fp, ip, force, damp, kick=0.0):
+    """force = pair + gravity + spring at (pos, vel), all in particle order; damp[2:4] = the spring's damping
+    force. Returns (clamped pairs, kicked). On the grid paths the velocity kick (vel += kick * force) is fused
+    into the scatter back to particle order and `kicked` is True; on the brute-force path the caller kicks."""
+    cell_of, cell_start, order, spos, scell, sforce, masks, geom, table, flat, cnt, ref_pos, side, nl, spans, \
+        first, svel = ws
     path = ip[IP_PATH]
     kicked = False
     if path == PATH_BRUTE:
@@ -144,40 +251,20 @@ def compute_forces(pos, vel, ws, fp, ip, force, damp, kick=0.0, gathered_d2=-1.0
         fresh = False
         if nl[NL_VALID] == 1.0:
             half = 0.5 * fp[FP_SKIN]
-            d2 = gathered_d2 if gathered_d2 >= 0.0 else gather_and_check(pos, order, ref_pos, spos)
-            fresh = d2 <= half * half
+            fresh = gather_and_check(pos, order, ref_pos, spos) <= half * half
         if not fresh:
             _rebuild_list(pos, ws, fp, ip)
-        if nl[NL_VALID] == 1.0:
-            clamps = half_list_forces(spos, nbr, cnt, fp[FP_LAM], fp[FP_R0], fp[FP_FLIMIT], buf, spans)
-            sum_buffers(buf, spans, order, fp[FP_G], force, vel, kick)
-            kicked = True
-        else:
-            # Too many neighbours for the list: the cell list over the same (larger) cells is still exact.
-            clamps = grid_pair_forces(spos, scell, cell_start, int(nl[3]), int(nl[4]), fp[FP_LAM], fp[FP_R0],
-                                      fp[FP_FLIMIT], sforce)
-            _scatter(sforce, order, fp[FP_G], force)
+        clamps = _listed_pair_forces(ws, fp)
+        _scatter_and_kick(sforce, order, fp[FP_G], force, vel, kick)
+        kicked = True
     else:
         ncx, ncy = update_partition(pos, ws, fp, ip)
         _gather(pos, order, cell_of, spos, scell)
         clamps = grid_pair_forces(spos, scell, cell_start, ncx, ncy, fp[FP_LAM], fp[FP_R0], fp[FP_FLIMIT],
                                   sforce)
-        _scatter(sforce, order, fp[FP_G], force)
-    p = ip[IP_PICKED]
-    damp[2] = 0.0
-    damp[3] = 0.0
-    if p >= 0:
-        if kicked:  # the spring below is evaluated at the velocity before this kick, as on the other paths
-            vel[p, 0] -= kick * force[p, 0]
-            vel[p, 1] -= kick * force[p, 1]
-        ex, ey, dx, dy = spring_force(pos, vel, p, fp[FP_TX], fp[FP_TY], fp[FP_K], fp[FP_C], fp[FP_REST])
-        force[p, 0] += ex + dx
-        force[p, 1] += ey + dy
-        damp[2] = dx
-        damp[3] = dy
-        if kicked:
-            vel[p, 0] += kick * force[p, 0]
-            vel[p, 1] += kick * force[p, 1]
+        _scatter_and_kick(sforce, order, fp[FP_G], force, vel, kick)
+        kicked = True
+    _add_spring(pos, vel, ip[IP_PICKED], fp, force, damp, kick, kicked)
     return clamps, kicked
 
 
@@ -236,24 +323,136 @@ def _save(pos, vel, old_pos, old_vel):
 
 
 @njit(cache=True)
+def _book(stats, clamps, ncoll, removed, max_pen, bad, s):
+    """Add one step to the call's statistics; a bad particle stops the call (returns True)."""
+    stats[S_CLAMPS] += clamps
+    stats[S_COLLISIONS] += ncoll
+    stats[S_LOSS_COLLISION] += removed
+    stats[S_MAX_PEN] = max(stats[S_MAX_PEN], max_pen)
+    stats[S_STEPS] += 1
+    if bad >= 0:
+        stats[S_STATUS] = 1
+        stats[S_BAD_PARTICLE] = bad
+        stats[S_BAD_STEP] = s
+        return True
+    return False
+
+
+@njit(cache=True)
+def _book_damping(pos, old_pos, p, damp, stats):
+    """The spring damping's work over the step (trapezoid), booked before the velocities change."""
+    if p >= 0:
+        stats[S_LOSS_DAMPING] -= 0.5 * ((damp[0] + damp[2]) * (pos[p, 0] - old_pos[p, 0])
+                                        + (damp[1] + damp[3]) * (pos[p, 1] - old_pos[p, 1]))
+    damp[0] = damp[2]
+    damp[1] = damp[3]
+
+
+@njit(cache=True, parallel=True)
+def _kick_collide_drift(spos, svel, sforce, old_pos, old_vel, order, ref_pos, g, sp, dt, drift_next, friction,
+                        table, all_bits, masks, geom, far, vfar, hit_obstacle, hit_contact, hit_normal, no_events,
+                        no_count):
+    """The rest of a velocity Verlet step and the start of the next, in one pass over the slots: gravity into
+    the force (but for slot sp, the picked particle, whose force is already complete), the second half kick, the collisions, the guard, and (if drift_next) the next step's saved state
+    and first half. Returns (collisions, energy removed, max penetration, lowest bad particle or -1, largest
+    squared displacement from ref_pos)."""
+    n = spos.shape[0]
+    ix0 = int(geom[0])
+    iy0 = int(geom[1])
+    ncx = int(geom[2])
+    ncy = int(geom[3])
+    h = geom[4]
+    collisions = 0
+    removed = 0.0
+    max_pen = 0.0
+    bad = n
+    worst = 0.0
+    for k in prange(n):
+        j = order[k]
+        fx = sforce[k, 0]
+        fy = sforce[k, 1]
+        if k != sp:
+            fy -= g
+            sforce[k, 1] = fy
+        vx = svel[k, 0] + 0.5 * dt * fx
+        vy = svel[k, 1] + 0.5 * dt * fy
+        x, y, vx, vy, nresp, rem, pen = collide_particle(
+            k, j, spos[k, 0], spos[k, 1], vx, vy, old_pos, old_vel, sforce, friction, table, all_bits, masks, ix0,
+            iy0, ncx, ncy, h, hit_obstacle, hit_contact, hit_normal, no_events, no_count)
+        collisions += nresp
+        removed += rem
+        max_pen = max(max_pen, pen)
+        if not is_sane(x, y, vx, vy, far, vfar):
+            bad = min(bad, j)
+        elif drift_next:
+            old_pos[k, 0] = x
+            old_pos[k, 1] = y
+            old_vel[k, 0] = vx
+            old_vel[k, 1] = vy
+            x, y, vx, vy = drift_particle(x, y, vx, vy, fx, fy, dt)
+            worst = max(worst, displacement2(x, y, ref_pos, k))
+        spos[k, 0] = x
+        spos[k, 1] = y
+        svel[k, 0] = vx
+        svel[k, 1] = vy
+    return collisions, removed, max_pen, (bad if bad < n else -1), worst
+
+
+@njit(cache=True)
+def _advance_verlet_sorted(state, ws, hits, fp, ip, nsteps, stats):
+    """Velocity Verlet on the neighbour-list path, the hot loop. For the whole call the state lives in slot
+    order (ws[3] positions, ws[16] velocities, ws[5] forces, and old_pos/old_vel as the step's saved state): it
+    is gathered from particle order once on entry and scattered back once on exit, and re-sorted (carrying
+    `order` along) only when the list is rebuilt, so every pass of a step is sequential in memory. A step is
+    two passes: the pair forces, then `_kick_collide_drift`, which also starts the next step."""
+    pos, vel, force, old_pos, old_vel, damp = state
+    cell_of, cell_start, order, spos, scell, sforce, masks, geom, table, flat, cnt, ref_pos, side, nl, spans, \
+        first, svel = ws
+    hit_obstacle, hit_contact, hit_normal, no_events, no_count = hits
+    dt = fp[FP_DT]
+    half = 0.5 * fp[FP_SKIN]
+    p = ip[IP_PICKED]
+    if nl[NL_VALID] == 1.0:
+        gather(pos, order, spos)
+    else:
+        _rebuild_list(pos, ws, fp, ip)
+    gather(vel, order, svel)
+    gather(force, order, sforce)
+    sp = _slot_of(order, p)
+    d2 = drift(spos, svel, sforce, old_pos, old_vel, dt, ref_pos)
+    for s in range(nsteps):
+        if not (nl[NL_VALID] == 1.0 and d2 <= half * half):
+            _resort_and_rebuild(ws, old_pos, old_vel, fp, ip)
+            sp = _slot_of(order, p)
+        clamps = _listed_pair_forces(ws, fp)
+        if sp >= 0:
+            sforce[sp, 1] -= fp[FP_G]  # as on every path: pair, then gravity, then the spring
+        _add_spring(spos, svel, sp, fp, sforce, damp, 0.0, False)
+        _book_damping(spos, old_pos, sp, damp, stats)
+        ncoll, removed, max_pen, bad, d2 = _kick_collide_drift(
+            spos, svel, sforce, old_pos, old_vel, order, ref_pos, fp[FP_G], sp, dt, s + 1 < nsteps, fp[FP_FRICTION],
+            table, ip[IP_ALLBITS], masks, geom, fp[FP_FAR], fp[FP_VFAR], hit_obstacle, hit_contact, hit_normal,
+            no_events, no_count)
+        if _book(stats, clamps, ncoll, removed, max_pen, bad, s):
+            break
+    scatter(spos, order, pos)
+    scatter(svel, order, vel)
+    scatter(sforce, order, force)
+
+
+@njit(cache=True)
 def advance(state, ws, rk, hits, fp, ip, nsteps, stats):
     pos, vel, force, old_pos, old_vel, damp = state
-    masks = ws[6]
-    geom = ws[7]
-    table = ws[8]
     accx, accv = rk
-    hit_obstacle, hit_contact, hit_normal, no_events, no_count = hits
     dt = fp[FP_DT]
     mode = ip[IP_INTEGRATOR]
     p = ip[IP_PICKED]
-    nl = ws[13]
+    if mode == 2 and ip[IP_PATH] == PATH_NEIGHBOR_LIST:
+        if nsteps > 0:
+            _advance_verlet_sorted(state, ws, hits, fp, ip, nsteps, stats)
+        return
     for s in range(nsteps):
-        if mode == 2 and ip[IP_PATH] == PATH_NEIGHBOR_LIST and nl[NL_VALID] == 1.0:
-            # The hot path, fused: drift + gather in one pass, kick in the scatter.
-            d2 = drift_and_gather(pos, vel, force, old_pos, old_vel, dt, ws[2], ws[11], ws[3])
-            clamps, kicked = compute_forces(pos, vel, ws, fp, ip, force, damp, 0.5 * dt, d2)
-            kick = 0.0 if kicked else 0.5 * dt
-        elif mode <= 2:
+        if mode <= 2:
             _first_half(pos, vel, force, old_pos, old_vel, dt, mode)
             kick = 0.5 * dt if mode == 2 else 0.0
             clamps, kicked = compute_forces(pos, vel, ws, fp, ip, force, damp, kick)
@@ -271,23 +470,10 @@ def advance(state, ws, rk, hits, fp, ip, nsteps, stats):
             _rk_stage(pos, vel, force, old_pos, old_vel, accx, accv, dt / 6.0, -1.0, False)
             clamps, kicked = compute_forces(pos, vel, ws, fp, ip, force, damp)
             kick = 0.0
-        # The spring damping's work over the step (trapezoid), booked before the velocities change.
-        if p >= 0:
-            stats[S_LOSS_DAMPING] -= 0.5 * ((damp[0] + damp[2]) * (pos[p, 0] - old_pos[p, 0])
-                                            + (damp[1] + damp[3]) * (pos[p, 1] - old_pos[p, 1]))
-        damp[0] = damp[2]
-        damp[1] = damp[3]
+        _book_damping(pos, old_pos, p, damp, stats)
+        geom = ws[7]
         ncoll, removed, max_pen, bad = collide_step(
-            old_pos, old_vel, pos, vel, force, kick, fp[FP_FRICTION], table, ip[IP_ALLBITS], masks,
-            int(geom[0]), int(geom[1]), int(geom[2]), int(geom[3]), geom[4], fp[FP_FAR], fp[FP_VFAR], hit_obstacle,
-            hit_contact, hit_normal, no_events, no_count)
-        stats[S_CLAMPS] += clamps
-        stats[S_COLLISIONS] += ncoll
-        stats[S_LOSS_COLLISION] += removed
-        stats[S_MAX_PEN] = max(stats[S_MAX_PEN], max_pen)
-        stats[S_STEPS] += 1
-        if bad >= 0:
-            stats[S_STATUS] = 1
-            stats[S_BAD_PARTICLE] = bad
-            stats[S_BAD_STEP] = s
+            old_pos, old_vel, pos, vel, force, kick, fp[FP_FRICTION], ws[8], ip[IP_ALLBITS], ws[6], int(geom[0]),
+            int(geom[1]), int(geom[2]), int(geom[3]), geom[4], fp[FP_FAR], fp[FP_VFAR], *hits)
+        if _book(stats, clamps, ncoll, removed, max_pen, bad, s):
             return

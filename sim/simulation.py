@@ -28,7 +28,8 @@ import numpy as np
 from . import forces as F
 from .integrators import (FP_C, FP_DT, FP_FAR, FP_VFAR, FP_FLIMIT, FP_FRICTION, FP_G, FP_HMIN, FP_K, FP_LAM, FP_R0,
                           FP_REST, FP_SKIN, FP_TX, FP_TY, INTEGRATOR_CODES, IP_ALLBITS, IP_INTEGRATOR, IP_MAXCELLS,
-                          IP_PATH, IP_PICKED, N_FP, N_IP, N_NL, NL_VALID, NL_WORST, PATH_CODES, N_STATS, S_CLAMPS, S_COLLISIONS, S_LOSS_COLLISION,
+                          IP_PATH, IP_PICKED, N_FP, N_IP, N_NL, NL_NEED, NL_REBUILDS, NL_VALID, PATH_CODES, N_STATS,
+                          S_CLAMPS, S_COLLISIONS, S_LOSS_COLLISION,
                           S_LOSS_DAMPING, S_MAX_PEN, S_STATUS, S_BAD_PARTICLE, S_BAD_STEP, _gather, advance,
                           compute_forces, update_partition)
 from .forces import clamped_law
@@ -45,6 +46,10 @@ SERIAL_BELOW = 256
 # wins by 20% and more, the cell list from 64), so the simplest path is used.
 BRUTE_BELOW = 16
 SKIN = 0.3  # neighbour-list skin, in units of r0: the list holds pairs within (2 + SKIN) r0
+# Room in the neighbour list per particle to start with: a lattice at spacing r0 has 10 half-list neighbours
+# within (2 + SKIN) r0; a denser state makes the first build ask for more and the list grows (by LIST_GROWTH).
+LIST_ROOM = 14
+LIST_GROWTH = 1.25
 FORCE_PATHS = ("auto", "brute", "cells", "neighbor_list")
 
 
@@ -107,10 +112,8 @@ class Simulation:
             self.force_path = "brute" if n < BRUTE_BELOW else "neighbor_list"
         else:
             self.force_path = self.requested_force_path
-        self._ws = self._workspace(n, list_width=24 if self.force_path == "neighbor_list" else 0)
-        # The diagnostics (energy, cells for display) sort into their own arrays, so they never disturb the
-        # neighbour list's order between steps.
-        self._diag = self._workspace(n, list_width=0)
+        self._ws = self._workspace(n, listed=self.force_path == "neighbor_list")
+        self._diag_ws = None
         rk_n = n if params.integrator == "rk4" else 0
         self._rk = (np.zeros((rk_n, 2)), np.zeros((rk_n, 2)))
         self._hits = (np.full(n, -1, np.int64), np.zeros((n, 2)), np.zeros((n, 2)), np.empty((0, 6)),
@@ -133,20 +136,29 @@ class Simulation:
         self.last_step_stats = {"steps": 0, "clamp_hits": 0, "collisions": 0, "max_penetration": 0.0}
         self._load_params()
 
-    def _workspace(self, n, list_width):
-        threads = numba.config.NUMBA_NUM_THREADS if list_width else 0
-        m = n if list_width else 0
+    def _workspace(self, n, listed):
+        """The compiled code's arrays (see sim.integrators for their roles); the neighbour list's only if listed."""
+        threads = numba.config.NUMBA_NUM_THREADS if listed else 0
+        m = n if listed else 0
         return (np.zeros(n, np.int64), np.zeros(self.max_cells + 1, np.int64), np.zeros(n, np.int64),
                 np.zeros((n, 2)), np.zeros(n, np.int64), np.zeros((n, 2)), np.zeros(self.max_cells, np.int64),
-                np.zeros(6), self.obstacle_table, np.zeros((m, list_width), np.int32), np.zeros(m, np.int32),
-                np.zeros((m, 2)), np.zeros((threads, m, 2)), np.zeros(N_NL), np.zeros((max(threads, 1), 2), np.int64))
+                np.zeros(6), self.obstacle_table, np.zeros(LIST_ROOM * m, np.int32), np.zeros(m, np.int32),
+                np.zeros((m, 2)), np.zeros((threads, m, 2)), np.zeros(N_NL), np.zeros((max(threads, 1), 2), np.int64),
+                np.zeros(m, np.int32), np.zeros((m, 2)))
+
+    @property
+    def _diag(self):
+        """The diagnostics' own workspace (energy, cells for display): they sort into their own arrays, so they
+        never disturb the neighbour list's order between steps. Made on first use."""
+        if self._diag_ws is None:
+            self._diag_ws = self._workspace(self.n, listed=False)
+        return self._diag_ws
 
     def _grow_list_if_needed(self):
         nl = self._ws[13]
-        width = self._ws[9].shape[1]
-        if self.force_path == "neighbor_list" and nl[NL_WORST] > width:
+        if self.force_path == "neighbor_list" and nl[NL_NEED] > self._ws[9].shape[0]:
             ws = list(self._ws)
-            ws[9] = np.zeros((self.n, int(nl[NL_WORST] * 1.25) + 4), np.int32)
+            ws[9] = np.zeros(int(nl[NL_NEED] * LIST_GROWTH), np.int32)
             nl[NL_VALID] = 0.0
             self._ws = tuple(ws)
 
@@ -232,7 +244,7 @@ class Simulation:
     @property
     def list_rebuilds(self) -> int:
         """How often the neighbour list was rebuilt (0 on the other force paths)."""
-        return int(self._ws[13][1])
+        return int(self._ws[13][NL_REBUILDS])
 
     # ----------------------------------------------------------------------------------------------- forces
     def _refresh_forces(self):

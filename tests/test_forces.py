@@ -126,11 +126,11 @@ def test_neighbor_list_overflow_falls_back_and_grows():
     pos = 0.5 + np.random.default_rng(5).normal(0, 0.3 * R0, (400, 2))
     sim = Simulation(Params(r0=R0, lambda_=0.01, force_limit=5.0, **FREE), positions=pos,
                      force_path="neighbor_list")
-    width = sim._ws[9].shape[1]
+    room = sim._ws[9].shape[0]
     f = sim.forces()
     assert np.abs(f - sim.forces_reference()).max() <= 1e-10 * np.abs(f).max()
     sim.step(1)
-    assert sim._ws[9].shape[1] > width  # grown for next time
+    assert sim._ws[9].shape[0] > room  # grown for next time
     sim.step(1)
     assert np.abs(sim.forces() - sim.forces_reference()).max() <= 1e-10 * np.abs(sim.forces()).max()
 

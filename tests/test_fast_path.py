@@ -1,0 +1,83 @@
+"""The fast path (velocity Verlet on the neighbour list), which keeps the state in slot (cell) order for a whole
+`step` call: it must be invisible from outside. Particle indices, picking, collision events and the blow-up
+report are by particle; splitting a run into calls changes nothing; and it follows the brute-force path."""
+
+import numpy as np
+import pytest
+
+from sim import BlowUp, Params, Simulation
+
+FREE = dict(gravity_on=False, boundary_on=False, obstacles_on=False)
+
+
+def hot_block(n=30, seed=4, **kw):
+    # A warm block: particles move enough for the list to be rebuilt (and the state re-sorted) within a call.
+    sim = Simulation(Params(grid_size=n, **kw), force_path="neighbor_list")
+    sim.vel = np.random.default_rng(seed).normal(0, 0.3, sim.vel.shape)
+    return sim
+
+
+def test_step_zero_changes_nothing():
+    sim = hot_block()
+    sim.step(20)
+    pos, vel = sim.pos.copy(), sim.vel.copy()
+    sim.step(0)
+    np.testing.assert_array_equal(sim.pos, pos)
+    np.testing.assert_array_equal(sim.vel, vel)
+
+
+def test_one_call_equals_the_same_steps_split_into_calls():
+    whole, split = hot_block(), hot_block()
+    whole.step(60)
+    for n in (1, 7, 22, 30):
+        split.step(n)
+    assert whole.list_rebuilds > 2  # the state was re-sorted inside the calls
+    np.testing.assert_array_equal(whole.pos, split.pos)
+    np.testing.assert_array_equal(whole.vel, split.vel)
+
+
+@pytest.mark.parametrize("kw", [FREE, dict(gravity_on=True, boundary_on=True, obstacles_on=True)])
+def test_fast_path_follows_brute_force_with_a_picked_particle(kw):
+    # Dragging particle 123 on the spring while the list is rebuilt: the spring must stay on particle 123
+    # whatever slot it has moved to, and obstacles (when on) must act on the right particles.
+    runs = {}
+    for path in ("neighbor_list", "brute"):
+        sim = Simulation(Params(grid_size=20, **kw), force_path=path)
+        sim.vel = np.random.default_rng(8).normal(0, 0.3, sim.vel.shape)
+        sim.step(5)
+        assert sim.pick(*sim.pos[123], radius=1e-9) == 123
+        sim.drag_to(0.9, 0.9)
+        for _ in range(4):
+            sim.step(25)
+        runs[path] = sim
+    fast, ref = runs["neighbor_list"], runs["brute"]
+    assert fast.list_rebuilds > 2
+    assert np.linalg.norm(fast.pos[123] - (0.9, 0.9)) < np.linalg.norm(Simulation(Params(grid_size=20)).pos[123]
+                                                                     - (0.9, 0.9))  # pulled toward the target
+    np.testing.assert_allclose(fast.pos, ref.pos, rtol=0, atol=1e-9)
+    assert fast.collisions == ref.collisions
+    assert fast.energy()["total_plus_ledger"] == pytest.approx(ref.energy()["total_plus_ledger"], rel=1e-9)
+
+
+def test_collision_events_name_the_particle_that_hit():
+    sim = Simulation(Params(grid_size=20, obstacles_on=True), force_path="neighbor_list")
+    sim.vel = np.random.default_rng(2).normal(0, 8.0, sim.vel.shape)  # fast enough to reach floor and walls
+    seen = 0
+    for _ in range(300):
+        sim.step(1)
+        ev = sim.frame_events()
+        # A particle's contact point is where the rule left it, its final position this step.
+        np.testing.assert_array_equal(sim.pos[ev["particle"]], ev["contact"])
+        seen += len(ev["particle"])
+    assert seen > 0
+
+
+@pytest.mark.parametrize("particle", [0, 123, 899])
+def test_blowup_names_the_particle_not_its_slot(particle):
+    sim = hot_block(**FREE)
+    sim.step(10)  # sorted by cell: slots and particle indices differ now
+    sim.vel[particle, 1] = np.inf
+    with pytest.raises(BlowUp) as exc:
+        sim.step(5)
+    assert exc.value.particle == particle and exc.value.step == 11
+    assert np.all(np.isfinite(sim.pos)) and sim.steps == 10
