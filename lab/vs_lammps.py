@@ -134,7 +134,8 @@ def run_ours(n, steps):
 
 
 def steps_for_size(n_particles: int) -> int:
-    return int(min(5000, max(50, 3e7 / n_particles)))
+    # At least 200 steps: a run of a few seconds even at 1M particles, so one noisy moment weighs less.
+    return int(min(5000, max(200, 3e7 / n_particles)))
 
 
 def vs_lammps(sizes=(10_000, 1_000_000), repeats: int = 3, progress=print) -> list[dict]:
