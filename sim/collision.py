@@ -18,10 +18,12 @@ simulation's per-step `collide_step` both call it, the latter with the obstacle 
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numba import njit, prange
 
-from .partition import axis_cell
+from .partition import clamp_axis
 from .shapes import pack_shapes
 
 MAX_PASSES = 4
@@ -213,12 +215,14 @@ def handle_collision_reference(old_pos, old_vel, new_pos, new_vel, friction, obs
 
 @njit(cache=True, inline="always")
 def collide_particle(i, j, x, y, vx, vy, old_pos, old_vel, force, friction, table, all_bits, masks, ix0, iy0, ncx,
-                     ncy, h, hit_obstacle, hit_contact, hit_normal, no_events, no_count):
+                     ncy, h, inv_h, hit_obstacle, hit_contact, hit_normal, no_events, no_count):
     """The collision rule for row i (particle j) at (x, y) with velocity (vx, vy), against the obstacles of its
-    cell of the partition (ix0, iy0, ncx, ncy, h); records a hit of particle j. Returns (x, y, vx, vy, responses,
-    energy removed, penetration left)."""
-    cx = axis_cell(x, h, ix0, ncx)
-    cy = axis_cell(y, h, iy0, ncy)
+    cell of the partition (ix0, iy0, ncx, ncy, h; inv_h = 1 / h); records a hit of particle j. Returns (x, y, vx,
+    vy, responses, energy removed, penetration left)."""
+    # x * (1/h) instead of x / h (two divisions a particle were a quarter of this pass): it may round a particle
+    # on a cell's edge into the next cell, and then the box test below gives it every obstacle, so none is missed.
+    cx = clamp_axis(math.floor(x * inv_h) - ix0, ncx)
+    cy = clamp_axis(math.floor(y * inv_h) - iy0, ncy)
     bits = masks[cy * ncx + cx]
     x0 = (ix0 + cx) * h
     y0 = (iy0 + cy) * h
@@ -254,9 +258,9 @@ def collide_particle(i, j, x, y, vx, vy, old_pos, old_vel, force, friction, tabl
 
 @njit(cache=True, inline="always")
 def is_sane(x, y, vx, vy, far, vfar):
-    """Finite, nearer than `far` to the origin and slower than `vfar` (the blow-up guard's test)."""
-    return (np.isfinite(x) and np.isfinite(y) and np.isfinite(vx) and np.isfinite(vy)
-            and abs(x) < far and abs(y) < far and abs(vx) < vfar and abs(vy) < vfar)
+    """Finite, nearer than `far` to the origin and slower than `vfar` (the blow-up guard's test). A NaN or an
+    infinity fails the comparisons by itself, so no separate finiteness test is needed."""
+    return abs(x) < far and abs(y) < far and abs(vx) < vfar and abs(vy) < vfar
 
 
 @njit(cache=True, parallel=True)
@@ -277,6 +281,7 @@ def collide_step(old_pos, old_vel, pos, vel, force, kick, friction, table, all_b
     removed = 0.0
     max_pen = 0.0
     bad = n
+    inv_h = 1.0 / h
     for i in prange(n):
         j = np.int64(i if ids is None else ids[i])
         vx = vel[i, 0]
@@ -286,7 +291,7 @@ def collide_step(old_pos, old_vel, pos, vel, force, kick, friction, table, all_b
             vy += kick * force[i, 1]
         x, y, vx, vy, nresp, rem, pen = collide_particle(
             i, j, pos[i, 0], pos[i, 1], vx, vy, old_pos, old_vel, force, friction, table, all_bits, masks, ix0, iy0,
-            ncx, ncy, h, hit_obstacle, hit_contact, hit_normal, no_events, no_count)
+            ncx, ncy, h, inv_h, hit_obstacle, hit_contact, hit_normal, no_events, no_count)
         collisions += nresp
         removed += rem
         max_pen = max(max_pen, pen)

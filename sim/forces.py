@@ -130,7 +130,9 @@ def limited(ff, r2, flimit2):
     return ff, False
 
 
-@njit(cache=True, parallel=True)
+# error_model="numpy" on the pair kernels: IEEE results (a coincident pair gives inf or NaN, which the blow-up
+# guard then reports with the particle) instead of a Python-style division-by-zero test on every pair.
+@njit(cache=True, parallel=True, error_model="numpy")
 def grid_pair_forces(spos, scell, cell_start, ncx, ncy, lam, r0, flimit, sforce):
     """Pair forces on particles in cell order (spos[k] is the k-th particle of the sorted order, scell[k] its
     cell). Each particle sums its own neighbours over the 3 x 3 block of cells (full shell: no two iterations
@@ -163,7 +165,7 @@ def grid_pair_forces(spos, scell, cell_start, ncx, ncy, lam, r0, flimit, sforce)
     return clamps // 2
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, parallel=True, error_model="numpy")
 def brute_pair_forces(pos, lam, r0, flimit, force):
     """The same pair forces by looking at all N^2 pairs (the reference path)."""
     r0sq, rc2, uc, gc = lj_constants(lam, r0)
@@ -191,7 +193,7 @@ def brute_pair_forces(pos, lam, r0, flimit, force):
     return clamps // 2
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, parallel=True, error_model="numpy")
 def grid_pair_energy(spos, scell, cell_start, ncx, ncy, lam, r0, law):
     r0sq, rc2, uc, gc = lj_constants(lam, r0)
     n = spos.shape[0]
@@ -211,7 +213,7 @@ def grid_pair_energy(spos, scell, cell_start, ncx, ncy, lam, r0, law):
     return total
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, parallel=True, error_model="numpy")
 def brute_pair_energy(pos, lam, r0, law):
     r0sq, rc2, uc, gc = lj_constants(lam, r0)
     n = pos.shape[0]

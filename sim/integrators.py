@@ -362,6 +362,7 @@ def _kick_collide_drift(spos, svel, sforce, old_pos, old_vel, order, ref_pos, g,
     ncx = int(geom[2])
     ncy = int(geom[3])
     h = geom[4]
+    inv_h = 1.0 / h
     collisions = 0
     removed = 0.0
     max_pen = 0.0
@@ -378,7 +379,7 @@ def _kick_collide_drift(spos, svel, sforce, old_pos, old_vel, order, ref_pos, g,
         vy = svel[k, 1] + 0.5 * dt * fy
         x, y, vx, vy, nresp, rem, pen = collide_particle(
             k, j, spos[k, 0], spos[k, 1], vx, vy, old_pos, old_vel, sforce, friction, table, all_bits, masks, ix0,
-            iy0, ncx, ncy, h, hit_obstacle, hit_contact, hit_normal, no_events, no_count)
+            iy0, ncx, ncy, h, inv_h, hit_obstacle, hit_contact, hit_normal, no_events, no_count)
         collisions += nresp
         removed += rem
         max_pen = max(max_pen, pen)

@@ -72,8 +72,8 @@ def build_list(spos, scell, cell_start, ncx, ncy, rl2, flat, first, cnt, ref_pos
 
 
 # contract (fused multiply-add) and arcp (x / y as x * (1 / y)) only: no reassociation, so sums keep their order
-# and the result stays deterministic.
-@njit(cache=True, parallel=True, fastmath={"contract", "arcp"})
+# and the result stays deterministic. error_model="numpy" as for every pair kernel (sim.forces).
+@njit(cache=True, parallel=True, fastmath={"contract", "arcp"}, error_model="numpy")
 def half_list_forces(spos, flat, first, cnt, lam, r0, flimit, force, side, spans):
     """Pair forces from the half list into force (slot order). Returns the number of clamped pairs."""
     r0sq, rc2, uc, gc = lj_constants(lam, r0)

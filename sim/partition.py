@@ -75,7 +75,12 @@ def grid_geometry(pos, h_min, max_cells):
 @njit(cache=True)
 def axis_cell(x, h, i0, n):
     """The 0-based cell index along one axis of coordinate x, clamped to [0, n-1]."""
-    q = math.floor(x / h) - i0
+    return clamp_axis(math.floor(x / h) - i0, n)
+
+
+@njit(cache=True, inline="always")
+def clamp_axis(q, n):
+    """A cell index q (float, from floor) clamped to [0, n-1]; NaN goes to 0."""
     if not (q >= 0.0):
         return 0
     if q > n - 1:

@@ -67,3 +67,15 @@ def test_runaway_speed_inside_walls_is_caught():
         sim.step(10)
     assert exc.value.particle == 1 and exc.value.step == 1
     assert "faster than a box width per step" in exc.value.reason
+
+
+@pytest.mark.parametrize("path", ["brute", "cells", "neighbor_list"])
+def test_coincident_particles_are_reported_not_raised_as_an_arithmetic_error(path):
+    # Two particles on the same spot: the pair's direction is undefined and its force infinite. Every path
+    # reports it through the guard (particle and step), not as a ZeroDivisionError from the pair kernel.
+    pos = np.array([[0.5, 0.5], [0.5, 0.5]] + [[0.1 + 0.03 * i, 0.8] for i in range(20)])
+    sim = Simulation(Params(gravity_on=False), positions=pos, force_path=path)
+    with pytest.raises(BlowUp) as exc:
+        sim.step(3)
+    assert exc.value.particle in (0, 1) and exc.value.step == 1
+    assert np.all(np.isfinite(sim.pos))
