@@ -2,7 +2,9 @@
 
 Contract: `bench(sizes, seconds, obstacles_compare)` returns one row per case: `particles`, `grid_size`,
 `obstacles`, `steps`, `wall_s`, `particle_steps_per_s`, `ns_per_particle_step`, `compile_s` (the first call,
-which compiles or loads numba's cache, timed apart), `peak_rss_mb` (of the whole process, after the case).
+timed apart: `bench` loads numba's compiled code on a small scene first, so this is the first list build and
+force evaluation, and whatever compiling is left), `peak_rss_mb` (of the whole process, after the case),
+`bytes_per_particle` (how far the case raised the process's peak memory above what it used before, per particle).
 
 The scene is the seed's n x n block with gravity on and the boundary on, obstacles off (on as well, at the
 sizes in `obstacles_compare`, to show what collision handling costs), the default parameters otherwise, and a
@@ -42,8 +44,20 @@ def bench_scene(n_particles: int, obstacles: bool, seed: int = 0, force_path: st
     return sim
 
 
+def _rss_mb() -> tuple[float, float]:
+    """(resident set size now, peak resident set size so far) of this process, in MiB."""
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    try:
+        with open("/proc/self/statm") as f:
+            now = int(f.read().split()[1]) * resource.getpagesize() / 2 ** 20
+    except OSError:
+        now = float("nan")
+    return now, peak
+
+
 def bench_case(n_particles: int, obstacles: bool, seconds: float = 2.0, seed: int = 0,
                force_path: str = "auto") -> dict:
+    rss_before, peak_before = _rss_mb()
     sim = bench_scene(n_particles, obstacles, seed, force_path)
     grid_size = sim.params.grid_size
     params = sim.params
@@ -61,11 +75,16 @@ def bench_case(n_particles: int, obstacles: bool, seconds: float = 2.0, seed: in
         if wall >= seconds:
             break
     rate = sim.n * steps / wall
+    _, peak = _rss_mb()
+    # What the case added to the process's peak memory, per particle (None when an earlier, larger case set the
+    # peak): the simulation's arrays, the neighbour list and whatever numba allocated for it.
+    grown = peak - rss_before if peak > peak_before else None
     return {"particles": sim.n, "grid_size": grid_size, "obstacles": obstacles, "force_path": sim.force_path,
             "dt": params.dt,
             "list_rebuilds": sim.list_rebuilds, "steps": steps, "wall_s": wall,
             "particle_steps_per_s": rate, "ns_per_particle_step": 1e9 / rate, "compile_s": compile_s,
-            "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0}
+            "peak_rss_mb": peak,
+            "bytes_per_particle": None if grown is None else grown * 2 ** 20 / sim.n}
 
 
 def bench_obstacles(n_particles: int, seconds: float = 4.0, rounds: int = 8, seed: int = 0) -> dict:
@@ -94,6 +113,8 @@ def bench_obstacles(n_particles: int, seconds: float = 4.0, rounds: int = 8, see
 
 
 def bench(sizes=DEFAULT_SIZES, seconds: float = 2.0, obstacles_compare=(10_000,), progress=None) -> list[dict]:
+    for obstacles in (False, True):  # load the compiled code first, so no case's memory figure counts it
+        bench_scene(1024, obstacles).step(2)
     rows = []
     for n in sizes:
         for obstacles in ((False, True) if n in obstacles_compare else (False,)):
@@ -134,10 +155,15 @@ def crossover(rows) -> dict:
 def format_row(row: dict) -> str:
     return (f"{row['particles']:>9,d}  {'on ' if row['obstacles'] else 'off'}  {row['particle_steps_per_s']:>12.3e}"
             f"  {row['ns_per_particle_step']:>8.1f}  {row['steps']:>7d}  {row['compile_s']:>8.2f}"
-            f"  {row['peak_rss_mb']:>6.0f}  {row['force_path']}")
+            f"  {row['peak_rss_mb']:>6.0f}  {_per_particle(row):>5}  {row['force_path']}")
 
 
-HEADER = ("particles  obst  p-steps/s     ns/p-step    steps  compile_s  rss_MB  path")
+def _per_particle(row):
+    b = row.get("bytes_per_particle")
+    return "-" if b is None else f"{b:.0f}"
+
+
+HEADER = ("particles  obst  p-steps/s     ns/p-step    steps  compile_s  rss_MB  B/pcl  path")
 
 
 def bench_recording(n_particles: int, frames: int, steps_per_frame: int = 10, budget: float | None = None,
