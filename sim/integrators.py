@@ -1,7 +1,7 @@
 """Time integration: explicit Euler, symplectic Euler, velocity Verlet and RK4, run many steps per call.
 
-Contract. `advance(state, ws, rk, hits, table, fp, ip, nsteps, stats)` advances the state `nsteps` steps inside
-compiled code (Python is paid once per call, i.e. once per frame). Every step is
+Contract. `advance(state, ws, rk, hits, fp, ip, nsteps, stats, backup)` advances the state `nsteps` steps
+inside compiled code (Python is paid once per call, i.e. once per frame). Every step is
 
     integrate (positions and velocities from the force at the current state)
     -> forces at the new positions (partition + pair law + gravity + spring, sim.forces)
@@ -50,9 +50,10 @@ N_IP = 5
 PATH_BRUTE, PATH_CELLS, PATH_NEIGHBOR_LIST = 0, 1, 2
 PATH_CODES = {"brute": PATH_BRUTE, "cells": PATH_CELLS, "neighbor_list": PATH_NEIGHBOR_LIST}
 # Neighbour-list state (ws[13]): valid, rebuilds, capacity of `flat` the last build needed, the list grid's
-# ix0, iy0, ncx, ncy, h.
-NL_VALID, NL_REBUILDS, NL_NEED, NL_IX0, NL_IY0, NL_NCX, NL_NCY, NL_H = range(8)
-N_NL = 8
+# ix0, iy0, ncx, ncy, h, and whether the slot-order arrays (ws[3], ws[16], ws[5]) still hold the state the last
+# hot-path call ended with (then the next call, if nothing changed in between, need not gather them again).
+NL_VALID, NL_REBUILDS, NL_NEED, NL_IX0, NL_IY0, NL_NCX, NL_NCY, NL_H, NL_SLOTS = range(9)
+N_NL = 9
 # Accumulated statistics of one call.
 (S_STEPS, S_CLAMPS, S_COLLISIONS, S_LOSS_COLLISION, S_LOSS_DAMPING, S_MAX_PEN, S_STATUS, S_BAD_PARTICLE,
  S_BAD_STEP) = range(9)
@@ -239,6 +240,7 @@ def compute_forces(pos, vel, ws, fp, ip, force, damp, kick=0.0):
     into the scatter back to particle order and `kicked` is True; on the brute-force path the caller kicks."""
     cell_of, cell_start, order, spos, scell, sforce, masks, geom, table, flat, cnt, ref_pos, side, nl, spans, \
         first, svel = ws
+    nl[NL_SLOTS] = 0.0  # the slot-order arrays are used as scratch below
     path = ip[IP_PATH]
     kicked = False
     if path == PATH_BRUTE:
@@ -400,25 +402,31 @@ def _kick_collide_drift(spos, svel, sforce, old_pos, old_vel, order, ref_pos, g,
 
 
 @njit(cache=True)
-def _advance_verlet_sorted(state, ws, hits, fp, ip, nsteps, stats):
+def _advance_verlet_sorted(state, ws, hits, fp, ip, nsteps, stats, backup):
     """Velocity Verlet on the neighbour-list path, the hot loop. For the whole call the state lives in slot
     order (ws[3] positions, ws[16] velocities, ws[5] forces, and old_pos/old_vel as the step's saved state): it
     is gathered from particle order once on entry and scattered back once on exit, and re-sorted (carrying
     `order` along) only when the list is rebuilt, so every pass of a step is sequential in memory. A step is
-    two passes: the pair forces, then `_kick_collide_drift`, which also starts the next step."""
+    two passes: the pair forces, then `_kick_collide_drift`, which also starts the next step. While the
+    slot-order arrays still hold the state the last call ended with (NL_SLOTS: nothing has run compute_forces
+    since, which the simulation does whenever the state or the parameters changed) the gathers on entry are
+    skipped."""
     pos, vel, force, old_pos, old_vel, damp = state
+    bpos, bvel = backup
     cell_of, cell_start, order, spos, scell, sforce, masks, geom, table, flat, cnt, ref_pos, side, nl, spans, \
         first, svel = ws
     hit_obstacle, hit_contact, hit_normal, no_events, no_count = hits
     dt = fp[FP_DT]
     half = 0.5 * fp[FP_SKIN]
     p = ip[IP_PICKED]
-    if nl[NL_VALID] == 1.0:
-        gather(pos, order, spos)
-    else:
-        _rebuild_list(pos, ws, fp, ip)
-    gather(vel, order, svel)
-    gather(force, order, sforce)
+    if nl[NL_SLOTS] != 1.0:
+        if nl[NL_VALID] == 1.0:
+            gather(pos, order, spos)
+        else:
+            _rebuild_list(pos, ws, fp, ip)
+        gather(vel, order, svel)
+        gather(force, order, sforce)
+    nl[NL_SLOTS] = 0.0
     sp = _slot_of(order, p)
     d2 = drift(spos, svel, sforce, old_pos, old_vel, dt, ref_pos)
     for s in range(nsteps):
@@ -436,13 +444,30 @@ def _advance_verlet_sorted(state, ws, hits, fp, ip, nsteps, stats):
             no_events, no_count)
         if _book(stats, clamps, ncoll, removed, max_pen, bad, s):
             break
-    scatter(spos, order, pos)
-    scatter(svel, order, vel)
+    if stats[S_STATUS] == 0:
+        scatter(spos, order, pos, bpos)  # the state, and its backup for the next call, in one pass
+        scatter(svel, order, vel, bvel)
+        nl[NL_SLOTS] = 1.0
+    else:
+        scatter(spos, order, pos)
+        scatter(svel, order, vel)
     scatter(sforce, order, force)
 
 
+@njit(cache=True, parallel=True)
+def same_state(a, b, c, d):
+    """a == b and c == d elementwise, in one pass (NaN is never equal: a NaN state counts as changed)."""
+    differ = 0
+    for i in prange(a.shape[0]):
+        differ += (a[i, 0] != b[i, 0]) | (a[i, 1] != b[i, 1]) | (c[i, 0] != d[i, 0]) | (c[i, 1] != d[i, 1])
+    return differ == 0
+
+
 @njit(cache=True)
-def advance(state, ws, rk, hits, fp, ip, nsteps, stats):
+def advance(state, ws, rk, hits, fp, ip, nsteps, stats, backup):
+    """See the module docstring. `backup` = (bpos, bvel): after a call with no bad step they hold the final
+    positions and velocities (the caller's rollback point for the next call); after a bad step they are left
+    alone."""
     pos, vel, force, old_pos, old_vel, damp = state
     accx, accv = rk
     dt = fp[FP_DT]
@@ -450,7 +475,9 @@ def advance(state, ws, rk, hits, fp, ip, nsteps, stats):
     p = ip[IP_PICKED]
     if mode == 2 and ip[IP_PATH] == PATH_NEIGHBOR_LIST:
         if nsteps > 0:
-            _advance_verlet_sorted(state, ws, hits, fp, ip, nsteps, stats)
+            _advance_verlet_sorted(state, ws, hits, fp, ip, nsteps, stats, backup)
+        else:
+            _save(pos, vel, backup[0], backup[1])
         return
     for s in range(nsteps):
         if mode <= 2:
@@ -478,3 +505,4 @@ def advance(state, ws, rk, hits, fp, ip, nsteps, stats):
             int(geom[1]), int(geom[2]), int(geom[3]), geom[4], fp[FP_FAR], fp[FP_VFAR], *hits)
         if _book(stats, clamps, ncoll, removed, max_pen, bad, s):
             return
+    _save(pos, vel, backup[0], backup[1])

@@ -196,12 +196,17 @@ def gather(src, order, dst):
 
 
 @njit(cache=True, parallel=True)
-def scatter(src, order, dst):
-    """dst[order[k]] = src[k] (slot order back to particle order)."""
+def scatter(src, order, dst, also=None):
+    """dst[order[k]] = src[k] (slot order back to particle order), and into `also` as well if given."""
     for k in prange(src.shape[0]):
         i = order[k]
-        dst[i, 0] = src[k, 0]
-        dst[i, 1] = src[k, 1]
+        x = src[k, 0]
+        y = src[k, 1]
+        dst[i, 0] = x
+        dst[i, 1] = y
+        if also is not None:
+            also[i, 0] = x
+            also[i, 1] = y
 
 
 @njit(cache=True, parallel=True)

@@ -30,7 +30,7 @@ from .integrators import (FP_C, FP_DT, FP_FAR, FP_VFAR, FP_FLIMIT, FP_FRICTION, 
                           FP_REST, FP_SKIN, FP_TX, FP_TY, INTEGRATOR_CODES, IP_ALLBITS, IP_INTEGRATOR, IP_MAXCELLS,
                           IP_PATH, IP_PICKED, N_FP, N_IP, N_NL, NL_NEED, NL_REBUILDS, NL_VALID, PATH_CODES, N_STATS,
                           S_CLAMPS, S_COLLISIONS, S_LOSS_COLLISION,
-                          S_LOSS_DAMPING, S_MAX_PEN, S_STATUS, S_BAD_PARTICLE, S_BAD_STEP, _gather, advance,
+                          S_LOSS_DAMPING, S_MAX_PEN, S_STATUS, S_BAD_PARTICLE, S_BAD_STEP, _gather, advance, same_state,
                           compute_forces, update_partition)
 from .forces import clamped_law
 from .params import LIVE_FIELDS, Params
@@ -284,8 +284,9 @@ class Simulation:
         # The forces held are those the last call ended with. They are recomputed only if the state or the
         # parameters changed since (a write into pos or vel, a live edit, picking or dragging): comparing is a
         # cheap pass, recomputing a full force evaluation (and it keeps step(10) equal to step(5) + step(5)).
-        unchanged = (self._end_state_saved and np.array_equal(bpos, self._pos) and np.array_equal(bvel, self._vel)
-                     and np.array_equal(self._fp_end, self._fp) and np.array_equal(self._ip_end, self._ip))
+        # The recomputation also tells the fast path that its cell-ordered copy of the state is stale.
+        unchanged = (self._end_state_saved and np.array_equal(self._fp_end, self._fp)
+                     and np.array_equal(self._ip_end, self._ip) and same_state(bpos, self._pos, bvel, self._vel))
         if not unchanged:
             self._refresh_forces()
             bpos[...] = self._pos
@@ -293,7 +294,7 @@ class Simulation:
         self._hits[0][:] = -1
         stats = np.zeros(N_STATS)
         state = (self._pos, self._vel, self.force_, self._old_pos, self._old_vel, self._damp)
-        advance(state, self._ws, self._rk, self._hits, self._fp, self._ip, n, stats)
+        advance(state, self._ws, self._rk, self._hits, self._fp, self._ip, n, stats, self._backup)
         self._grow_list_if_needed()
         if stats[S_STATUS] != 0:
             particle = int(stats[S_BAD_PARTICLE])
@@ -322,8 +323,7 @@ class Simulation:
             self._end_state_saved = False
             raise BlowUp(particle, self.steps + 1, reason, self.time + self.params.dt)
         self._account(stats, n, count_frame)
-        bpos[...] = self._pos  # the backup of the next call, and the "unchanged" test above
-        bvel[...] = self._vel
+        # advance left the final state in the backup: the rollback point of the next call, and its "unchanged" test
         self._fp_end[...] = self._fp
         self._ip_end[...] = self._ip
         self._end_state_saved = True
@@ -334,7 +334,7 @@ class Simulation:
         stats = np.zeros(N_STATS)
         state = (self._pos, self._vel, self.force_, self._old_pos, self._old_vel, self._damp)
         if n > 0:
-            advance(state, self._ws, self._rk, self._hits, self._fp, self._ip, n, stats)
+            advance(state, self._ws, self._rk, self._hits, self._fp, self._ip, n, stats, self._backup)
         return stats
 
     def _account(self, stats, n, count_frame):

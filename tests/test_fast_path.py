@@ -81,3 +81,24 @@ def test_blowup_names_the_particle_not_its_slot(particle):
         sim.step(5)
     assert exc.value.particle == particle and exc.value.step == 11
     assert np.all(np.isfinite(sim.pos)) and sim.steps == 10
+
+
+def test_what_happens_between_calls_is_honoured():
+    # The fast path skips re-gathering its cell-ordered copy when nothing changed since the last call; a write
+    # into the arrays in place, or a diagnostic that uses the same scratch arrays, must not go unnoticed.
+    ref, sim = hot_block(), hot_block()
+    ref.step(15)
+    sim.step(15)
+    sim.forces()  # reuses the fast path's scratch arrays
+    sim.energy()
+    sim.step(10)
+    ref.step(10)
+    np.testing.assert_array_equal(sim.pos, ref.pos)
+    sim.vel[77] = (0.4, -0.2)  # in place, bypassing the setter
+    sim.step(10)
+    restarted = Simulation(Params(grid_size=30), positions=ref.pos, velocities=ref.vel, force_path="neighbor_list")
+    restarted.vel[77] = (0.4, -0.2)
+    restarted.step(10)
+    ref.step(10)
+    np.testing.assert_allclose(sim.pos, restarted.pos, rtol=0, atol=1e-12)
+    assert np.abs(sim.pos[77] - ref.pos[77]).max() > 1e-4  # the write took effect
