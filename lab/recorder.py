@@ -38,7 +38,7 @@ from .palette import cell_colors, particle_colors
 
 APP_ID = "particle_lab"
 RECORDINGS = pathlib.Path("recordings")
-BACKGROUND_FACTOR = 1.5
+BACKGROUND_FACTOR = 2.0
 ENERGY_TERMS = ("kinetic", "potential", "gravity", "spring", "ledger", "total", "total_plus_ledger")
 
 
@@ -126,7 +126,8 @@ class Recorder:
         if self.budget is None or not self.logged_frames:
             return True
         # Rerun encodes and writes on background threads, which compete with the simulation for the cores and
-        # do not show in the time measured here (measured: a third to a half more); keep that in reserve.
+        # do not show in the time measured here (measured at 10k particles on two cores: up to as much again
+        # as the time measured; `particle-lab bench --recording`); keep that in reserve.
         return self._log_seconds + self._last_cost <= self.budget / BACKGROUND_FACTOR * self._sim_seconds
 
     def log_frame(self, sim, fps: float | None = None, particle_steps_per_s: float | None = None,
