@@ -24,7 +24,6 @@ Forces equal the brute-force reference to rounding (tests hold them to 1e-10 rel
 
 from __future__ import annotations
 
-import numpy as np
 from numba import njit, prange
 
 from .forces import limited, lj_constants, pair_ff
@@ -212,10 +211,7 @@ def scatter(src, order, dst, also=None):
 @njit(cache=True, parallel=True)
 def permute_in_place(a, perm, tmp):
     """a[k] = a[perm[k]] for every k, through tmp (same shape)."""
-    for k in prange(a.shape[0]):
-        i = perm[k]
-        tmp[k, 0] = a[i, 0]
-        tmp[k, 1] = a[i, 1]
+    gather(a, perm, tmp)
     for k in prange(a.shape[0]):
         a[k, 0] = tmp[k, 0]
         a[k, 1] = tmp[k, 1]
