@@ -1,0 +1,129 @@
+"""What float32 would buy the pair-force kernel, and what it would cost in accuracy (why the lab stays float64).
+
+Usage: python benchmarks/float32_forces.py [--sizes 10000,1000000] [--steps 300] [--rounds 5]
+
+For each size: the LAMMPS comparison's scene (`lab.vs_lammps.scene`) is run `--steps` steps so the lattice has
+started to disorder, then the production kernel (`sim.neighbors.half_list_forces`, float64) and the same kernel
+in float32 (positions relative to the box centre, pair law and accumulation in float32; defined here, since the
+lab does not ship it) compute the forces over the same neighbour list, in alternating rounds. Printed: the best
+time of each (ns per particle), their ratio, and the float32 force error as a fraction of the rms force (max
+over particles and rms). An experiment, not a test: the figures depend on the machine and its load.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+from numba import njit, prange
+
+from lab.vs_lammps import scene
+from sim.forces import lj_constants
+from sim.neighbors import half_list_forces
+
+
+@njit(cache=True, parallel=True, fastmath={"contract", "arcp"}, error_model="numpy")
+def half_list_forces32(spos, flat, first, cnt, lam, r0, force, side, spans):
+    """half_list_forces in float32, without the force limit (the scene's limit is out of reach)."""
+    r0sq, rc2, uc, gc = lj_constants(lam, r0)
+    r0sq = np.float32(r0sq)
+    rc2 = np.float32(rc2)
+    gc2 = np.float32(2.0 * gc)
+    l12 = np.float32(12.0 * lam)
+    zero = np.float32(0.0)
+    n = spos.shape[0]
+    threads = spans.shape[0]
+    for t in prange(threads):
+        lo = (t * n) // threads
+        hi = ((t + 1) * n) // threads
+        sd = side[t]
+        for k in range(lo, hi):
+            force[k, 0] = zero
+            force[k, 1] = zero
+        for m in range(spans[t, 1] - hi):
+            sd[m, 0] = zero
+            sd[m, 1] = zero
+        for k in range(lo, hi):
+            xi = spos[k, 0]
+            yi = spos[k, 1]
+            fx = zero
+            fy = zero
+            q0 = first[k]
+            for q in range(q0, q0 + cnt[k]):
+                m = flat[q]
+                dx = xi - spos[m, 0]
+                dy = yi - spos[m, 1]
+                r2 = dx * dx + dy * dy
+                inv = np.float32(1.0) / r2
+                x = r0sq * inv
+                x3 = x * x * x
+                ff = l12 * (x3 * x3 - x3) * inv + gc2
+                ff = ff if r2 < rc2 else zero
+                gx = ff * dx
+                gy = ff * dy
+                fx += gx
+                fy += gy
+                if m < hi:
+                    force[m, 0] -= gx
+                    force[m, 1] -= gy
+                else:
+                    sd[m - hi, 0] -= gx
+                    sd[m - hi, 1] -= gy
+            force[k, 0] += fx
+            force[k, 1] += fy
+    for t in range(threads - 1):
+        hi = ((t + 1) * n) // threads
+        sd = side[t]
+        for m in range(hi, spans[t, 1]):
+            force[m, 0] += sd[m - hi, 0]
+            force[m, 1] += sd[m - hi, 1]
+
+
+def measure(n_particles: int, steps: int, rounds: int) -> dict:
+    sim = scene(int(round(n_particles ** 0.5)))
+    sim.step(steps)
+    sim.forces()  # the list and the sorted positions for the current state
+    cell_of, cell_start, order, spos, scell, sforce, masks, geom, table, flat, cnt, ref_pos, side, nl, spans, \
+        first, svel = sim._ws
+    lam, r0, flimit = sim.params.lambda_, sim.params.spacing, sim.params.force_limit
+    pos32 = (spos - 0.5).astype(np.float32)
+    force64 = np.zeros_like(spos)
+    force32 = np.zeros_like(pos32)
+    side32 = np.zeros(side.shape, np.float32)
+    kernels = {
+        "float64": lambda: half_list_forces(spos, flat, first, cnt, lam, r0, flimit, force64, side, spans),
+        "float32": lambda: half_list_forces32(pos32, flat, first, cnt, lam, r0, force32, side32, spans),
+    }
+    reps = max(1, int(2e6 / sim.n))
+    best = {}
+    for _ in range(rounds):
+        for name, kernel in kernels.items():
+            kernel()
+            t0 = time.perf_counter()
+            for _ in range(reps):
+                kernel()
+            ns = (time.perf_counter() - t0) / reps / sim.n * 1e9
+            best[name] = min(best.get(name, np.inf), ns)
+    err = np.linalg.norm(force32 - force64, axis=1)
+    rms = np.sqrt(np.mean(np.sum(force64 ** 2, axis=1)))
+    return {"particles": sim.n, "ns_float64": best["float64"], "ns_float32": best["float32"],
+            "speedup": best["float64"] / best["float32"], "max_error": float(err.max() / rms),
+            "rms_error": float(np.sqrt(np.mean(err ** 2)) / rms)}
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--sizes", default="10000,1000000")
+    ap.add_argument("--steps", type=int, default=300)
+    ap.add_argument("--rounds", type=int, default=5)
+    args = ap.parse_args()
+    print("particles  float64 ns/p  float32 ns/p  speed-up  float32 force error (max | rms, of the rms force)")
+    for n in (int(s) for s in args.sizes.split(",")):
+        r = measure(n, args.steps, args.rounds)
+        print(f"{r['particles']:>9,d}  {r['ns_float64']:>12.1f}  {r['ns_float32']:>12.1f}  {r['speedup']:>8.2f}"
+              f"  {r['max_error']:.2e} | {r['rms_error']:.2e}", flush=True)
+
+
+if __name__ == "__main__":
+    main()
