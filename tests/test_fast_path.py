@@ -102,3 +102,20 @@ def test_what_happens_between_calls_is_honoured():
     ref.step(10)
     np.testing.assert_allclose(sim.pos, restarted.pos, rtol=0, atol=1e-12)
     assert np.abs(sim.pos[77] - ref.pos[77]).max() > 1e-4  # the write took effect
+
+
+def test_fast_path_follows_brute_force_far_outside_the_partition_region(rng):
+    # Clusters far outside [-1, 2]^2 sit clamped in edge cells of the list's grid; re-sorting and stepping them
+    # in cell order must still find every pair.
+    cluster = 0.5 + rng.normal(0, 0.004, (150, 2))
+    pos = np.concatenate([cluster + (40.0, -25.0), cluster + (-15.0, 6.0), cluster])
+    vel = rng.normal(0, 0.3, pos.shape)
+    params = Params(r0=0.002, lambda_=0.05, force_limit=200.0, **FREE)
+    fast = Simulation(params, positions=pos, velocities=vel, force_path="neighbor_list")
+    ref = Simulation(params, positions=pos, velocities=vel, force_path="brute")
+    for _ in range(5):
+        fast.step(20)
+        ref.step(20)
+    assert fast.list_rebuilds > 1
+    np.testing.assert_allclose(fast.pos, ref.pos, rtol=0, atol=1e-9)
+    assert np.abs(fast.pos - pos).max() > 1e-3  # they did move
