@@ -312,10 +312,12 @@ def _bench_vs_lammps(args, sizes) -> int:
     if args.json:
         print(json.dumps(rows))
         return 0
-    print("particles   particle-lab p-steps/s   LAMMPS p-steps/s   ratio   KE/N ours|LAMMPS   PE/N ours|LAMMPS")
+    print("particles   particle-lab p-steps/s   LAMMPS p-steps/s   ratio (repeats)   KE/N ours|LAMMPS   "
+          "PE/N ours|LAMMPS")
     for r in rows:
+        spread = f"{min(r['ratio_per_repeat']):.2f}-{max(r['ratio_per_repeat']):.2f}"
         print(f"{r['particles']:>9,d}   {r['particle_lab_steps_per_s']:>12.3e}        {r['lammps_steps_per_s']:>12.3e}"
-              f"    {r['ratio']:5.2f}   {r['particle_lab_ke']:.4f}|{r['lammps_ke']:.4f}"
+              f"    {r['ratio']:5.2f} ({spread})   {r['particle_lab_ke']:.4f}|{r['lammps_ke']:.4f}"
               f"     {r['particle_lab_pe']:.3f}|{r['lammps_pe']:.3f}")
     if len(rows) >= 2:
         print(f"cost per particle-step at {rows[-1]['particles']:,d} / at {rows[0]['particles']:,d}: "

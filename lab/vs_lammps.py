@@ -160,6 +160,8 @@ def vs_lammps(sizes=(10_000, 1_000_000), repeats: int = 3, progress=print) -> li
             "particle_lab_steps_per_s": med(ours, "particle_steps_per_s"),
             "lammps_steps_per_s": med(theirs, "particle_steps_per_s"),
             "ratio": med(ours, "particle_steps_per_s") / med(theirs, "particle_steps_per_s"),
+            # Each repeat's own ratio (its two runs ran back to back): how much one noisy moment can move it.
+            "ratio_per_repeat": [a["particle_steps_per_s"] / b["particle_steps_per_s"] for a, b in zip(ours, theirs)],
             "particle_lab_ns_per_step": 1e9 / med(ours, "particle_steps_per_s"),
             "particle_lab_ke": ours[-1]["ke_per_particle"], "lammps_ke": theirs[-1]["ke_per_particle"],
             "particle_lab_pe": ours[-1]["pe_per_particle"], "lammps_pe": theirs[-1]["pe_per_particle"],
