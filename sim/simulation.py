@@ -38,9 +38,10 @@ from .scene import initial_block, scene_obstacles
 from .shapes import pack_shapes
 
 FAR = 100.0  # a particle this far from the box (100 box widths) has been flung out by an instability
-# Below this many particles one thread is faster: waking a second thread costs more than it saves (measured:
-# 1 thread wins at 100 particles, 2 threads from 400).
-SERIAL_BELOW = 256
+# Below this many particles one thread is faster: waking a second thread costs more than it saves (measured on
+# the LAMMPS comparison's scene, 2 cores: 1 thread 1.18x faster at 144 particles, 2 threads 1.03x at 196 and
+# 1.14x at 256).
+SERIAL_BELOW = 196
 # Below this many particles all pairs cost no more than any grid (`particle-lab bench --paths`, 2 cores: brute
 # force, cell list and neighbour list within 10% of each other up to 16 particles; from 36 the neighbour list
 # wins by 20% and more, the cell list from 64), so the simplest path is used.
