@@ -29,9 +29,8 @@ from . import forces as F
 from .integrators import (FP_C, FP_DT, FP_FAR, FP_VFAR, FP_FLIMIT, FP_FRICTION, FP_G, FP_HMIN, FP_K, FP_LAM, FP_R0,
                           FP_REST, FP_SKIN, FP_TX, FP_TY, INTEGRATOR_CODES, IP_ALLBITS, IP_INTEGRATOR, IP_MAXCELLS,
                           IP_PATH, IP_PICKED, N_FP, N_IP, N_NL, NL_NEED, NL_REBUILDS, NL_VALID, PATH_CODES, N_STATS,
-                          S_CLAMPS, S_COLLISIONS, S_LOSS_COLLISION,
-                          S_LOSS_DAMPING, S_MAX_PEN, S_STATUS, S_BAD_PARTICLE, S_BAD_STEP, _gather, advance, same_state,
-                          compute_forces, update_partition)
+                          S_CLAMPS, S_COLLISIONS, S_LOSS_COLLISION, S_LOSS_DAMPING, S_MAX_PEN, S_STATUS,
+                          S_BAD_PARTICLE, S_BAD_STEP, _gather, advance, compute_forces, same_state, update_partition)
 from .forces import clamped_law
 from .params import LIVE_FIELDS, Params
 from .scene import initial_block, scene_obstacles
