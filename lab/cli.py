@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import signal
 import sys
 
@@ -163,6 +164,21 @@ def main(argv=None) -> int:
     return cmd_panel(args)
 
 
+def _note_if_compiling():
+    """On the first run after an install numba compiles the physics kernels (about half a minute on two cores):
+    say so, so the wait is not taken for a hang. Silent when the cache is there, or when it cannot be inspected
+    (the cache locator is numba's private API, hence the guard)."""
+    try:
+        from sim.integrators import advance
+        index = advance._cache._cache_file._index_path
+    except Exception:
+        return
+    if not os.path.exists(index):
+        sys.stderr.write("particle-lab: first run: numba is compiling the physics kernels (about half a minute; "
+                         "later runs load them from its cache in under a second)\n")
+        sys.stderr.flush()
+
+
 def cmd_run(args) -> int:
     if args.frames < 0:
         _usage_error(f"--frames = {args.frames}: must be an integer >= 0")
@@ -173,6 +189,7 @@ def cmd_run(args) -> int:
     if args.record_budget is not None and not (0 < args.record_budget <= 1):
         _usage_error(f"--record-budget = {args.record_budget}: must be in (0, 1]")
     params = params_from_args(args)
+    _note_if_compiling()
     from .headless import run_headless
     recorder = None
     on_frame = None
@@ -266,6 +283,7 @@ def cmd_bench(args) -> int:
             _usage_error(f"--sizes = {args.sizes!r}: each must be in [1, 4000000]")
     if not (args.seconds > 0):
         _usage_error(f"--seconds = {args.seconds}: must be > 0")
+    _note_if_compiling()
     if args.recording:
         return _bench_recording(args, sizes if args.sizes else (1_000, 10_000, 100_000))
     if args.vs_lammps:
@@ -354,5 +372,6 @@ def cmd_panel(args) -> int:
     if args.panel_steps_per_frame is not None and args.panel_steps_per_frame < 1:
         _usage_error(f"--panel-steps-per-frame = {args.panel_steps_per_frame}: must be an integer >= 1")
     params = params_from_args(args)
+    _note_if_compiling()
     return run_panel(frames=args.frames, screenshot=args.screenshot, params=params,
                      steps_per_frame=args.panel_steps_per_frame, report=args.report_fps)
