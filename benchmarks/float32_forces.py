@@ -20,7 +20,7 @@ from numba import njit, prange
 
 from lab.vs_lammps import scene
 from sim.forces import lj_constants
-from sim.neighbors import half_list_forces
+from sim.neighbors import fold_side_buffers, half_list_forces
 
 
 @njit(cache=True, parallel=True, fastmath={"contract", "arcp"}, error_model="numpy")
@@ -72,12 +72,7 @@ def half_list_forces32(spos, flat, first, cnt, lam, r0, force, side, spans):
                     sd[m - hi, 1] -= gy
             force[k, 0] += fx
             force[k, 1] += fy
-    for t in range(threads - 1):
-        hi = ((t + 1) * n) // threads
-        sd = side[t]
-        for m in range(hi, spans[t, 1]):
-            force[m, 0] += sd[m - hi, 0]
-            force[m, 1] += sd[m - hi, 1]
+    fold_side_buffers(force, side, spans)
 
 
 def measure(n_particles: int, steps: int, rounds: int) -> dict:

@@ -265,7 +265,7 @@ def is_sane(x, y, vx, vy, far, vfar):
 
 @njit(cache=True, parallel=True)
 def collide_step(old_pos, old_vel, pos, vel, force, kick, friction, table, all_bits, masks, ix0, iy0, ncx, ncy,
-                 h, far, vfar, hit_obstacle, hit_contact, hit_normal, no_events, no_count, ids=None):
+                 h, far, vfar, hit_obstacle, hit_contact, hit_normal, no_events, no_count):
     """The per-step pass of the simulation, fused: finish the step's velocity (vel += kick * force, velocity
     Verlet's second half kick; kick = 0 for the other integrators), resolve collisions against the obstacles
     of each particle's cell (of the partition ix0, iy0, ncx, ncy, h), and check the particle is finite and not
@@ -273,9 +273,7 @@ def collide_step(old_pos, old_vel, pos, vel, force, kick, friction, table, all_b
     hide such a particle inside the box, but it is no longer physics).
 
     Returns (collisions, energy removed by collisions, max penetration left, the lowest index of a bad particle
-    or -1). `no_events` (0 rows) and `no_count` are the caller's, so the step allocates nothing. `ids`: row i of
-    the state arrays is particle ids[i]; the hit arrays and the bad particle are by particle. None: rows are
-    particles."""
+    or -1). `no_events` (0 rows) and `no_count` are the caller's, so the step allocates nothing."""
     n = pos.shape[0]
     collisions = 0
     removed = 0.0
@@ -283,14 +281,13 @@ def collide_step(old_pos, old_vel, pos, vel, force, kick, friction, table, all_b
     bad = n
     inv_h = 1.0 / h
     for i in prange(n):
-        j = np.int64(i if ids is None else ids[i])
         vx = vel[i, 0]
         vy = vel[i, 1]
         if kick != 0.0:
             vx += kick * force[i, 0]
             vy += kick * force[i, 1]
         x, y, vx, vy, nresp, rem, pen = collide_particle(
-            i, j, pos[i, 0], pos[i, 1], vx, vy, old_pos, old_vel, force, friction, table, all_bits, masks, ix0, iy0,
+            i, i, pos[i, 0], pos[i, 1], vx, vy, old_pos, old_vel, force, friction, table, all_bits, masks, ix0, iy0,
             ncx, ncy, h, inv_h, hit_obstacle, hit_contact, hit_normal, no_events, no_count)
         collisions += nresp
         removed += rem
@@ -302,5 +299,5 @@ def collide_step(old_pos, old_vel, pos, vel, force, kick, friction, table, all_b
             vel[i, 0] = vx
             vel[i, 1] = vy
         if not is_sane(x, y, vx, vy, far, vfar):
-            bad = min(bad, j)
+            bad = min(bad, i)
     return collisions, removed, max_pen, (bad if bad < n else -1)

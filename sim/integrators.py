@@ -50,10 +50,10 @@ N_IP = 5
 PATH_BRUTE, PATH_CELLS, PATH_NEIGHBOR_LIST = 0, 1, 2
 PATH_CODES = {"brute": PATH_BRUTE, "cells": PATH_CELLS, "neighbor_list": PATH_NEIGHBOR_LIST}
 # Neighbour-list state (ws[13]): valid, rebuilds, capacity of `flat` the last build needed, the list grid's
-# ix0, iy0, ncx, ncy, h, and whether the slot-order arrays (ws[3], ws[16], ws[5]) still hold the state the last
+# ncx, ncy (for the cell-list fallback), and whether the slot-order arrays (ws[3], ws[16], ws[5]) still hold the state the last
 # hot-path call ended with (then the next call, if nothing changed in between, need not gather them again).
-NL_VALID, NL_REBUILDS, NL_NEED, NL_IX0, NL_IY0, NL_NCX, NL_NCY, NL_H, NL_SLOTS = range(9)
-N_NL = 9
+NL_VALID, NL_REBUILDS, NL_NEED, NL_NCX, NL_NCY, NL_SLOTS = range(6)
+N_NL = 6
 # Accumulated statistics of one call.
 (S_STEPS, S_CLAMPS, S_COLLISIONS, S_LOSS_COLLISION, S_LOSS_DAMPING, S_MAX_PEN, S_STATUS, S_BAD_PARTICLE,
  S_BAD_STEP) = range(9)
@@ -116,7 +116,7 @@ def update_partition(pos, ws, fp, ip):
 
 
 @njit(cache=True)
-def _build(ws, fp, ix0, iy0, ncx, ncy, h):
+def _build(ws, fp, ncx, ncy):
     """Build the half list over the sorted positions (ws[3], cells ws[4]) and record its state."""
     cell_of, cell_start, order, spos, scell, sforce, masks, geom, table, flat, cnt, ref_pos, side, nl, spans, \
         first, svel = ws
@@ -125,11 +125,8 @@ def _build(ws, fp, ix0, iy0, ncx, ncy, h):
     nl[NL_REBUILDS] += 1
     nl[NL_NEED] = need
     nl[NL_VALID] = 1.0 if need <= flat.shape[0] else 0.0
-    nl[NL_IX0] = ix0
-    nl[NL_IY0] = iy0
     nl[NL_NCX] = ncx
     nl[NL_NCY] = ncy
-    nl[NL_H] = h
 
 
 @njit(cache=True)
@@ -148,7 +145,7 @@ def _rebuild_list(pos, ws, fp, ip):
     ix0, iy0, ncx, ncy, h = _list_geometry(pos, ws, fp, ip)
     build_cells(pos, ix0, iy0, ncx, ncy, h, cell_of, cell_start, order)
     _gather(pos, order, cell_of, spos, scell)
-    _build(ws, fp, ix0, iy0, ncx, ncy, h)
+    _build(ws, fp, ncx, ncy)
 
 
 @njit(cache=True, parallel=True)
@@ -180,7 +177,7 @@ def _resort_and_rebuild(ws, sold_pos, sold_vel, fp, ip):
         permute_in_place(a, perm, sforce)
     _compose(order, perm, cell_of)
     _slot_cells(spos, ix0, iy0, ncx, ncy, h, scell)
-    _build(ws, fp, ix0, iy0, ncx, ncy, h)
+    _build(ws, fp, ncx, ncy)
 
 
 @njit(cache=True)

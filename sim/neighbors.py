@@ -120,14 +120,22 @@ def half_list_forces(spos, flat, first, cnt, lam, r0, flimit, force, side, spans
             force[k, 0] += fx
             force[k, 1] += fy
         clamps += hits
-    # The side buffers into the slots they stand for, block by block (a few rows of cells each).
+    fold_side_buffers(force, side, spans)
+    return clamps
+
+
+@njit(cache=True)
+def fold_side_buffers(force, side, spans):
+    """Add each thread's side buffer into the slots it stands for, after the parallel loop of a pair kernel
+    (a few rows of cells per block, so serial)."""
+    n = force.shape[0]
+    threads = spans.shape[0]
     for t in range(threads - 1):
         hi = ((t + 1) * n) // threads
         sd = side[t]
         for m in range(hi, spans[t, 1]):
             force[m, 0] += sd[m - hi, 0]
             force[m, 1] += sd[m - hi, 1]
-    return clamps
 
 
 @njit(cache=True, inline="always")
