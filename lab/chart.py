@@ -62,7 +62,7 @@ def sweep_task(scene: str, integrator: str, dt: float, reference, label: str = "
     spent = 0.0
     while spent < 0.2:
         sim = sc.make(dt, integrator)
-        e0 = sim.energy()["total_plus_ledger"]
+        e0 = sim.energy().total_plus_ledger
         t0 = time.perf_counter()
         blowup = ""
         try:
@@ -82,7 +82,7 @@ def sweep_task(scene: str, integrator: str, dt: float, reference, label: str = "
     else:
         diff = sim.pos - np.asarray(reference)
         row["error"] = float(np.sqrt(np.mean(np.sum(diff * diff, axis=1))))
-        row["energy_drift"] = abs(sim.energy()["total_plus_ledger"] - e0) / abs(e0)
+        row["energy_drift"] = abs(sim.energy().total_plus_ledger - e0) / abs(e0)
     row["host"] = os.uname().nodename
     row["pid"] = os.getpid()
     return row

@@ -63,7 +63,8 @@ class Controls:
         except ValueError as exc:
             return False, str(exc).replace("lambda_ =", "lambda =")
         if self.is_live(field):
-            self.sim.apply_live(candidate)
+            # Only this field: the pending restart-only edits stay pending (apply_live refuses them).
+            self.sim.apply_live(self.sim.params.replace(**{field: getattr(candidate, field)}))
             return True, ""
         if getattr(self.sim.params, field) == getattr(candidate, field):
             self.pending.pop(field, None)

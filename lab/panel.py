@@ -358,13 +358,13 @@ class Panel:
         if self.frames_shown % 4 != 0 and self.frames_shown > 1:
             return
         e = sim.energy()
-        self._energy.append((sim.time, e["total_plus_ledger"], e["kinetic"], e["potential"] + e["gravity"]))
+        self._energy.append((sim.time, e.total_plus_ledger, e.kinetic, e.potential + e.gravity))
         dpg.set_value("text:stats", "\n".join([
             f"FPS {self.fps:6.1f}    t = {sim.time:8.3f} s    frame {sim.frame}",
             f"particles {sim.n:,d}    steps/frame {self.steps_this_frame() if not self.paused else 0}",
             f"steps/s {self._steps_per_s:,.0f}    particle-steps/s {self._steps_per_s * sim.n:,.3g}",
-            f"kinetic {e['kinetic']:.4g}   potential {e['potential']:.4g}   gravity {e['gravity']:.4g}",
-            f"spring {e['spring']:.4g}   total {e['total']:.5g}   + ledger {e['total_plus_ledger']:.5g}",
+            f"kinetic {e.kinetic:.4g}   potential {e.potential:.4g}   gravity {e.gravity:.4g}",
+            f"spring {e.spring:.4g}   total {e.total:.5g}   + ledger {e.total_plus_ledger:.5g}",
             f"clamp hits {sim.clamp_hits:,d}   collisions {sim.collisions:,d}",
             f"picked {sim.picked if sim.picked is not None else '-'}" + ("   PAUSED" if self.paused else ""),
         ]))

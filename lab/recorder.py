@@ -161,7 +161,7 @@ class Recorder:
         stride = max(1, -(-sim.n // self.max_arrows))
         idx = slice(None, None, stride)
         scale = r0 * r0 / max(sim.params.lambda_, 1e-12)
-        vectors = sim.force_[idx] * scale
+        vectors = sim.force[idx] * scale
         # Clip long arrows at 2 r0 so one clamped pair does not hide the rest.
         length = np.linalg.norm(vectors, axis=1, keepdims=True)
         vectors = np.where(length > 2 * r0, vectors * (2 * r0 / np.maximum(length, 1e-300)), vectors)
@@ -180,10 +180,10 @@ class Recorder:
 
     def _log_collisions(self, sim, r0):
         ev = sim.frame_events()
-        self.rec.log("world/collisions", rr.Points2D(ev["contact"], radii=0.3 * r0, colors=[[255, 80, 80]]),
-                     rr.AnyValues(particle=pa.array(ev["particle"], pa.int64()),
-                                  obstacle=pa.array(ev["obstacle"], pa.int64())))
-        self.rec.log("world/collisions/normals", rr.Arrows2D(origins=ev["contact"], vectors=ev["normal"] * r0,
+        self.rec.log("world/collisions", rr.Points2D(ev.contact, radii=0.3 * r0, colors=[[255, 80, 80]]),
+                     rr.AnyValues(particle=pa.array(ev.particle, pa.int64()),
+                                  obstacle=pa.array(ev.obstacle, pa.int64())))
+        self.rec.log("world/collisions/normals", rr.Arrows2D(origins=ev.contact, vectors=ev.normal * r0,
                                                             colors=[[255, 120, 120]]))
 
     def _log_drag(self, sim):
@@ -199,9 +199,9 @@ class Recorder:
         rec = self.rec
         energy = sim.energy()
         # One batch per series group: the energy terms are the components of one Scalars, named by SeriesLines.
-        rec.log("metrics/energy", rr.Scalars([energy[term] for term in ENERGY_TERMS]))
+        rec.log("metrics/energy", rr.Scalars([getattr(energy, term) for term in ENERGY_TERMS]))
         stats = sim.last_step_stats
-        rec.log("metrics/counters", rr.Scalars([stats["collisions"], stats["clamp_hits"]]))
+        rec.log("metrics/counters", rr.Scalars([stats.collisions, stats.clamp_hits]))
         if fps is not None:
             rec.log("metrics/speed/fps", rr.Scalars(fps))
         if rate is not None:

@@ -129,8 +129,8 @@ def run_ours(n, steps):
     e = sim.energy()
     lam = sim.params.lambda_
     return {"wall_s": wall, "particle_steps_per_s": sim.n * steps / wall, "atoms": sim.n,
-            "temp": e["kinetic"] / lam / (sim.n - 1), "pe_per_particle": e["potential"] / lam / sim.n,
-            "ke_per_particle": e["kinetic"] / lam / sim.n}
+            "temp": e.kinetic / lam / (sim.n - 1), "pe_per_particle": e.potential / lam / sim.n,
+            "ke_per_particle": e.kinetic / lam / sim.n}
 
 
 def steps_for_size(n_particles: int) -> int:

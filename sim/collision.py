@@ -19,6 +19,7 @@ simulation's per-step `collide_step` both call it, the latter with the obstacle 
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 from numba import njit, prange
@@ -27,6 +28,15 @@ from .partition import clamp_axis
 from .shapes import pack_shapes
 
 MAX_PASSES = 4
+
+
+class CollisionEvents(NamedTuple):
+    """Collision events, one row each: which particle, which obstacle (index into the obstacle list), the
+    contact point (the corrected position) and the face's outward normal."""
+    particle: np.ndarray   # (M,) int64
+    obstacle: np.ndarray   # (M,) int64
+    contact: np.ndarray    # (M, 2) float64
+    normal: np.ndarray     # (M, 2) float64
 
 
 @njit(cache=True, inline="always")
@@ -182,9 +192,9 @@ def handle_collision(old_pos, old_vel, new_pos, new_vel, friction, obstacles):
     return events_from_rows(ev[: ev_count[0]])
 
 
-def events_from_rows(rows):
-    return {"particle": rows[:, 0].astype(np.int64), "obstacle": rows[:, 1].astype(np.int64),
-            "contact": rows[:, 2:4].copy(), "normal": rows[:, 4:6].copy()}
+def events_from_rows(rows) -> CollisionEvents:
+    return CollisionEvents(rows[:, 0].astype(np.int64), rows[:, 1].astype(np.int64), rows[:, 2:4].copy(),
+                           rows[:, 4:6].copy())
 
 
 def handle_collision_reference(old_pos, old_vel, new_pos, new_vel, friction, obstacles):

@@ -22,7 +22,9 @@ import math
 import numbers
 from dataclasses import dataclass, field, fields
 
-INTEGRATORS = ("euler", "symplectic_euler", "verlet", "rk4")
+from .codes import Integrator, names
+
+INTEGRATORS = names(Integrator)
 
 # 2000 x 2000 = 4M particles needs roughly 1 GB of state and work arrays; more is not a lab on a 24 GiB laptop.
 MAX_GRID_SIZE = 2000

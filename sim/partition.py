@@ -17,12 +17,23 @@ All functions are numba-compiled and allocate nothing; callers own the arrays.
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 from numba import njit, prange
 
 REGION_LO = -1.0
 REGION_HI = 2.0
+
+
+class Grid(NamedTuple):
+    """A uniform grid of square cells: cell (cx, cy), 0-based, covers [(ix0 + cx) h, (ix0 + cx + 1) h) x
+    [(iy0 + cy) h, (iy0 + cy + 1) h); cell index c = cy * ncx + cx."""
+    ix0: int    # absolute index of the first cell column (a multiple of h)
+    iy0: int    # absolute index of the first cell row
+    ncx: int    # cell columns
+    ncy: int    # cell rows
+    h: float    # cell side
 
 
 @njit(cache=True, parallel=True)

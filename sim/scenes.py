@@ -128,7 +128,7 @@ def stable(scene: str, integrator: str, dt: float) -> bool:
 
 def _watched_energy(scene: str, sim: Simulation) -> float:
     e = sim.energy()
-    return e["kinetic"] + e["spring"] if scene == "spring" else e["total_plus_ledger"]
+    return e.kinetic + e.spring if scene == "spring" else e.total_plus_ledger
 
 
 def largest_stable_dt(scene: str, integrator: str, lo: float = 1e-6, hi: float = 0.01, iterations: int = 30):

@@ -31,8 +31,11 @@ from .integrators import (FP_C, FP_DT, FP_FAR, FP_VFAR, FP_FLIMIT, FP_FRICTION, 
                           IP_PATH, IP_PICKED, N_FP, N_IP, N_NL, NL_NEED, NL_REBUILDS, NL_VALID, PATH_CODES, N_STATS,
                           S_CLAMPS, S_COLLISIONS, S_LOSS_COLLISION, S_LOSS_DAMPING, S_MAX_PEN, S_STATUS,
                           S_BAD_PARTICLE, S_BAD_STEP, _gather, advance, compute_forces, same_state, update_partition)
+from .collision import CollisionEvents
 from .forces import clamped_law
-from .params import LIVE_FIELDS, Params
+from .ledger import EnergyTerms, Ledger, StepStats
+from .params import LIVE_FIELDS, RESTART_FIELDS, Params
+from .partition import Grid
 from .scene import initial_block, scene_obstacles
 from .shapes import pack_shapes
 
@@ -131,12 +134,9 @@ class Simulation:
         self.time = 0.0
         self.frame = 0
         self.steps = 0
-        self.clamp_hits = 0
-        self.collisions = 0
-        self.max_penetration = 0.0
-        self.losses = {"collision": 0.0, "damping": 0.0, "external": 0.0}
+        self.ledger = Ledger()
         self._law = clamped_law(params.lambda_, params.spacing, params.force_limit)
-        self.last_step_stats = {"steps": 0, "clamp_hits": 0, "collisions": 0, "max_penetration": 0.0}
+        self.last_step_stats = StepStats()
         self._load_params()
 
     def _workspace(self, n, listed):
@@ -192,6 +192,10 @@ class Simulation:
     def apply_live(self, params: Params):
         """Take the live fields of `params` (time step, gravity, show partition, friction, spring) at once; the
         other fields wait for `restart`. Energy that switching gravity or the spring adds is booked."""
+        for f in RESTART_FIELDS:
+            if getattr(params, f) != getattr(self.params, f):
+                raise ValueError(f"{f} = {getattr(params, f)!r}: applies on restart only (in force: "
+                                 f"{getattr(self.params, f)!r}); pass it to restart()")
         changes = {f: getattr(params, f) for f in LIVE_FIELDS if getattr(params, f) != getattr(self.params, f)}
         if changes:
             self._book_external(lambda: setattr(self, "params", self.params.replace(**changes)))
@@ -200,7 +204,7 @@ class Simulation:
         before = self._external_energy()
         change()
         self._load_params()
-        self.losses["external"] -= self._external_energy() - before
+        self.ledger.book_external(before, self._external_energy())
 
     def _external_energy(self):
         p = self.params
@@ -229,10 +233,27 @@ class Simulation:
         return self._pos.shape[0]
 
     @property
-    def grid(self):
-        """(ix0, iy0, ncx, ncy, h) of the seed's partition (cells of 2 r0) last built by `cell_of`."""
+    def grid(self) -> Grid:
+        """The seed's partition (cells of 2 r0) last built by `cell_of`."""
         g = self._diag[7]
-        return int(g[0]), int(g[1]), int(g[2]), int(g[3]), float(g[4])
+        return Grid(int(g[0]), int(g[1]), int(g[2]), int(g[3]), float(g[4]))
+
+    @property
+    def force(self) -> np.ndarray:
+        """The net force on each particle at the current state, as the last step left it (read, don't write)."""
+        return self.force_
+
+    @property
+    def clamp_hits(self) -> int:
+        return self.ledger.clamp_hits
+
+    @property
+    def collisions(self) -> int:
+        return self.ledger.collisions
+
+    @property
+    def max_penetration(self) -> float:
+        return self.ledger.max_penetration
 
     def cell_of(self) -> np.ndarray:
         """Each particle's partition cell (index into the grid of `grid`), for the current positions."""
@@ -272,14 +293,21 @@ class Simulation:
         return out
 
     # ----------------------------------------------------------------------------------------------- stepping
-    def step(self, n: int = 1, count_frame: bool = True) -> dict:
+    def step(self, n: int = 1, count_frame: bool = True) -> StepStats:
         """Advance n steps in one compiled call; returns this call's statistics. Raises BlowUp (see module).
         `count_frame=False` leaves the frame counter alone (a frame split into parts, e.g. for verification)."""
         n = int(n)
         if n < 0:
             raise ValueError(f"n = {n}: must be an integer >= 0")
         self._load_params()
+        threads = numba.get_num_threads()
         numba.set_num_threads(1 if self.n < SERIAL_BELOW else numba.config.NUMBA_NUM_THREADS)
+        try:
+            return self._step(n, count_frame)
+        finally:
+            numba.set_num_threads(threads)  # the choice is this call's: the process keeps its own
+
+    def _step(self, n, count_frame):
         bpos, bvel = self._backup
         # The forces held are those the last call ended with. They are recomputed only if the state or the
         # parameters changed since (a write into pos or vel, a live edit, picking or dragging): comparing is a
@@ -327,7 +355,7 @@ class Simulation:
         self._fp_end[...] = self._fp
         self._ip_end[...] = self._ip
         self._end_state_saved = True
-        return dict(self.last_step_stats)
+        return self.last_step_stats
 
     def _advance_quietly(self, n):
         self._refresh_forces()
@@ -341,20 +369,15 @@ class Simulation:
         self.time += n * self.params.dt
         self.steps += n
         self.frame += 1 if count_frame else 0
-        self.clamp_hits += int(stats[S_CLAMPS])
-        self.collisions += int(stats[S_COLLISIONS])
-        self.max_penetration = max(self.max_penetration, float(stats[S_MAX_PEN]))
-        self.losses["collision"] += float(stats[S_LOSS_COLLISION])
-        self.losses["damping"] += float(stats[S_LOSS_DAMPING])
-        self.last_step_stats = {"steps": n, "clamp_hits": int(stats[S_CLAMPS]),
-                                "collisions": int(stats[S_COLLISIONS]), "max_penetration": float(stats[S_MAX_PEN])}
+        self.last_step_stats = StepStats(n, int(stats[S_CLAMPS]), int(stats[S_COLLISIONS]), float(stats[S_MAX_PEN]),
+                                         float(stats[S_LOSS_COLLISION]), float(stats[S_LOSS_DAMPING]))
+        self.ledger.book(self.last_step_stats)
 
-    def frame_events(self) -> dict:
+    def frame_events(self) -> CollisionEvents:
         """The collisions of the last `step` call: for each particle that collided, its last contact."""
         obstacle, contact, normal = self._hits[:3]
         idx = np.flatnonzero(obstacle >= 0)
-        return {"particle": idx, "obstacle": obstacle[idx].copy(), "contact": contact[idx].copy(),
-                "normal": normal[idx].copy()}
+        return CollisionEvents(idx, obstacle[idx].copy(), contact[idx].copy(), normal[idx].copy())
 
     def escaped(self) -> int:
         """Particles outside the unit box."""
@@ -401,17 +424,10 @@ class Simulation:
     def pair_energy_reference(self) -> float:
         return F.brute_pair_energy(self._pos, self.params.lambda_, self.params.spacing, self._law)
 
-    def energy(self) -> dict:
+    def energy(self) -> EnergyTerms:
         kinetic = 0.5 * float(np.sum(self._vel * self._vel))
-        potential = self.pair_energy()
         gravity = self._fp[FP_G] * float(self._pos[:, 1].sum())
-        spring = self._spring_energy()
-        total = kinetic + potential + gravity + spring
-        ledger = sum(self.losses.values())
-        out = {"kinetic": kinetic, "potential": potential, "gravity": gravity, "spring": spring, "total": total,
-               "ledger": ledger, "total_plus_ledger": total + ledger}
-        out.update({f"loss_{k}": v for k, v in self.losses.items()})
-        return out
+        return self.ledger.terms(kinetic, self.pair_energy(), gravity, self._spring_energy())
 
     def momentum(self) -> np.ndarray:
         return self._vel.sum(axis=0)

@@ -51,15 +51,15 @@ def test_after_handle_collision_nothing_is_inside_and_no_energy_is_gained(seed):
     assert np.all(ke_after <= ke_before * (1 + 1e-12) + 1e-300)
     # Particles that did not collide are untouched.
     hit = np.zeros(len(pos), bool)
-    hit[events["particle"]] = True
+    hit[events.particle] = True
     assert np.array_equal(pos[~hit], new[~hit]) and np.array_equal(vel[~hit], new_vel[~hit])
     # The Python classes (the readable statement of the rule) give the same result as the compiled kernel.
     ref_pos, ref_vel = new.copy(), new_vel.copy()
     ref_events = handle_collision_reference(old, old_vel, ref_pos, ref_vel, friction, SCENE)
     np.testing.assert_allclose(pos, ref_pos, rtol=0, atol=1e-14)
     np.testing.assert_allclose(vel, ref_vel, rtol=0, atol=1e-13)
-    np.testing.assert_array_equal(events["particle"], ref_events["particle"])
-    np.testing.assert_array_equal(events["obstacle"], ref_events["obstacle"])
+    np.testing.assert_array_equal(events.particle, ref_events.particle)
+    np.testing.assert_array_equal(events.obstacle, ref_events.obstacle)
 
 
 @settings(max_examples=20, deadline=None)
@@ -72,8 +72,8 @@ def test_friction_extremes_on_random_rects(seed, fric):
     vel = new_vel.copy()
     events = handle_collision(old, old_vel, new, vel, fric, shapes)
     assert penetration(new, shapes) == 0.0
-    idx = events["particle"]
-    n = events["normal"]
+    idx = events.particle
+    n = events.normal
     responded = np.einsum("ij,ij->i", new_vel[idx], n) <= 0  # the new velocity did not leave the face
     vn_after = np.einsum("ij,ij->i", vel[idx], n)[responded]
     vn_before = np.einsum("ij,ij->i", old_vel[idx], n)[responded]

@@ -17,7 +17,7 @@ def collide(old_pos, old_vel, new_pos, new_vel, friction, shapes):
     ref_events = handle_collision_reference(*ref, friction, shapes)
     np.testing.assert_allclose(args[2], ref[2], rtol=0, atol=1e-15)
     np.testing.assert_allclose(args[3], ref[3], rtol=0, atol=1e-15)
-    assert list(events["obstacle"]) == list(ref_events["obstacle"])
+    assert list(events.obstacle) == list(ref_events.obstacle)
     return args[2][0], args[3][0], events
 
 
@@ -42,8 +42,8 @@ def test_side_regions_use_their_face(region, friction):
     vn = old_vel @ n
     expected = old_vel - vn * n - friction * vn * n       # tangential kept, normal reversed and scaled
     assert vel == pytest.approx(expected, abs=1e-15)
-    assert list(ev["normal"][0]) == pytest.approx(normal)
-    assert list(ev["contact"][0]) == pytest.approx(projected)
+    assert list(ev.normal[0]) == pytest.approx(normal)
+    assert list(ev.contact[0]) == pytest.approx(projected)
 
 
 # Corner regions: (old position, new position nearer the x-face, new position nearer the y-face)
@@ -60,17 +60,17 @@ def test_corner_regions_pick_the_nearer_face_of_the_new_position(corner):
     old, near_x, near_y, x_normal, y_normal = CORNERS[corner]
     v = np.array([0.0, 0.0]) - (np.array(x_normal) + np.array(y_normal))  # heading into the corner
     pos, vel, ev = collide(old, v, near_x, v, 0.5, [BOX])
-    assert list(ev["normal"][0]) == pytest.approx(x_normal)
+    assert list(ev.normal[0]) == pytest.approx(x_normal)
     assert pos[0] == pytest.approx(0.4 if x_normal[0] < 0 else 0.6) and pos[1] == near_x[1]
     pos, vel, ev = collide(old, v, near_y, v, 0.5, [BOX])
-    assert list(ev["normal"][0]) == pytest.approx(y_normal)
+    assert list(ev.normal[0]) == pytest.approx(y_normal)
     assert pos[1] == pytest.approx(0.4 if y_normal[1] < 0 else 0.6) and pos[0] == near_y[0]
 
 
 def test_corner_tie_goes_to_the_top_or_bottom_face():
     box = Rect(0.25, 0.25, 0.75, 0.75)  # binary-exact numbers, so the two distances really tie (0.125)
     pos, vel, ev = collide((0.125, 0.875), (1.0, -1.0), (0.375, 0.625), (1.0, -1.0), 1.0, [box])
-    assert list(ev["normal"][0]) == pytest.approx((0, 1))
+    assert list(ev.normal[0]) == pytest.approx((0, 1))
 
 
 def test_new_velocity_leaving_the_face_is_kept():
@@ -79,7 +79,7 @@ def test_new_velocity_leaving_the_face_is_kept():
     pos, vel, ev = collide(old, (1.0, 0.0), new, new_vel, 0.5, [BOX])
     assert pos == pytest.approx(projected)
     assert vel == pytest.approx(new_vel)
-    assert len(ev["particle"]) == 1
+    assert len(ev.particle) == 1
 
 
 @pytest.mark.parametrize("friction", [0.0, 1.0])
@@ -87,14 +87,14 @@ def test_floor_alone(friction):
     pos, vel, ev = collide((0.5, 0.01), (1.0, -2.0), (0.52, -0.02), (1.0, -2.1), friction, [FLOOR])
     assert pos[0] == 0.52 and pos[1] == 0.0  # projected exactly onto y = 0
     assert vel == pytest.approx([1.0, 2.0 * friction])  # OLD velocity's normal part reversed, times friction
-    assert ev["obstacle"][0] == 0
+    assert ev.obstacle[0] == 0
 
 
 def test_on_the_surface_is_outside():
     pos, vel, ev = collide((0.5, 0.1), (0.0, -1.0), (0.5, 0.0), (0.0, -1.0), 0.5, [FLOOR, BOX])
-    assert len(ev["particle"]) == 0 and vel[1] == -1.0
+    assert len(ev.particle) == 0 and vel[1] == -1.0
     pos, vel, ev = collide((0.3, 0.5), (1.0, 0.0), (0.4, 0.5), (1.0, 0.0), 0.5, [BOX])
-    assert len(ev["particle"]) == 0  # exactly on the left face: not strictly inside
+    assert len(ev.particle) == 0  # exactly on the left face: not strictly inside
 
 
 def test_tilted_plane_projects_to_the_closest_point():
@@ -110,13 +110,13 @@ def test_corner_of_floor_and_wall_resolves_both():
     pos, vel, ev = collide((0.01, 0.01), (-1.0, -1.0), (-0.01, -0.02), (-1.0, -1.0), 1.0, [FLOOR, wall])
     assert pos[0] == 0.0 and pos[1] == 0.0
     assert vel == pytest.approx([1.0, 1.0])
-    assert list(ev["obstacle"]) == [0, 1]
+    assert list(ev.obstacle) == [0, 1]
 
 
 def test_started_inside_leaves_by_the_nearest_face():
     pos, vel, ev = collide((0.45, 0.5), (0.0, 0.0), (0.43, 0.5), (0.0, 0.0), 0.5, [BOX])
     assert pos == pytest.approx([0.4, 0.5])
-    assert list(ev["normal"][0]) == pytest.approx((-1, 0))
+    assert list(ev.normal[0]) == pytest.approx((-1, 0))
 
 
 def test_bad_arguments():

@@ -56,7 +56,7 @@ def test_fast_path_follows_brute_force_with_a_picked_particle(kw):
                                                                      - (0.9, 0.9))  # pulled toward the target
     np.testing.assert_allclose(fast.pos, ref.pos, rtol=0, atol=1e-9)
     assert fast.collisions == ref.collisions
-    assert fast.energy()["total_plus_ledger"] == pytest.approx(ref.energy()["total_plus_ledger"], rel=1e-9)
+    assert fast.energy().total_plus_ledger == pytest.approx(ref.energy().total_plus_ledger, rel=1e-9)
 
 
 def test_collision_events_name_the_particle_that_hit():
@@ -67,8 +67,8 @@ def test_collision_events_name_the_particle_that_hit():
         sim.step(1)
         ev = sim.frame_events()
         # A particle's contact point is where the rule left it, its final position this step.
-        np.testing.assert_array_equal(sim.pos[ev["particle"]], ev["contact"])
-        seen += len(ev["particle"])
+        np.testing.assert_array_equal(sim.pos[ev.particle], ev.contact)
+        seen += len(ev.particle)
     assert seen > 0
 
 

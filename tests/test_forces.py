@@ -62,10 +62,10 @@ def test_system_force_is_minus_gradient_of_energy(rng):
             p = pos.copy()
             p[i, a] += h
             sim.pos = p
-            e_plus = sim.energy()["total"]
+            e_plus = sim.energy().total
             p[i, a] -= 2 * h
             sim.pos = p
-            e_minus = sim.energy()["total"]
+            e_minus = sim.energy().total
             fd = -(e_plus - e_minus) / (2 * h)
             assert forces[i, a] == pytest.approx(fd, rel=1e-5, abs=1e-6 * np.abs(forces).max())
 
@@ -168,10 +168,10 @@ def test_force_limit_clamps_and_counts():
     assert f[0] == pytest.approx([-10.0, 0.0])  # repelled to the left with exactly the limit
     assert f[1] == pytest.approx([10.0, 0.0])
     stats = sim.step(1)
-    assert stats["clamp_hits"] == 1
+    assert stats.clamp_hits == 1
     # Far apart: no force, no clamp.
     sim2 = Simulation(Params(r0=R0, force_limit=10.0, **FREE), positions=np.array([[0.2, 0.5], [0.8, 0.5]]))
-    assert np.all(sim2.forces() == 0) and sim2.step(1)["clamp_hits"] == 0
+    assert np.all(sim2.forces() == 0) and sim2.step(1).clamp_hits == 0
 
 
 def test_gravity_and_spring():

@@ -13,13 +13,13 @@ def crystal_energy_errors(integrator, dt=None, chunks=20):
                **({} if dt is None else {"dt": dt}))
     sim = Simulation(p)
     sim.vel = np.random.default_rng(1).normal(0, 0.02, sim.vel.shape)  # small thermal noise
-    e0 = sim.energy()["total"]
+    e0 = sim.energy().total
     errors = []
     for _ in range(chunks):
         sim.step(STEPS // chunks)
-        errors.append((sim.energy()["total"] - e0) / abs(e0))
+        errors.append((sim.energy().total - e0) / abs(e0))
     assert sim.steps == STEPS and sim.clamp_hits == 0  # the force limit is never hit
-    assert sim.energy()["kinetic"] > 10 * 0.5 * 0.02 ** 2 * 200 * 0.1  # the crystal really moves
+    assert sim.energy().kinetic > 10 * 0.5 * 0.02 ** 2 * 200 * 0.1  # the crystal really moves
     return np.array(errors)
 
 

@@ -17,11 +17,11 @@ BOUND = 0.01
 
 def long_run(params, steps=100_000, chunk=2_000):
     sim = Simulation(params)
-    e0 = sim.energy()["total_plus_ledger"]
+    e0 = sim.energy().total_plus_ledger
     worst = 0.0
     for _ in range(steps // chunk):
         sim.step(chunk)  # raises BlowUp on NaN or a flung particle
-        worst = max(worst, abs(sim.energy()["total_plus_ledger"] - e0) / abs(e0))
+        worst = max(worst, abs(sim.energy().total_plus_ledger - e0) / abs(e0))
         assert sim.max_penetration == 0.0
         assert sim.escaped() == 0
     assert np.all(np.isfinite(sim.pos)) and np.all(np.isfinite(sim.vel))
@@ -38,5 +38,5 @@ def test_seed_demo_100k_steps():
 def test_100x100_block_100k_steps():
     sim, worst = long_run(Params(grid_size=100), chunk=5_000)
     assert sim.steps == 100_000 and sim.collisions > 10_000
-    assert sim.losses["collision"] > 0  # collisions took energy out, and the ledger booked it
+    assert sim.ledger.loss_collision > 0  # collisions took energy out, and the ledger booked it
     assert worst <= BOUND

@@ -51,7 +51,7 @@ def test_recording_reads_back_as_the_simulation(tmp_path):
         for _ in range(120):
             sim.step(150)
             rec.log_frame(sim)
-            truth[sim.frame] = (sim.pos.copy(), sim.energy(), sim.last_step_stats["collisions"])
+            truth[sim.frame] = (sim.pos.copy(), sim.energy(), sim.last_step_stats.collisions)
     verify(path)
     frames = read_frames(path)
     assert sorted(frames) == list(range(121))  # frame 0 (the initial state) and 120 stepped frames
@@ -70,7 +70,7 @@ def test_recording_reads_back_as_the_simulation(tmp_path):
         logged = frames[f]["/metrics/energy:Scalars:scalars"]
         assert len(logged) == len(ENERGY_TERMS)
         for term, value in zip(ENERGY_TERMS, logged):
-            assert value == pytest.approx(energy[term], rel=1e-12, abs=1e-12)
+            assert value == pytest.approx(getattr(energy, term), rel=1e-12, abs=1e-12)
 
 
 def test_partition_colours_and_picked_particle_are_recorded(tmp_path):

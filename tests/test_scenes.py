@@ -30,9 +30,9 @@ def test_explicit_euler_is_unstable_for_every_dt():
     for z, steps in ((0.01, 2000), (0.1, 200), (0.5, 20)):
         dt = z / SPRING.omega
         sim = SPRING.make(dt, "euler")
-        e0 = sim.energy()["kinetic"] + sim.energy()["spring"]
+        e0 = sim.energy().kinetic + sim.energy().spring
         sim.step(steps)
-        e = sim.energy()["kinetic"] + sim.energy()["spring"]
+        e = sim.energy().kinetic + sim.energy().spring
         assert e / e0 == pytest.approx((1 + z * z) ** steps, rel=1e-6)
         assert e / e0 > 1.2  # it grew: no dt is small enough to stop it
     # ... so the "largest stable dt" found only reflects how long the run is watched: tiny.

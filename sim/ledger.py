@@ -1,0 +1,100 @@
+"""Step statistics and the energy ledger, in one place: what a `step` call did, and where energy went.
+
+Contract.
+- `new_call_stats()` is the one-row record (`STEP_STATS`) the kernels fill during one call: steps done, clamp
+  hits, collisions, the energy collisions and the spring's damping removed, the largest penetration left, and
+  how the call ended (`status`, a `StepStatus`; with `BLOWUP`, `bad_particle` and `bad_step`, the step counted
+  from 0 within the call). Kernels write its fields by name (`stats[0].collisions += k`).
+- `StepStats` is what `Simulation.step` returns: the same figures of one call, read-only.
+- `Ledger` keeps the run's totals: counters (clamp hits, collisions, the largest penetration) and the energy
+  removed by collisions, by the spring's damping, and by external changes (moving the spring's target, picking,
+  releasing, switching gravity or the spring live). `book(call)` adds one call; `book_external(before, after)`
+  one external change.
+- `EnergyTerms` is what `Simulation.energy` returns. `total + ledger` (`total_plus_ledger`) is the quantity the
+  physics conserves: for velocity Verlet it stays constant up to the integration error.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+from .codes import StepStatus
+
+STEP_STATS = np.dtype([
+    ("steps", np.int64), ("clamps", np.int64), ("collisions", np.int64), ("loss_collision", np.float64),
+    ("loss_damping", np.float64), ("max_penetration", np.float64), ("status", np.int64),
+    ("bad_particle", np.int64), ("bad_step", np.int64)], align=True)
+
+
+def new_call_stats() -> np.ndarray:
+    """A zeroed one-row STEP_STATS record for one call of the kernels."""
+    return np.zeros(1, STEP_STATS)
+
+
+class StepStats(NamedTuple):
+    """What one `step` call did."""
+    steps: int = 0
+    clamp_hits: int = 0            # pair forces clamped to the force limit (summed over the steps)
+    collisions: int = 0            # collision responses (a particle can respond to several shapes in a step)
+    max_penetration: float = 0.0   # deepest any particle was left inside an obstacle after a step
+    loss_collision: float = 0.0    # energy the collisions removed
+    loss_damping: float = 0.0      # energy the drag spring's damping removed
+
+    @staticmethod
+    def from_record(stats: np.ndarray) -> "StepStats":
+        s = stats[0]
+        return StepStats(int(s["steps"]), int(s["clamps"]), int(s["collisions"]), float(s["max_penetration"]),
+                         float(s["loss_collision"]), float(s["loss_damping"]))
+
+
+def blew_up(stats: np.ndarray) -> bool:
+    return int(stats[0]["status"]) == StepStatus.BLOWUP
+
+
+class EnergyTerms(NamedTuple):
+    """The energy of the current state, term by term, and the ledger (see module)."""
+    kinetic: float
+    potential: float          # pair energy, with the force limit's potential (sim.forces)
+    gravity: float
+    spring: float
+    total: float
+    ledger: float             # energy removed so far: loss_collision + loss_damping + loss_external
+    total_plus_ledger: float  # the conserved quantity
+    loss_collision: float
+    loss_damping: float
+    loss_external: float
+
+
+class Ledger:
+    """The run's counters and energy ledger (see module)."""
+
+    def __init__(self):
+        self.clamp_hits = 0
+        self.collisions = 0
+        self.max_penetration = 0.0
+        self.loss_collision = 0.0
+        self.loss_damping = 0.0
+        self.loss_external = 0.0
+
+    def book(self, call: StepStats):
+        self.clamp_hits += call.clamp_hits
+        self.collisions += call.collisions
+        self.max_penetration = max(self.max_penetration, call.max_penetration)
+        self.loss_collision += call.loss_collision
+        self.loss_damping += call.loss_damping
+
+    def book_external(self, energy_before: float, energy_after: float):
+        """An external change moved the energy from `energy_before` to `energy_after`: the ledger books the
+        difference as removed, so total + ledger does not jump."""
+        self.loss_external -= energy_after - energy_before
+
+    @property
+    def removed(self) -> float:
+        return self.loss_collision + self.loss_damping + self.loss_external
+
+    def terms(self, kinetic, potential, gravity, spring) -> EnergyTerms:
+        total = kinetic + potential + gravity + spring
+        return EnergyTerms(kinetic, potential, gravity, spring, total, self.removed, total + self.removed,
+                           self.loss_collision, self.loss_damping, self.loss_external)
