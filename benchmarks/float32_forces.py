@@ -19,17 +19,22 @@ import numpy as np
 from numba import njit, prange
 
 from lab.vs_lammps import scene
-from sim.forces import lj_constants
+from sim.forces import smoothing
 from sim.neighbors import fold_side_buffers, half_list_forces
 
 
 @njit(cache=True, parallel=True, fastmath={"contract", "arcp"}, error_model="numpy")
-def half_list_forces32(spos, flat, first, cnt, lam, r0, force, side, spans):
-    """half_list_forces in float32, without the force limit (the scene's limit is out of reach)."""
-    r0sq, rc2, uc, gc = lj_constants(lam, r0)
-    r0sq = np.float32(r0sq)
-    rc2 = np.float32(rc2)
-    gc2 = np.float32(2.0 * gc)
+def half_list_forces32(spos, nl, lam, r0, force, side):
+    """half_list_forces in float32 (side: a float32 twin of nl.side), without the force limit (the scene's
+    limit is out of reach)."""
+    flat = nl.flat
+    first = nl.first
+    cnt = nl.cnt
+    spans = nl.spans
+    c = smoothing(lam, r0)
+    r0sq = np.float32(c.r0sq)
+    rc2 = np.float32(c.rc2)
+    gc2 = np.float32(2.0 * c.g_c)
     l12 = np.float32(12.0 * lam)
     zero = np.float32(0.0)
     n = spos.shape[0]
@@ -79,16 +84,16 @@ def measure(n_particles: int, steps: int, rounds: int) -> dict:
     sim = scene(int(round(n_particles ** 0.5)))
     sim.step(steps)
     sim.forces()  # the list and the sorted positions for the current state
-    cell_of, cell_start, order, spos, scell, sforce, masks, geom, table, flat, cnt, ref_pos, side, nl, spans, \
-        first, svel = sim._ws
-    lam, r0, flimit = sim.params.lambda_, sim.params.spacing, sim.params.force_limit
+    ws = sim._engine.ws  # the engine's own workspace: this experiment runs its kernel on the production list
+    nl, spos = ws.nlist, ws.slots.pos
+    law = sim.step_params().law
     pos32 = (spos - 0.5).astype(np.float32)
     force64 = np.zeros_like(spos)
     force32 = np.zeros_like(pos32)
-    side32 = np.zeros(side.shape, np.float32)
+    side32 = np.zeros(nl.side.shape, np.float32)
     kernels = {
-        "float64": lambda: half_list_forces(spos, flat, first, cnt, lam, r0, flimit, force64, side, spans),
-        "float32": lambda: half_list_forces32(pos32, flat, first, cnt, lam, r0, force32, side32, spans),
+        "float64": lambda: half_list_forces(spos, nl, law, force64),
+        "float32": lambda: half_list_forces32(pos32, nl, law.lam, law.r0, force32, side32),
     }
     reps = max(1, int(2e6 / sim.n))
     best = {}

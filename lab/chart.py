@@ -62,7 +62,11 @@ def sweep_task(scene: str, integrator: str, dt: float, reference, label: str = "
     spent = 0.0
     while spent < 0.2:
         sim = sc.make(dt, integrator)
-        e0 = sim.energy().total_plus_ledger
+        start = sim.energy()
+        e0 = start.total_plus_ledger
+        # The drift's scale: the energy in play (for the spring scene total + ledger starts at exactly 0, the
+        # spring's energy having been booked as put in from outside).
+        scale = max(abs(e0), abs(start.total))
         t0 = time.perf_counter()
         blowup = ""
         try:
@@ -82,7 +86,7 @@ def sweep_task(scene: str, integrator: str, dt: float, reference, label: str = "
     else:
         diff = sim.pos - np.asarray(reference)
         row["error"] = float(np.sqrt(np.mean(np.sum(diff * diff, axis=1))))
-        row["energy_drift"] = abs(sim.energy().total_plus_ledger - e0) / abs(e0)
+        row["energy_drift"] = abs(sim.energy().total_plus_ledger - e0) / scale
     row["host"] = os.uname().nodename
     row["pid"] = os.getpid()
     return row

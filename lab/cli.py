@@ -169,7 +169,7 @@ def _note_if_compiling():
     say so, so the wait is not taken for a hang. Silent when the cache is there, or when it cannot be inspected
     (the cache locator is numba's private API, hence the guard)."""
     try:
-        from sim.integrators import advance
+        from sim.engine import advance
         index = advance._cache._cache_file._index_path
     except Exception:
         return

@@ -1,13 +1,22 @@
 """particle-lab's physics core: numpy and numba only (never a GUI, never Rerun).
 
-Public API: `Params`, `Simulation`, `BlowUp`, the obstacles `Shape2D`, `Plane2D`, `Rect`, and
-`handle_collision`. See each module's docstring for its contract.
+Public API: `Params`, `Simulation`, `BlowUp`, the obstacles `Shape2D`, `Plane2D`, `Rect`, `handle_collision`,
+the typed results (`StepStats`, `EnergyTerms`, `CollisionEvents`, `Grid`), the pair law (`PairLaw`,
+`pair_law`) and the named choices (`Integrator`, `ForcePath`). See each module's docstring for its contract;
+README.md's "Layout" says which module does what.
 """
 
-from .collision import handle_collision, handle_collision_reference
+from .codes import ForcePath, Integrator
+from .collision import CollisionEvents, handle_collision, handle_collision_reference
+from .forces import PairLaw, pair_law
+from .guard import BlowUp
+from .ledger import EnergyTerms, StepStats
 from .params import INTEGRATORS, LIVE_FIELDS, RESTART_FIELDS, Params, default_spacing
+from .partition import Grid
 from .shapes import Plane2D, Rect, Shape2D
-from .simulation import BlowUp, Simulation
+from .simulation import FORCE_PATHS, Simulation
 
 __all__ = ["Params", "Simulation", "BlowUp", "Shape2D", "Plane2D", "Rect", "handle_collision",
-           "handle_collision_reference", "INTEGRATORS", "LIVE_FIELDS", "RESTART_FIELDS", "default_spacing"]
+           "handle_collision_reference", "INTEGRATORS", "LIVE_FIELDS", "RESTART_FIELDS", "default_spacing",
+           "StepStats", "EnergyTerms", "CollisionEvents", "Grid", "PairLaw", "pair_law", "Integrator", "ForcePath",
+           "FORCE_PATHS"]

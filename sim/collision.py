@@ -12,8 +12,10 @@ response never adds kinetic energy. For convex shapes that do not overlap (the s
 suffice, and no particle is left inside any shape.
 
 `resolve_particle` is the one implementation of the rule in compiled code; `handle_collision` and the
-simulation's per-step `collide_step` both call it, the latter with the obstacle list of the particle's cell.
-`handle_collision_reference` runs the same rule through the Python classes, for tests.
+simulation's per-step pass (`collide_particle`, one particle against the obstacle list of its cell, and
+`collide_step` over all particles) both call it. `handle_collision_reference` runs the same rule through the
+Python classes, for tests. The kernels read a particle's kinematic state as a `Motion`, the per-step context
+(the step's saved state, the obstacles and their cells, where hits are recorded) as a `Collider`.
 """
 
 from __future__ import annotations
@@ -25,7 +27,7 @@ import numpy as np
 from numba import njit, prange
 
 from .partition import clamp_axis
-from .shapes import pack_shapes
+from .shapes import PLANE_KIND, pack_shapes
 
 MAX_PASSES = 4
 
@@ -39,9 +41,97 @@ class CollisionEvents(NamedTuple):
     normal: np.ndarray     # (M, 2) float64
 
 
+class Motion(NamedTuple):
+    """One particle's position and velocity."""
+    x: float
+    y: float
+    vx: float
+    vy: float
+
+
+class Resolution(NamedTuple):
+    """What the rule did to one particle: its corrected motion, how many responses, the last obstacle and
+    face normal (-1 and 0 when none)."""
+    motion: Motion
+    responses: int
+    obstacle: int
+    nx: float
+    ny: float
+
+
+class Outcome(NamedTuple):
+    """What the per-step pass did to one particle: its motion after the rule, the responses, the energy they
+    removed and the penetration left (flat, not nested: numba's parfor analysis mis-reads a nested tuple
+    returned inside a prange body)."""
+    x: float
+    y: float
+    vx: float
+    vy: float
+    responses: int
+    removed: float
+    penetration: float
+    obstacle: int      # the last obstacle responded to (-1: none), and its face normal
+    nx: float
+    ny: float
+
+
+class EventLog(NamedTuple):
+    """Event rows (particle, obstacle, cx, cy, nx, ny) appended while there is room; zero rows: none kept."""
+    rows: np.ndarray    # (capacity, 6) float64
+    count: np.ndarray   # (1,) int64: rows written
+
+
+class Hits(NamedTuple):
+    """The last collision of each particle in a call (obstacle -1: none), by particle index."""
+    obstacle: np.ndarray  # (N,) int64
+    contact: np.ndarray   # (N, 2) float64
+    normal: np.ndarray    # (N, 2) float64
+
+
+def new_hits(n: int) -> Hits:
+    return Hits(np.full(n, -1, np.int64), np.zeros((n, 2)), np.zeros((n, 2)))
+
+
+def no_event_log() -> EventLog:
+    return EventLog(np.empty((0, 6)), np.zeros(1, np.int64))
+
+
+class Collider(NamedTuple):
+    """What the per-step collision pass reads besides the particle: the step's saved state (old position and
+    velocity: the seed's rule responds with the OLD velocity), the force (for the energy a projection moves),
+    the friction, the obstacles and their cells on the collision grid, and the event log. Flat (arrays and
+    scalars only): numba's parfor lowering cannot pass a tuple that nests arrays into a prange body. Kernels
+    only read it inside a prange body (a write there into an array held by a tuple is lost: numba 0.61)."""
+    old_pos: np.ndarray
+    old_vel: np.ndarray
+    force: np.ndarray
+    friction: float
+    table: np.ndarray          # the packed obstacles (sim.partition.ObstacleCells.table)
+    all_bits: int
+    masks: np.ndarray          # each cell's obstacle bits, on the grid below
+    ix0: int
+    iy0: int
+    ncx: int
+    ncy: int
+    h: float
+    inv_h: float               # 1 / h
+    log_rows: np.ndarray       # EventLog
+    log_count: np.ndarray
+
+
+@njit(cache=True)
+def collider(old_pos, old_vel, force, friction, ws):
+    """The Collider of a step over the workspace `ws` (sim.workspace.Workspace), whose obstacle cells are on the
+    collision grid in force."""
+    ob = ws.obstacles
+    g = ob.grid[0]
+    return Collider(old_pos, old_vel, force, friction, ob.table, ob.all_bits, ob.masks, g.ix0, g.iy0, g.ncx, g.ncy,
+                    g.h, 1.0 / g.h, ws.log.rows, ws.log.count)
+
+
 @njit(cache=True, inline="always")
 def _inside(table, m, x, y):
-    if table[m, 0] == 0.0:
+    if table[m, 0] == PLANE_KIND:
         return (x - table[m, 1]) * table[m, 3] + (y - table[m, 2]) * table[m, 4] < 0.0
     return table[m, 1] < x < table[m, 3] and table[m, 2] < y < table[m, 4]
 
@@ -49,7 +139,7 @@ def _inside(table, m, x, y):
 @njit(cache=True)
 def penetration_depth(table, m, x, y):
     """How deep (x, y) is inside shape m (0 outside or on its surface)."""
-    if table[m, 0] == 0.0:
+    if table[m, 0] == PLANE_KIND:
         d = (x - table[m, 1]) * table[m, 3] + (y - table[m, 2]) * table[m, 4]
         return -d if d < 0.0 else 0.0
     if not _inside(table, m, x, y):
@@ -60,7 +150,7 @@ def penetration_depth(table, m, x, y):
 @njit(cache=True)
 def _face(table, m, ox, oy, x, y):
     """(px, py, nx, ny): a point on the responding face and its outward unit normal (see sim.shapes.Rect)."""
-    if table[m, 0] == 0.0:
+    if table[m, 0] == PLANE_KIND:
         return table[m, 1], table[m, 2], table[m, 3], table[m, 4]
     xmin = table[m, 1]
     ymin = table[m, 2]
@@ -116,11 +206,28 @@ def _response(ovx, ovy, vx, vy, nx, ny, friction):
     return ovx - (1.0 + friction) * vn * nx, ovy - (1.0 + friction) * vn * ny
 
 
+@njit(cache=True, inline="always")
+def _log_event(log, i, m, x, y, nx, ny):
+    k = log.count[0]
+    if k < log.rows.shape[0]:
+        row = log.rows[k]
+        row[0] = i
+        row[1] = m
+        row[2] = x
+        row[3] = y
+        row[4] = nx
+        row[5] = ny
+        log.count[0] = k + 1
+
+
 @njit(cache=True)
-def resolve_particle(i, table, bits, all_bits, ox, oy, ovx, ovy, x, y, vx, vy, friction, ev, ev_count):
-    """Apply the rule to one particle against the shapes whose bits are set. Appends events to `ev` (rows of
-    particle, obstacle, cx, cy, nx, ny) while it has room (a zero-row `ev` records none). Returns
-    (x, y, vx, vy, responses, last obstacle, nx, ny)."""
+def resolve_particle(i, old, new, table, bits, all_bits, friction, log):
+    """Apply the rule to particle i, which moved from `old` to `new` (Motions), against the shapes whose bits
+    are set; events go to `log`. Returns a Resolution."""
+    x = new.x
+    y = new.y
+    vx = new.vx
+    vy = new.vy
     responses = 0
     last = -1
     lnx = 0.0
@@ -130,44 +237,36 @@ def resolve_particle(i, table, bits, all_bits, ox, oy, ovx, ovy, x, y, vx, vy, f
         for m in range(table.shape[0]):
             if (bits >> m) & 1 == 0 or not _inside(table, m, x, y):
                 continue
-            px, py, nx, ny = _face(table, m, ox, oy, x, y)
+            px, py, nx, ny = _face(table, m, old.x, old.y, x, y)
             x, y = _project(x, y, px, py, nx, ny)
             if responses == 0:
-                vx, vy = _response(ovx, ovy, vx, vy, nx, ny, friction)
-            else:
+                vx, vy = _response(old.vx, old.vy, vx, vy, nx, ny, friction)
+            else:  # later responses reflect the velocity the previous one produced
                 vx, vy = _response(vx, vy, vx, vy, nx, ny, friction)
             responses += 1
             last = m
             lnx = nx
             lny = ny
             moved = True
-            k = ev_count[0]
-            if k < ev.shape[0]:
-                ev[k, 0] = i
-                ev[k, 1] = m
-                ev[k, 2] = x
-                ev[k, 3] = y
-                ev[k, 4] = nx
-                ev[k, 5] = ny
-                ev_count[0] = k + 1
+            _log_event(log, i, m, x, y, nx, ny)
         if not moved:
             break
         # A projection may land the particle in a shape listed only in a neighbouring cell.
         bits = all_bits
-    return x, y, vx, vy, responses, last, lnx, lny
+    return Resolution(Motion(x, y, vx, vy), responses, last, lnx, lny)
 
 
 @njit(cache=True)
-def _handle_all(old_pos, old_vel, new_pos, new_vel, friction, table, ev, ev_count):
+def _handle_all(old_pos, old_vel, new_pos, new_vel, friction, table, log):
     all_bits = (1 << table.shape[0]) - 1
     for i in range(new_pos.shape[0]):
-        x, y, vx, vy, nresp, last, nx, ny = resolve_particle(
-            i, table, all_bits, all_bits, old_pos[i, 0], old_pos[i, 1], old_vel[i, 0], old_vel[i, 1],
-            new_pos[i, 0], new_pos[i, 1], new_vel[i, 0], new_vel[i, 1], friction, ev, ev_count)
-        new_pos[i, 0] = x
-        new_pos[i, 1] = y
-        new_vel[i, 0] = vx
-        new_vel[i, 1] = vy
+        old = Motion(old_pos[i, 0], old_pos[i, 1], old_vel[i, 0], old_vel[i, 1])
+        new = Motion(new_pos[i, 0], new_pos[i, 1], new_vel[i, 0], new_vel[i, 1])
+        m = resolve_particle(i, old, new, table, all_bits, all_bits, friction, log).motion
+        new_pos[i, 0] = m.x
+        new_pos[i, 1] = m.y
+        new_vel[i, 0] = m.vx
+        new_vel[i, 1] = m.vy
 
 
 def _check_pair(name, a, n=None):
@@ -185,11 +284,10 @@ def handle_collision(old_pos, old_vel, new_pos, new_vel, friction, obstacles):
     if not (0.0 <= float(friction) <= 1.0):
         raise ValueError(f"friction = {friction!r}: must be a finite number in [0, 1]")
     table = pack_shapes(obstacles)
-    ev = np.empty((max(n * MAX_PASSES * max(len(table), 1), 1), 6))
-    ev_count = np.zeros(1, dtype=np.int64)
+    log = EventLog(np.empty((max(n * MAX_PASSES * max(len(table), 1), 1), 6)), np.zeros(1, dtype=np.int64))
     if len(table):
-        _handle_all(old_pos, old_vel, new_pos, new_vel, float(friction), table, ev, ev_count)
-    return events_from_rows(ev[: ev_count[0]])
+        _handle_all(old_pos, old_vel, new_pos, new_vel, float(friction), table, log)
+    return events_from_rows(log.rows[: log.count[0]])
 
 
 def events_from_rows(rows) -> CollisionEvents:
@@ -224,90 +322,107 @@ def handle_collision_reference(old_pos, old_vel, new_pos, new_vel, friction, obs
 
 
 @njit(cache=True, inline="always")
-def collide_particle(i, j, x, y, vx, vy, old_pos, old_vel, force, friction, table, all_bits, masks, ix0, iy0, ncx,
-                     ncy, h, inv_h, hit_obstacle, hit_contact, hit_normal, no_events, no_count):
-    """The collision rule for row i (particle j) at (x, y) with velocity (vx, vy), against the obstacles of its
-    cell of the partition (ix0, iy0, ncx, ncy, h; inv_h = 1 / h); records a hit of particle j. Returns (x, y, vx,
-    vy, responses, energy removed, penetration left)."""
+def collide_particle(k, j, new, c):
+    """The collision rule for row k (particle j) of the Collider's arrays, which moved to `new` (a Motion),
+    against the obstacles of its cell of the collision grid (events name particle j). Returns an Outcome;
+    the caller records a hit (`record_hit`)."""
+    h = c.h
+    # Fields read one by one, not unpacked: numba's parfor analysis mistakes an unpacked tuple inside a prange
+    # body for an array shape.
+    x = new.x
+    y = new.y
+    vx = new.vx
+    vy = new.vy
     # x * (1/h) instead of x / h (two divisions a particle were a quarter of this pass): it may round a particle
     # on a cell's edge into the next cell, and then the box test below gives it every obstacle, so none is missed.
-    cx = clamp_axis(math.floor(x * inv_h) - ix0, ncx)
-    cy = clamp_axis(math.floor(y * inv_h) - iy0, ncy)
-    bits = masks[cy * ncx + cx]
-    x0 = (ix0 + cx) * h
-    y0 = (iy0 + cy) * h
+    cx = clamp_axis(math.floor(x * c.inv_h) - c.ix0, c.ncx)
+    cy = clamp_axis(math.floor(y * c.inv_h) - c.iy0, c.ncy)
+    bits = c.masks[cy * c.ncx + cx]
+    x0 = (c.ix0 + cx) * h
+    y0 = (c.iy0 + cy) * h
     if not (x0 <= x <= x0 + h and y0 <= y <= y0 + h):
-        bits = all_bits  # outside the partition (clamped into an edge cell): test every obstacle
+        bits = c.all_bits  # outside the partition (clamped into an edge cell): test every obstacle
     removed = 0.0
     pen = 0.0
     nresp = 0
+    last = -1
+    nx = 0.0
+    ny = 0.0
     if bits != 0:
-        nx_, ny_, nvx, nvy, nresp, last, nnx, nny = resolve_particle(
-            j, table, bits, all_bits, old_pos[i, 0], old_pos[i, 1], old_vel[i, 0], old_vel[i, 1], x, y, vx, vy,
-            friction, no_events, no_count)
+        old = Motion(c.old_pos[k, 0], c.old_pos[k, 1], c.old_vel[k, 0], c.old_vel[k, 1])
+        r = resolve_particle(j, old, new, c.table, bits, c.all_bits, c.friction, EventLog(c.log_rows, c.log_count))
+        nresp = r.responses
         if nresp > 0:
+            m = r.motion
             # Energy before minus after: kinetic, plus the potential change of the projection to first order
             # (-F . dx; exact for gravity, which is linear).
-            removed = (0.5 * (vx * vx + vy * vy - nvx * nvx - nvy * nvy)
-                       + force[i, 0] * (nx_ - x) + force[i, 1] * (ny_ - y))
-            x = nx_
-            y = ny_
-            vx = nvx
-            vy = nvy
-            hit_obstacle[j] = last
-            hit_contact[j, 0] = x
-            hit_contact[j, 1] = y
-            hit_normal[j, 0] = nnx
-            hit_normal[j, 1] = nny
-            bits = all_bits
-        for m in range(table.shape[0]):
+            removed = (0.5 * (vx * vx + vy * vy - m.vx * m.vx - m.vy * m.vy)
+                       + c.force[k, 0] * (m.x - x) + c.force[k, 1] * (m.y - y))
+            x = m.x
+            y = m.y
+            vx = m.vx
+            vy = m.vy
+            last = r.obstacle
+            nx = r.nx
+            ny = r.ny
+            bits = c.all_bits
+        for m in range(c.table.shape[0]):
             if (bits >> m) & 1:
-                pen = max(pen, penetration_depth(table, m, x, y))
-    return x, y, vx, vy, nresp, removed, pen
+                pen = max(pen, penetration_depth(c.table, m, x, y))
+    return Outcome(x, y, vx, vy, nresp, removed, pen, last, nx, ny)
+
+
+@njit(cache=True)
+def record_hit(hits, j, r):
+    """Particle j's last collision of the call is Outcome r. Not inlined on purpose: it runs only on a
+    collision, and a write through the Hits tuple inside a prange body would be lost if it were."""
+    hits.obstacle[j] = r.obstacle
+    hits.contact[j, 0] = r.x
+    hits.contact[j, 1] = r.y
+    hits.normal[j, 0] = r.nx
+    hits.normal[j, 1] = r.ny
 
 
 @njit(cache=True, inline="always")
-def is_sane(x, y, vx, vy, far, vfar):
-    """Finite, nearer than `far` to the origin and slower than `vfar` (the blow-up guard's test). A NaN or an
+def is_sane(m, far, vfar):
+    """m (a Motion or an Outcome) is finite, nearer than `far` to the origin and slower than `vfar` (the blow-up guard's test). A NaN or an
     infinity fails the comparisons by itself, so no separate finiteness test is needed."""
-    return abs(x) < far and abs(y) < far and abs(vx) < vfar and abs(vy) < vfar
+    return abs(m.x) < far and abs(m.y) < far and abs(m.vx) < vfar and abs(m.vy) < vfar
 
 
 @njit(cache=True, parallel=True)
-def collide_step(old_pos, old_vel, pos, vel, force, kick, friction, table, all_bits, masks, ix0, iy0, ncx, ncy,
-                 h, far, vfar, hit_obstacle, hit_contact, hit_normal, no_events, no_count):
-    """The per-step pass of the simulation, fused: finish the step's velocity (vel += kick * force, velocity
-    Verlet's second half kick; kick = 0 for the other integrators), resolve collisions against the obstacles
-    of each particle's cell (of the partition ix0, iy0, ncx, ncy, h), and check the particle is finite and not
-    flung out: farther than `far` from the origin, or faster than `vfar` (a box width per step: walls would
-    hide such a particle inside the box, but it is no longer physics).
+def collide_step(pos, vel, kick, c, hits, far, vfar):
+    """The per-step pass of the reference steppers, fused: finish the step's velocity (vel += kick * force,
+    velocity Verlet's second half kick; kick = 0 for the other integrators), resolve collisions against the
+    obstacles of each particle's cell (Collider c; hits recorded in `hits`), and check the particle is finite and not flung out: farther
+    than `far` from the origin, or faster than `vfar` (a box width per step: walls would hide such a particle
+    inside the box, but it is no longer physics).
 
     Returns (collisions, energy removed by collisions, max penetration left, the lowest index of a bad particle
-    or -1). `no_events` (0 rows) and `no_count` are the caller's, so the step allocates nothing."""
+    or -1). Allocates nothing."""
+    force = c.force
     n = pos.shape[0]
     collisions = 0
     removed = 0.0
     max_pen = 0.0
     bad = n
-    inv_h = 1.0 / h
     for i in prange(n):
         vx = vel[i, 0]
         vy = vel[i, 1]
         if kick != 0.0:
             vx += kick * force[i, 0]
             vy += kick * force[i, 1]
-        x, y, vx, vy, nresp, rem, pen = collide_particle(
-            i, i, pos[i, 0], pos[i, 1], vx, vy, old_pos, old_vel, force, friction, table, all_bits, masks, ix0, iy0,
-            ncx, ncy, h, inv_h, hit_obstacle, hit_contact, hit_normal, no_events, no_count)
-        collisions += nresp
-        removed += rem
-        max_pen = max(max_pen, pen)
-        if nresp > 0:
-            pos[i, 0] = x
-            pos[i, 1] = y
-        if nresp > 0 or kick != 0.0:  # untouched particles are not written back (less traffic)
-            vel[i, 0] = vx
-            vel[i, 1] = vy
-        if not is_sane(x, y, vx, vy, far, vfar):
+        m = collide_particle(i, i, Motion(pos[i, 0], pos[i, 1], vx, vy), c)
+        collisions += m.responses
+        removed += m.removed
+        max_pen = max(max_pen, m.penetration)
+        if m.responses > 0:
+            pos[i, 0] = m.x
+            pos[i, 1] = m.y
+            record_hit(hits, i, m)
+        if m.responses > 0 or kick != 0.0:  # untouched particles are not written back (less traffic)
+            vel[i, 0] = m.vx
+            vel[i, 1] = m.vy
+        if not is_sane(m, far, vfar):
             bad = min(bad, i)
     return collisions, removed, max_pen, (bad if bad < n else -1)

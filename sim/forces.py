@@ -16,12 +16,17 @@ lambda at r0), the price of a force that vanishes smoothly at a cutoff as short 
 
 The force limit (seed B): the magnitude of each pair force is clamped to `force_limit` L, and a clamped pair is
 counted ("clamp hits"). The clamped force is still a function of r alone, so it is conservative: its potential
-U_L (`clamped_law`, `pair_energy_limited`) follows U where |F| <= L and is linear with slope L where the clamp
+U_L (`PairLaw`, `limited_energy`) follows U where |F| <= L and is linear with slope L where the clamp
 acts (r < r_rep on the repulsive side, and the band ra < r < rb around the steepest attraction when L is below the
 largest attraction), shifted so that it is continuous. The energy reported is U_L, so the limit puts no energy
 in or out and the ledger has nothing to book for it.
 
-Gravity adds (0, -g) to every particle (unit mass). The drag spring joins the picked particle p to a target t:
+`PairLaw` carries lambda, r0, L and the constants of U_L; `pair_law(lambda, r0, L)` makes one (by bisection,
+once per restart). `smoothed_energy`/`smoothed_force` (U and F without the limit) and `limited_energy`/
+`limited_force` (with it) evaluate the law at one distance, for tests, tables and plots.
+
+Gravity adds (0, -g) to every particle (unit mass). The drag spring (`Spring`: particle, target, k, damping c,
+natural length L) joins the picked particle p to a target t:
 F = -k (|d| - L) d/|d| - c ((v . d) / |d|^2) d, d = x_p - t; its damping part is returned apart so the energy
 ledger can book the work it does.
 
@@ -31,49 +36,83 @@ and `brute_pair_forces` over all pairs (seed A's animate2(), O(N^2)), used to do
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 from numba import njit, prange
 
 from .partition import neighbour_rows, row_span
 
 
+class PairLaw(NamedTuple):
+    """The clamped pair law of one run (see module): its parameters and the constants of U_L."""
+    lam: float     # well depth lambda
+    r0: float      # equilibrium distance
+    limit: float   # force limit L
+    r_rep: float   # below r_rep the repulsion is clamped to L
+    ra: float      # the attraction is clamped to L on (ra, rb) (ra = rb: it never reaches L)
+    rb: float
+    u_rep: float   # U(r_rep)
+    u_rb: float    # U(rb)
+    delta: float   # the shift that keeps U_L continuous across the attractive band
+
+
+class Smoothing(NamedTuple):
+    """Constants of the smoothed law: r0^2, rc^2 = (2 r0)^2, U_LJ(rc) and G_c = dU_LJ/d(r^2) at rc."""
+    r0sq: float
+    rc2: float
+    u_c: float
+    g_c: float
+
+
+class Spring(NamedTuple):
+    """The drag spring of one call: particle (or slot; -1: none) joined to the target (tx, ty)."""
+    particle: int
+    tx: float
+    ty: float
+    k: float
+    damping: float
+    rest: float
+
+
 @njit(cache=True, inline="always")
-def lj_constants(lam, r0):
-    """(r0^2, rc^2, U_LJ(rc), G_c) of the smoothed law."""
+def smoothing(lam, r0):
     r0sq = r0 * r0
     rc2 = 4.0 * r0sq
     xc = r0sq / rc2
     xc3 = xc * xc * xc
     xc6 = xc3 * xc3
-    uc = lam * (xc6 - 2.0 * xc3)
-    gc = -6.0 * lam * (xc6 - xc3) / rc2
-    return r0sq, rc2, uc, gc
+    return Smoothing(r0sq, rc2, lam * (xc6 - 2.0 * xc3), -6.0 * lam * (xc6 - xc3) / rc2)
 
 
 @njit(cache=True, inline="always")
-def pair_ff(r2, lam, r0sq, gc):
+def pair_ff(r2, lam, r0sq, g_c):
     """ff such that the force on i from j is ff * (x_i - x_j), before the limit."""
     inv = 1.0 / r2
     x = r0sq * inv
     x3 = x * x * x
-    return 12.0 * lam * (x3 * x3 - x3) * inv + 2.0 * gc
+    return 12.0 * lam * (x3 * x3 - x3) * inv + 2.0 * g_c
 
 
 @njit(cache=True, inline="always")
-def pair_energy(r2, lam, r0sq, rc2, uc, gc):
-    x = r0sq / r2
+def pair_energy(r2, lam, c):
+    """U(r) of the smoothed law (c: its Smoothing), before the limit."""
+    x = c.r0sq / r2
     x3 = x * x * x
-    return lam * (x3 * x3 - 2.0 * x3) - uc - (r2 - rc2) * gc
+    return lam * (x3 * x3 - 2.0 * x3) - c.u_c - (r2 - c.rc2) * c.g_c
 
 
-def _smoothed_force(r, lam, r0):
-    r0sq, rc2, uc, gc = lj_constants(lam, r0)
-    return pair_ff(r * r, lam, r0sq, gc) * r
+@njit(cache=True)
+def smoothed_force(r, lam, r0):
+    """The radial pair force F(r) = -dU/dr of the smoothed law, before the limit (positive: repulsive)."""
+    c = smoothing(lam, r0)
+    return pair_ff(r * r, lam, c.r0sq, c.g_c) * r
 
 
-def _smoothed_energy(r, lam, r0):
-    r0sq, rc2, uc, gc = lj_constants(lam, r0)
-    return pair_energy(r * r, lam, r0sq, rc2, uc, gc)
+@njit(cache=True)
+def smoothed_energy(r, lam, r0):
+    """U(r) of the smoothed law, before the limit (0 at and beyond rc = 2 r0 is the caller's cut)."""
+    return pair_energy(r * r, lam, smoothing(lam, r0))
 
 
 def _bisect(f, lo, hi):
@@ -88,60 +127,83 @@ def _bisect(f, lo, hi):
     return 0.5 * (lo + hi)
 
 
-def clamped_law(lam: float, r0: float, flimit: float) -> np.ndarray:
-    """Constants of the clamped pair potential U_L: [r_rep, ra, rb, U(r_rep), U(rb), delta, L] (see module).
-    Without an attractive band, ra = rb = the radius of the steepest attraction and delta = 0."""
+def pair_law(lam: float, r0: float, limit: float) -> PairLaw:
+    """The PairLaw of lambda, r0 and the force limit (see module). Without an attractive band, ra = rb = the
+    radius of the steepest attraction and delta = 0."""
+    lam, r0, limit = float(lam), float(r0), float(limit)
     if lam == 0.0:
-        return np.array([0.0, r0, r0, 0.0, 0.0, 0.0, flimit])
-    dF = lambda r: (_smoothed_force(r * (1 + 1e-7), lam, r0) - _smoothed_force(r * (1 - 1e-7), lam, r0))
-    r_m = _bisect(dF, r0, 2.0 * r0)  # steepest attraction: F has its minimum there
-    r_rep = _bisect(lambda r: _smoothed_force(r, lam, r0) - flimit, 1e-6 * r0, r_m)
-    if -_smoothed_force(r_m, lam, r0) > flimit:
-        ra = _bisect(lambda r: _smoothed_force(r, lam, r0) + flimit, r_rep, r_m)
-        rb = _bisect(lambda r: _smoothed_force(r, lam, r0) + flimit, r_m, 2.0 * r0)
+        return PairLaw(lam, r0, limit, 0.0, r0, r0, 0.0, 0.0, 0.0)
+    force = lambda r: smoothed_force(r, lam, r0)
+    energy = lambda r: smoothed_energy(r, lam, r0)
+    r_m = _bisect(lambda r: force(r * (1 + 1e-7)) - force(r * (1 - 1e-7)), r0, 2.0 * r0)  # steepest attraction
+    r_rep = _bisect(lambda r: force(r) - limit, 1e-6 * r0, r_m)
+    if -force(r_m) > limit:
+        ra = _bisect(lambda r: force(r) + limit, r_rep, r_m)
+        rb = _bisect(lambda r: force(r) + limit, r_m, 2.0 * r0)
     else:
         ra = rb = r_m
-    u_rb = _smoothed_energy(rb, lam, r0)
-    delta = u_rb - flimit * (rb - ra) - _smoothed_energy(ra, lam, r0)
-    return np.array([r_rep, ra, rb, _smoothed_energy(r_rep, lam, r0), u_rb, delta, flimit])
+    u_rb = energy(rb)
+    delta = u_rb - limit * (rb - ra) - energy(ra)
+    return PairLaw(lam, r0, limit, r_rep, ra, rb, energy(r_rep), u_rb, delta)
 
 
 @njit(cache=True, inline="always")
-def pair_energy_limited(r2, lam, r0sq, rc2, uc, gc, law):
-    """U_L(r): the potential whose force is the clamped pair force."""
-    r_rep = law[0]
-    ra = law[1]
-    rb = law[2]
-    if r2 >= rb * rb:
-        return pair_energy(r2, lam, r0sq, rc2, uc, gc)
-    if r2 >= ra * ra:
-        return law[4] - law[6] * (rb - np.sqrt(r2))
-    if r2 >= r_rep * r_rep:
-        return pair_energy(r2, lam, r0sq, rc2, uc, gc) + law[5]
-    return law[3] + law[5] + law[6] * (r_rep - np.sqrt(r2))
+def pair_energy_limited(r2, law, c):
+    """U_L(r): the potential whose force is the clamped pair force (c: the law's Smoothing)."""
+    if r2 >= law.rb * law.rb:
+        return pair_energy(r2, law.lam, c)
+    if r2 >= law.ra * law.ra:
+        return law.u_rb - law.limit * (law.rb - np.sqrt(r2))
+    if r2 >= law.r_rep * law.r_rep:
+        return pair_energy(r2, law.lam, c) + law.delta
+    return law.u_rep + law.delta + law.limit * (law.r_rep - np.sqrt(r2))
 
 
 @njit(cache=True, inline="always")
-def limited(ff, r2, flimit2):
+def limited(ff, r2, limit2):
     """(ff after the force limit, whether it was clamped). |F| = |ff| r, compared squared to avoid a sqrt."""
-    if ff * ff * r2 > flimit2:
-        lim = np.sqrt(flimit2 / r2)
+    if ff * ff * r2 > limit2:
+        lim = np.sqrt(limit2 / r2)
         return (lim if ff > 0.0 else -lim), True
     return ff, False
+
+
+@njit(cache=True)
+def limited_energy(r, law):
+    """U_L(r) of the clamped law, 0 at and beyond the cutoff 2 r0."""
+    c = smoothing(law.lam, law.r0)
+    r2 = r * r
+    return pair_energy_limited(r2, law, c) if r2 < c.rc2 else 0.0
+
+
+@njit(cache=True)
+def limited_force(r, law):
+    """The radial pair force of the clamped law (positive: repulsive), 0 at and beyond the cutoff."""
+    c = smoothing(law.lam, law.r0)
+    r2 = r * r
+    if r2 >= c.rc2:
+        return 0.0
+    ff, hit = limited(pair_ff(r2, law.lam, c.r0sq, c.g_c), r2, law.limit * law.limit)
+    return ff * r
 
 
 # error_model="numpy" on the pair kernels: IEEE results (a coincident pair gives inf or NaN, which the blow-up
 # guard then reports with the particle) instead of a Python-style division-by-zero test on every pair.
 @njit(cache=True, parallel=True, error_model="numpy")
-def grid_pair_forces(spos, scell, cell_start, ncx, ncy, lam, r0, flimit, sforce):
+def grid_pair_forces(spos, scell, cell_start, grid, law, sforce):
     """Pair forces on particles in cell order (spos[k] is the k-th particle of the sorted order, scell[k] its
-    cell). Each particle sums its own neighbours over the 3 x 3 block of cells (full shell: no two iterations
-    write the same element). Returns the number of clamped pair visits / 2 (= clamped pairs)."""
-    r0sq, rc2, uc, gc = lj_constants(lam, r0)
-    flimit2 = flimit * flimit
-    n = spos.shape[0]
+    cell of `grid`). Each particle sums its own neighbours over the 3 x 3 block of cells (full shell: no two
+    iterations write the same element). Returns the number of clamped pair visits / 2 (= clamped pairs)."""
+    lam = law.lam
+    c = smoothing(lam, law.r0)
+    r0sq = c.r0sq
+    rc2 = c.rc2
+    g_c = c.g_c
+    limit2 = law.limit * law.limit
+    ncx = grid.ncx
+    ncy = grid.ncy
     clamps = 0
-    for k in prange(n):
+    for k in prange(spos.shape[0]):
         cx, cy, row0, row1 = neighbour_rows(scell[k], ncx, ncy)
         xi = spos[k, 0]
         yi = spos[k, 1]
@@ -154,8 +216,7 @@ def grid_pair_forces(spos, scell, cell_start, ncx, ncy, lam, r0, flimit, sforce)
                 dy = yi - spos[m, 1]
                 r2 = dx * dx + dy * dy
                 if r2 < rc2 and m != k:
-                    ff = pair_ff(r2, lam, r0sq, gc)
-                    ff, hit = limited(ff, r2, flimit2)
+                    ff, hit = limited(pair_ff(r2, lam, r0sq, g_c), r2, limit2)
                     fx += ff * dx
                     fy += ff * dy
                     if hit:
@@ -166,10 +227,14 @@ def grid_pair_forces(spos, scell, cell_start, ncx, ncy, lam, r0, flimit, sforce)
 
 
 @njit(cache=True, parallel=True, error_model="numpy")
-def brute_pair_forces(pos, lam, r0, flimit, force):
+def brute_pair_forces(pos, law, force):
     """The same pair forces by looking at all N^2 pairs (the reference path)."""
-    r0sq, rc2, uc, gc = lj_constants(lam, r0)
-    flimit2 = flimit * flimit
+    lam = law.lam
+    c = smoothing(lam, law.r0)
+    r0sq = c.r0sq
+    rc2 = c.rc2
+    g_c = c.g_c
+    limit2 = law.limit * law.limit
     n = pos.shape[0]
     clamps = 0
     for i in prange(n):
@@ -182,8 +247,7 @@ def brute_pair_forces(pos, lam, r0, flimit, force):
             dy = yi - pos[j, 1]
             r2 = dx * dx + dy * dy
             if r2 < rc2 and j != i:
-                ff = pair_ff(r2, lam, r0sq, gc)
-                ff, hit = limited(ff, r2, flimit2)
+                ff, hit = limited(pair_ff(r2, lam, r0sq, g_c), r2, limit2)
                 fx += ff * dx
                 fy += ff * dy
                 if hit:
@@ -194,11 +258,14 @@ def brute_pair_forces(pos, lam, r0, flimit, force):
 
 
 @njit(cache=True, parallel=True, error_model="numpy")
-def grid_pair_energy(spos, scell, cell_start, ncx, ncy, lam, r0, law):
-    r0sq, rc2, uc, gc = lj_constants(lam, r0)
-    n = spos.shape[0]
+def grid_pair_energy(spos, scell, cell_start, grid, law):
+    """The pair energy (U_L summed over pairs) over the cell list, particles in cell order as for the forces."""
+    c = smoothing(law.lam, law.r0)
+    rc2 = c.rc2
+    ncx = grid.ncx
+    ncy = grid.ncy
     total = 0.0
-    for k in prange(n):
+    for k in prange(spos.shape[0]):
         cx, cy, row0, row1 = neighbour_rows(scell[k], ncx, ncy)
         e = 0.0
         for ry in range(row0, row1):
@@ -208,14 +275,16 @@ def grid_pair_energy(spos, scell, cell_start, ncx, ncy, lam, r0, law):
                 dy = spos[k, 1] - spos[m, 1]
                 r2 = dx * dx + dy * dy
                 if r2 < rc2 and m != k:
-                    e += pair_energy_limited(r2, lam, r0sq, rc2, uc, gc, law)
+                    e += pair_energy_limited(r2, law, c)
         total += 0.5 * e
     return total
 
 
 @njit(cache=True, parallel=True, error_model="numpy")
-def brute_pair_energy(pos, lam, r0, law):
-    r0sq, rc2, uc, gc = lj_constants(lam, r0)
+def brute_pair_energy(pos, law):
+    """The same by all pairs."""
+    c = smoothing(law.lam, law.r0)
+    rc2 = c.rc2
     n = pos.shape[0]
     total = 0.0
     for i in prange(n):
@@ -225,30 +294,31 @@ def brute_pair_energy(pos, lam, r0, law):
             dy = pos[i, 1] - pos[j, 1]
             r2 = dx * dx + dy * dy
             if r2 < rc2:
-                e += pair_energy_limited(r2, lam, r0sq, rc2, uc, gc, law)
+                e += pair_energy_limited(r2, law, c)
         total += e
     return total
 
 
 @njit(cache=True)
-def spring_force(pos, vel, p, tx, ty, k, c, rest):
-    """Force of the drag spring on particle p: (elastic fx, fy, damping fx, fy)."""
-    dx = pos[p, 0] - tx
-    dy = pos[p, 1] - ty
+def spring_force(pos, vel, spring):
+    """Force of the drag spring on its particle: (elastic fx, fy, damping fx, fy)."""
+    p = spring.particle
+    dx = pos[p, 0] - spring.tx
+    dy = pos[p, 1] - spring.ty
     d2 = dx * dx + dy * dy
     if d2 == 0.0:
-        return 0.0, 0.0, -c * vel[p, 0], -c * vel[p, 1]
+        return 0.0, 0.0, -spring.damping * vel[p, 0], -spring.damping * vel[p, 1]
     d = np.sqrt(d2)
-    s = -k * (d - rest) / d
-    damp = -c * (vel[p, 0] * dx + vel[p, 1] * dy) / d2
+    s = -spring.k * (d - spring.rest) / d
+    damp = -spring.damping * (vel[p, 0] * dx + vel[p, 1] * dy) / d2
     return s * dx, s * dy, damp * dx, damp * dy
 
 
 @njit(cache=True)
-def spring_energy(pos, p, tx, ty, k, rest):
-    if p < 0:
+def spring_energy(pos, spring):
+    if spring.particle < 0:
         return 0.0
-    dx = pos[p, 0] - tx
-    dy = pos[p, 1] - ty
-    ext = np.sqrt(dx * dx + dy * dy) - rest
-    return 0.5 * k * ext * ext
+    dx = pos[spring.particle, 0] - spring.tx
+    dy = pos[spring.particle, 1] - spring.ty
+    ext = np.sqrt(dx * dx + dy * dy) - spring.rest
+    return 0.5 * spring.k * ext * ext

@@ -19,6 +19,7 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import numpy as np
+from numba import njit
 
 from .codes import StepStatus
 
@@ -51,6 +52,35 @@ class StepStats(NamedTuple):
 
 def blew_up(stats: np.ndarray) -> bool:
     return int(stats[0]["status"]) == StepStatus.BLOWUP
+
+
+@njit(cache=True)
+def book_step(stats, clamps, collisions, removed, max_pen, bad, step):
+    """Add one step to the call's statistics; a bad particle (bad >= 0) stops the call: returns True."""
+    st = stats[0]
+    st.clamps += clamps
+    st.collisions += collisions
+    st.loss_collision += removed
+    st.max_penetration = max(st.max_penetration, max_pen)
+    st.steps += 1
+    if bad >= 0:
+        st.status = StepStatus.BLOWUP
+        st.bad_particle = bad
+        st.bad_step = step
+        return True
+    return False
+
+
+@njit(cache=True)
+def book_damping(s, particle, stats):
+    """The drag spring damping's work over the step (trapezoid of its force at the step's start and end, times
+    the particle's displacement), booked before the velocities change; the end becomes the next start."""
+    d = s.damping
+    if particle >= 0:
+        stats[0].loss_damping -= 0.5 * ((d[0, 0] + d[1, 0]) * (s.pos[particle, 0] - s.old_pos[particle, 0])
+                                        + (d[0, 1] + d[1, 1]) * (s.pos[particle, 1] - s.old_pos[particle, 1]))
+    d[0, 0] = d[1, 0]
+    d[0, 1] = d[1, 1]
 
 
 class EnergyTerms(NamedTuple):

@@ -1,10 +1,12 @@
 """The fast force path: a Verlet neighbour list with a skin, Newton's third law, race-free thread blocks.
 
 Contract.
-- The list is built over particles counting-sorted into cells of side rl = rc + skin (so every pair within rl is
-  in the same or a neighbouring cell), in compressed rows: slot k's neighbours are
+- A `NeighborList` is built over particles counting-sorted into cells of side rl = rc + skin (so every pair
+  within rl is in the same or a neighbouring cell), in compressed rows: slot k's neighbours are
   `flat[first[k] : first[k] + cnt[k]]`, the slots m > k within rl of slot k in ascending order (a half list:
-  each pair once). Thread t builds and later reads the rows of its block of slots [lo_t, hi_t) inside its own
+  each pair once). Its `status` record says whether it is valid, how often it was rebuilt, the capacity the
+  last build needed, the list grid's shape (for the cell-list fallback) and whether the slot-order arrays
+  still hold the state the last fast-path call ended with. Thread t builds and later reads the rows of its block of slots [lo_t, hi_t) inside its own
   region t of `flat`, so the build needs one pass and no prefix sum. `ref_pos[k]` is where slot k was at the
   build, `spans[t]` = (lo_t, one past the highest slot block t reaches).
 - It stays valid while no particle has moved more than skin / 2 since the build (two particles then cannot have
@@ -16,24 +18,70 @@ Contract.
   races, deterministic, and no (threads x N) buffers to clear and sum.
 - A region too small for its rows makes `build_list` return the capacity it needs (> flat.size); the list is then
   incomplete, the caller uses the plain cell path for that step and grows `flat`.
-- The state is in slot order while these kernels run (the simulation keeps it so for a whole call, see
-  sim.integrators), so every access but the neighbours' positions is sequential; `gather`, `scatter` and
+- The state is in slot order while these kernels run (the fast path keeps it so for a whole call, see
+  sim.fast_path), so every access but the neighbours' positions is sequential; `gather`, `scatter` and
   `permute_in_place` move arrays between particle order and slot order.
+- The lifecycle over a `sim.workspace.Workspace`: `rebuild_list` (from particle order), `resort_and_rebuild`
+  (in slot order, carrying the state and `order` along), `listed_pair_forces` (the list, or the cell list over
+  the list's cells while it is incomplete).
 Forces equal the brute-force reference to rounding (tests hold them to 1e-10 relative).
 """
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
+import numpy as np
 from numba import njit, prange
 
-from .forces import limited, lj_constants, pair_ff
-from .partition import neighbour_rows, row_span
+from .forces import grid_pair_forces, limited, pair_ff, smoothing
+from .partition import (CellSort, Grid, axis_cell, build_cells, grid_geometry, neighbour_rows, row_span,
+                        set_obstacle_grid)
+
+# The list's indices are unsigned: numba then knows they are never negative and drops the wrap-around test
+# from every neighbour access (measured: 18% off the force kernel at 1M particles).
+LIST_INDEX = np.uint32
+
+NL_STATUS = np.dtype([("valid", np.bool_), ("rebuilds", np.int64), ("need", np.int64), ("ncx", np.int64),
+                      ("ncy", np.int64), ("slots_current", np.bool_)], align=True)
+
+
+class NeighborList(NamedTuple):
+    """The half list in compressed rows, per thread region (see module)."""
+    flat: np.ndarray     # (capacity,) LIST_INDEX: the rows, thread t's inside region t
+    first: np.ndarray    # (N,) LIST_INDEX: slot k's row starts at flat[first[k]]
+    cnt: np.ndarray      # (N,) LIST_INDEX: and has cnt[k] entries
+    ref_pos: np.ndarray  # (N, 2): where slot k was at the build
+    side: np.ndarray     # (threads, N, 2): each thread's forces on slots past its block
+    spans: np.ndarray    # (threads, 2) int64: (first slot, one past the highest slot reached) per block
+    status: np.ndarray   # (1,) NL_STATUS
+
+
+def new_neighbor_list(n: int, room: int, threads: int) -> NeighborList:
+    """An empty (invalid) list for n particles with room for `room` neighbours each (n = 0: none)."""
+    t = threads if n else 0
+    return NeighborList(np.zeros(room * n, LIST_INDEX), np.zeros(n, LIST_INDEX), np.zeros(n, LIST_INDEX),
+                        np.zeros((n, 2)), np.zeros((t, n, 2)), np.zeros((max(t, 1), 2), np.int64),
+                        np.zeros(1, NL_STATUS))
+
+
+def with_capacity(nl: NeighborList, capacity: int) -> NeighborList:
+    """The same list with a new, larger `flat` (invalid until rebuilt)."""
+    nl.status[0]["valid"] = False
+    return nl._replace(flat=np.zeros(int(capacity), LIST_INDEX))
 
 
 @njit(cache=True, parallel=True)
-def build_list(spos, scell, cell_start, ncx, ncy, rl2, flat, first, cnt, ref_pos, spans):
-    """Half neighbour list over the 3 x 3 cell block, into thread regions of `flat`. Returns the capacity of
-    `flat` the rows need (<= flat.shape[0]: the list is complete)."""
+def build_list(spos, scell, cell_start, grid, rl2, nl):
+    """Half neighbour list over the 3 x 3 cell block of `grid`, into thread regions of `nl.flat`. Returns the
+    capacity of `flat` the rows need (<= flat.shape[0]: the list is complete)."""
+    flat = nl.flat
+    first = nl.first
+    cnt = nl.cnt
+    ref_pos = nl.ref_pos
+    spans = nl.spans
+    ncx = grid.ncx
+    ncy = grid.ncy
     n = spos.shape[0]
     threads = spans.shape[0]
     cap = flat.shape[0]
@@ -73,10 +121,19 @@ def build_list(spos, scell, cell_start, ncx, ncy, rl2, flat, first, cnt, ref_pos
 # contract (fused multiply-add) and arcp (x / y as x * (1 / y)) only: no reassociation, so sums keep their order
 # and the result stays deterministic. error_model="numpy" as for every pair kernel (sim.forces).
 @njit(cache=True, parallel=True, fastmath={"contract", "arcp"}, error_model="numpy")
-def half_list_forces(spos, flat, first, cnt, lam, r0, flimit, force, side, spans):
+def half_list_forces(spos, nl, law, force):
     """Pair forces from the half list into force (slot order). Returns the number of clamped pairs."""
-    r0sq, rc2, uc, gc = lj_constants(lam, r0)
-    flimit2 = flimit * flimit
+    flat = nl.flat
+    first = nl.first
+    cnt = nl.cnt
+    side = nl.side
+    spans = nl.spans
+    lam = law.lam
+    c = smoothing(lam, law.r0)
+    r0sq = c.r0sq
+    rc2 = c.rc2
+    g_c = c.g_c
+    limit2 = law.limit * law.limit
     n = spos.shape[0]
     threads = spans.shape[0]
     clamps = 0
@@ -102,7 +159,7 @@ def half_list_forces(spos, flat, first, cnt, lam, r0, flimit, force, side, spans
                 dx = xi - spos[m, 0]
                 dy = yi - spos[m, 1]
                 r2 = dx * dx + dy * dy
-                ff, hit = limited(pair_ff(r2, lam, r0sq, gc), r2, flimit2)  # a rare, well-predicted branch
+                ff, hit = limited(pair_ff(r2, lam, r0sq, g_c), r2, limit2)  # a rare, well-predicted branch
                 hits += 1 if hit and r2 < rc2 else 0
                 # Pairs between rc and rc + skin get zero, by a select rather than a branch: which side of rc a
                 # listed pair is on is a coin toss, and a mispredicted branch costs more than the arithmetic.
@@ -139,14 +196,6 @@ def fold_side_buffers(force, side, spans):
 
 
 @njit(cache=True, inline="always")
-def drift_particle(x, y, vx, vy, fx, fy, dt):
-    """Velocity Verlet's first half for one particle: v += F dt/2, x += v dt."""
-    vx += 0.5 * dt * fx
-    vy += 0.5 * dt * fy
-    return x + dt * vx, y + dt * vy, vx, vy
-
-
-@njit(cache=True, inline="always")
 def displacement2(x, y, ref_pos, k):
     """Squared distance of (x, y) from where slot k was at the build; NaN counts as infinitely far (a rebuild,
     and the guard reports it)."""
@@ -154,29 +203,6 @@ def displacement2(x, y, ref_pos, k):
     dy = y - ref_pos[k, 1]
     d2 = dx * dx + dy * dy
     return d2 if d2 == d2 else 1e300
-
-
-@njit(cache=True, parallel=True)
-def drift(pos, vel, force, old_pos, old_vel, dt, ref_pos):
-    """Save the old state and do velocity Verlet's first half, in slot order; returns the largest squared
-    displacement from ref_pos."""
-    worst = 0.0
-    for k in prange(pos.shape[0]):
-        x = pos[k, 0]
-        y = pos[k, 1]
-        vx = vel[k, 0]
-        vy = vel[k, 1]
-        old_pos[k, 0] = x
-        old_pos[k, 1] = y
-        old_vel[k, 0] = vx
-        old_vel[k, 1] = vy
-        x, y, vx, vy = drift_particle(x, y, vx, vy, force[k, 0], force[k, 1], dt)
-        vel[k, 0] = vx
-        vel[k, 1] = vy
-        pos[k, 0] = x
-        pos[k, 1] = y
-        worst = max(worst, displacement2(x, y, ref_pos, k))
-    return worst
 
 
 @njit(cache=True, parallel=True)
@@ -203,6 +229,18 @@ def gather(src, order, dst):
 
 
 @njit(cache=True, parallel=True)
+def gather_cells(pos, sort, spos, scell):
+    """Positions and cells into the sort's slot order: spos[k] = pos[order[k]], scell[k] = its cell."""
+    order = sort.order
+    cell_of = sort.cell_of
+    for k in prange(pos.shape[0]):
+        i = order[k]
+        spos[k, 0] = pos[i, 0]
+        spos[k, 1] = pos[i, 1]
+        scell[k] = cell_of[i]
+
+
+@njit(cache=True, parallel=True)
 def scatter(src, order, dst, also=None):
     """dst[order[k]] = src[k] (slot order back to particle order), and into `also` as well if given."""
     for k in prange(src.shape[0]):
@@ -223,3 +261,82 @@ def permute_in_place(a, perm, tmp):
     for k in prange(a.shape[0]):
         a[k, 0] = tmp[k, 0]
         a[k, 1] = tmp[k, 1]
+
+
+@njit(cache=True, parallel=True)
+def _compose(order, perm, tmp):
+    for k in prange(order.shape[0]):
+        tmp[k] = order[perm[k]]
+    for k in prange(order.shape[0]):
+        order[k] = tmp[k]
+
+
+@njit(cache=True, parallel=True)
+def _slot_cells(spos, grid, scell):
+    ncx = grid.ncx
+    for k in prange(spos.shape[0]):
+        scell[k] = axis_cell(spos[k, 1], grid.h, grid.iy0, grid.ncy) * ncx + axis_cell(spos[k, 0], grid.h,
+                                                                                        grid.ix0, ncx)
+
+
+# ------------------------------------------------------------------------------------------------ lifecycle
+# ws: a sim.workspace.Workspace; p: a sim.workspace.StepParams.
+
+@njit(cache=True)
+def _build(ws, grid, p):
+    """Build the half list over the slot-order positions and cells of `grid` and record its status."""
+    rl = p.cutoff + p.skin
+    nl = ws.nlist
+    need = build_list(ws.slots.pos, ws.slots.cell, ws.sort.cell_start, grid, rl * rl, nl)
+    st = nl.status[0]
+    st.rebuilds += 1
+    st.need = need
+    st.valid = need <= nl.flat.shape[0]
+    st.ncx = grid.ncx
+    st.ncy = grid.ncy
+
+
+@njit(cache=True)
+def _list_grid(pos, ws, p):
+    """Re-choose the collision grid (cells of rc) for pos, and return the list's grid (cells of rc + skin)."""
+    set_obstacle_grid(ws.obstacles, grid_geometry(pos, p.cutoff, p.max_cells))
+    return grid_geometry(pos, p.cutoff + p.skin, p.max_cells)
+
+
+@njit(cache=True)
+def rebuild_list(pos, ws, p):
+    """From particle order: sort into cells of rc + skin, gather the positions into slot order, build."""
+    grid = _list_grid(pos, ws, p)
+    build_cells(pos, grid, ws.sort)
+    gather_cells(pos, ws.sort, ws.slots.pos, ws.slots.cell)
+    _build(ws, grid, p)
+
+
+@njit(cache=True)
+def resort_and_rebuild(ws, old_pos, old_vel, p):
+    """In slot order: re-sort the state held in slot order (positions, velocities, and the step's saved old
+    state) into the cells of the current positions, carry `order` along, and build the list. Particles move
+    little between rebuilds, so the permutation is nearly local and cheap on the cache."""
+    slots = ws.slots
+    sort = ws.sort
+    grid = _list_grid(slots.pos, ws, p)
+    perm = slots.cell  # scratch until the cells are written below
+    build_cells(slots.pos, grid, CellSort(sort.cell_of, sort.cell_start, perm))
+    # The force in slot order is about to be recomputed, so its array serves as the scratch of the permutations.
+    for a in (slots.pos, slots.vel, old_pos, old_vel):
+        permute_in_place(a, perm, slots.force)
+    _compose(sort.order, perm, sort.cell_of)
+    _slot_cells(slots.pos, grid, slots.cell)
+    _build(ws, grid, p)
+
+
+@njit(cache=True)
+def listed_pair_forces(ws, law):
+    """Pair forces over the neighbour list into ws.slots.force (slot order). With an incomplete list (overflow)
+    the cell list over the list's (larger) cells is used, still exact. Returns clamped pairs."""
+    st = ws.nlist.status[0]
+    slots = ws.slots
+    if st.valid:
+        return half_list_forces(slots.pos, ws.nlist, law, slots.force)
+    grid = Grid(0, 0, st.ncx, st.ncy, 0.0)  # the fallback reads only the list grid's shape
+    return grid_pair_forces(slots.pos, slots.cell, ws.sort.cell_start, grid, law, slots.force)

@@ -37,10 +37,16 @@ def default_spacing(grid_size: int) -> float:
     return min(0.08, 0.5 / max(grid_size - 1, 1))
 
 
-def _number_field(default, lo, hi, lo_open=False, hi_open=False, doc="", unit="", when="restart",
-                  allow_none=False, integer=False):
-    return field(default=default, metadata=dict(kind="int" if integer else "float", lo=lo, hi=hi, lo_open=lo_open,
-                               hi_open=hi_open, doc=doc, unit=unit, when=when, allow_none=allow_none))
+_NUMBER_DEFAULTS = dict(lo_open=False, hi_open=False, doc="", unit="", when="restart", allow_none=False)
+
+
+def _number_field(default, lo, hi, integer=False, **meta):
+    """A numeric field in [lo, hi]; `meta` overrides _NUMBER_DEFAULTS (open ends, doc, unit, when, None allowed)."""
+    unknown = set(meta) - set(_NUMBER_DEFAULTS)
+    if unknown:
+        raise TypeError(f"unknown field metadata: {sorted(unknown)}")
+    return field(default=default, metadata=dict(_NUMBER_DEFAULTS, **meta, kind="int" if integer else "float",
+                                                lo=lo, hi=hi))
 
 
 def _bool_field(default, doc, when="restart"):

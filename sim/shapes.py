@@ -11,7 +11,8 @@ Contract. A shape answers three questions, for one point or many:
 
 These classes are the readable statement of the rule and the public API. The compiled kernels in
 `sim.collision` read the same shapes as rows of a packed float64 table (`pack_shapes`): [kind, a, b, c, d] with
-kind 0 = plane (a, b = a point on it, c, d = unit outward normal) and kind 1 = rect (xmin, ymin, xmax, ymax).
+kind `ShapeKind.PLANE` (a, b = a point on it, c, d = unit outward normal) or `ShapeKind.RECT` (xmin, ymin,
+xmax, ymax).
 Tests hold both paths to the same results.
 """
 
@@ -21,8 +22,10 @@ import math
 
 import numpy as np
 
-PLANE = 0
-RECT = 1
+from .codes import ShapeKind
+
+# The kind column of the packed table is float64 like the rest of the row; kernels compare it with this.
+PLANE_KIND = float(ShapeKind.PLANE)
 
 
 class Shape2D:
@@ -106,7 +109,7 @@ class Plane2D(Shape2D):
         return bool(np.any(self.signed_distance(corners) < 0.0))
 
     def pack(self):
-        return (PLANE, self.point[0], self.point[1], self.normal[0], self.normal[1])
+        return (ShapeKind.PLANE, self.point[0], self.point[1], self.normal[0], self.normal[1])
 
     def __repr__(self):
         return f"Plane2D(point={tuple(self.point)}, normal={tuple(self.normal)})"
@@ -167,7 +170,7 @@ class Rect(Shape2D):
         return bool(self.xmin < xmax and self.xmax > xmin and self.ymin < ymax and self.ymax > ymin)
 
     def pack(self):
-        return (RECT, self.xmin, self.ymin, self.xmax, self.ymax)
+        return (ShapeKind.RECT, self.xmin, self.ymin, self.xmax, self.ymax)
 
     def __repr__(self):
         return f"Rect({self.xmin}, {self.ymin}, {self.xmax}, {self.ymax})"

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import math
 
-from .forces import _smoothed_force, clamped_law
+from .forces import pair_law, smoothed_force
 from .params import MAX_DT, Params
 
 ACCURACY = 0.2
@@ -26,10 +26,9 @@ def pair_omega(params: Params, n_particles: int | None = None) -> float:
     if params.lambda_ == 0.0 or (n_particles if n_particles is not None else params.n_particles) < 2:
         return 0.0
     r0 = params.spacing
-    law = clamped_law(params.lambda_, r0, params.force_limit)
-    r = law[0]
+    r = pair_law(params.lambda_, r0, params.force_limit).r_rep
     h = 1e-6 * r
-    k = abs(_smoothed_force(r + h, params.lambda_, r0) - _smoothed_force(r - h, params.lambda_, r0)) / (2 * h)
+    k = abs(smoothed_force(r + h, params.lambda_, r0) - smoothed_force(r - h, params.lambda_, r0)) / (2 * h)
     return math.sqrt(COORDINATION * k)
 
 

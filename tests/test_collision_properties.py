@@ -87,11 +87,11 @@ def test_cell_obstacle_lists_are_exactly_the_overlapping_obstacles():
     for params in (Params(), Params(r0=0.01), Params(r0=0.003, boundary_on=False)):
         sim = Simulation(params, positions=spread)
         sim.cell_of()
-        ix0, iy0, ncx, ncy, h = sim.grid
+        grid = sim.grid
         masks = sim.cell_obstacles()
-        assert len(masks) == ncx * ncy
-        for c in range(ncx * ncy):
-            box = cell_box(ix0, iy0, ncx, h, c)
+        assert len(masks) == grid.ncx * grid.ncy
+        for c in range(grid.ncx * grid.ncy):
+            box = cell_box(grid, c)
             expected = sum(1 << m for m, s in enumerate(sim.obstacles) if s.intersect(*box))
             assert masks[c] == expected, (c, box)
         empty += np.count_nonzero(masks == 0)

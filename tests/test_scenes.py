@@ -10,7 +10,7 @@ import pytest
 
 from conftest import ROOT
 from sim import BlowUp, Params, Simulation
-from sim.collision import collide_step
+from sim.collision import Collider, collide_step, new_hits
 from sim.scenes import SCENES, THEORY_LIMIT, largest_stable_dt, run_to, steps_for
 from sim.timestep import auto_dt
 
@@ -93,10 +93,11 @@ def test_collision_tests_only_the_obstacles_listed_for_the_cell():
         old = np.array([[0.5, 0.01]])
         pos = np.array([[0.5, -0.01]])
         vel = np.array([[0.0, -1.0]])
-        hits = (np.full(1, -1, np.int64), np.zeros((1, 2)), np.zeros((1, 2)))
-        ncoll, removed, pen, bad = collide_step(old, vel.copy(), pos, vel, np.zeros((1, 2)), 0.0, 0.5, table, 1,
-                                                np.array([mask], np.int64), 0, -1, 1, 1, 10.0, 100.0, 1e9, *hits,
-                                                np.empty((0, 6)), np.zeros(1, np.int64))
+        # One cell of side 10 at (0, -10): the particle's cell, with the obstacle list `mask`.
+        c = Collider(old_pos=old, old_vel=vel.copy(), force=np.zeros((1, 2)), friction=0.5, table=table,
+                     all_bits=1, masks=np.array([mask], np.int64), ix0=0, iy0=-1, ncx=1, ncy=1, h=10.0,
+                     inv_h=0.1, log_rows=np.empty((0, 6)), log_count=np.zeros(1, np.int64))
+        ncoll, removed, pen, bad = collide_step(pos, vel, 0.0, c, new_hits(1), 100.0, 1e9)
         assert (pos[0, 1] == 0.0) == expect_moved and (ncoll == 1) == expect_moved
 
 

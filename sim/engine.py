@@ -1,0 +1,164 @@
+"""The engine: one run's compiled core (state, workspaces, force path) and `advance`, many steps per call.
+
+Contract.
+- `advance(s, ws, p, nsteps, stats)` (compiled) advances `nsteps` steps inside compiled code (Python is paid once
+  per call, i.e. once per frame). Velocity Verlet on the neighbour list takes the hot path (sim.fast_path);
+  everything else takes a reference step (sim.integrators) followed by the collision pass
+  (sim.collision.collide_step: seed D, whose "new velocity" is the one computed from the new force), so
+  `s.force` always holds the force at the current positions (as computed before the collision projection,
+  which moves a particle by at most its penetration). The loop stops early at the first step that leaves a
+  particle non-finite, farther than `p.far` from the origin or faster than `p.vfar`; `stats` (sim.ledger) then
+  says which particle and step. After a call with no bad step `ws.backup` holds the final state.
+- `Engine(pos, vel, table, path, rk4)` owns the arrays for one run. `run(p, nsteps)` is one call: it chooses
+  the thread count for this call only (restoring the process's own), recomputes the forces first when the state
+  or the parameters changed since the last call (`state_changed`), and grows the neighbour list after a call
+  that found it too small. `refresh_forces(p)` evaluates the forces at the current state. The diagnostics
+  (energy, cells for display) use a workspace of their own (`diagnostics`), so they never disturb the
+  neighbour list's order between steps.
+"""
+
+from __future__ import annotations
+
+import contextlib
+
+import numba
+import numpy as np
+from numba import njit, prange
+
+from .codes import ForcePath, Integrator
+from .collision import collide_step, collider
+from .fast_path import advance_verlet_sorted
+from .force_paths import compute_forces
+from .integrators import copy_pair, reference_step
+from .ledger import blew_up, book_damping, book_step, new_call_stats
+from .neighbors import with_capacity
+from .workspace import StepParams, new_state, new_workspace
+
+# Below this many particles one thread is faster: waking a second thread costs more than it saves (measured on
+# the LAMMPS comparison's scene, 2 cores: 1 thread 1.18x faster at 144 particles, 2 threads 1.03x at 196 and
+# 1.14x at 256).
+SERIAL_BELOW = 196
+# Below this many particles all pairs cost no more than any grid (`particle-lab bench --paths`, 2 cores: brute
+# force, cell list and neighbour list within 10% of each other up to 16 particles; from 36 the neighbour list
+# wins by 20% and more, the cell list from 64), so the simplest path is used.
+BRUTE_BELOW = 16
+SKIN = 0.3  # neighbour-list skin, in units of r0: the list holds pairs within (2 + SKIN) r0
+# Room in the neighbour list per particle to start with: a lattice at spacing r0 has 10 half-list neighbours
+# within (2 + SKIN) r0; a denser state makes the first build ask for more and the list grows (by LIST_GROWTH).
+LIST_ROOM = 14
+LIST_GROWTH = 1.25
+
+
+@njit(cache=True)
+def advance(s, ws, p, nsteps, stats):
+    """See the module docstring."""
+    if p.integrator == Integrator.VERLET and p.path == ForcePath.NEIGHBOR_LIST:
+        if nsteps > 0:
+            advance_verlet_sorted(s, ws, p, nsteps, stats)
+        else:
+            copy_pair(s.pos, s.vel, ws.backup.pos, ws.backup.vel)
+        return
+    for step in range(nsteps):
+        clamps, kick = reference_step(s, ws, p)
+        book_damping(s, p.spring.particle, stats)
+        c = collider(s.old_pos, s.old_vel, s.force, p.friction, ws)
+        collisions, removed, max_pen, bad = collide_step(s.pos, s.vel, kick, c, ws.hits, p.far, p.vfar)
+        if book_step(stats, clamps, collisions, removed, max_pen, bad, step):
+            return
+    copy_pair(s.pos, s.vel, ws.backup.pos, ws.backup.vel)
+
+
+@njit(cache=True, parallel=True)
+def same_state(a, b, c, d):
+    """a == b and c == d elementwise, in one pass (NaN is never equal: a NaN state counts as changed)."""
+    differ = 0
+    for i in prange(a.shape[0]):
+        differ += (a[i, 0] != b[i, 0]) | (a[i, 1] != b[i, 1]) | (c[i, 0] != d[i, 0]) | (c[i, 1] != d[i, 1])
+    return differ == 0
+
+
+@contextlib.contextmanager
+def threads_for(n_particles: int):
+    """Run the block with the thread count that suits n particles; the process keeps its own."""
+    before = numba.get_num_threads()
+    numba.set_num_threads(1 if n_particles < SERIAL_BELOW else numba.config.NUMBA_NUM_THREADS)
+    try:
+        yield
+    finally:
+        numba.set_num_threads(before)
+
+
+def choose_path(requested: str, n: int) -> ForcePath:
+    """The force path for a run: "auto" is brute force below BRUTE_BELOW particles, else the neighbour list."""
+    if requested == "auto":
+        return ForcePath.BRUTE if n < BRUTE_BELOW else ForcePath.NEIGHBOR_LIST
+    return ForcePath[requested.upper()]
+
+
+class Engine:
+    def __init__(self, pos: np.ndarray, vel: np.ndarray, table: np.ndarray, path: ForcePath, rk4: bool):
+        n = pos.shape[0]
+        self.n = n
+        self.path = path
+        self.max_cells = 2 * n + 4096
+        self.table = table
+        self.state = new_state(pos, vel)
+        listed = path == ForcePath.NEIGHBOR_LIST
+        self.ws = new_workspace(n, table, self.max_cells, list_room=LIST_ROOM if listed else 0,
+                                threads=numba.config.NUMBA_NUM_THREADS, rk4=rk4)
+        self._diagnostics = None
+        self._ended_with = None  # the StepParams the last complete call ended with (None: state unknown)
+
+    @property
+    def diagnostics(self):
+        """The diagnostics' own workspace (energy, cells for display). Made on first use."""
+        if self._diagnostics is None:
+            self._diagnostics = new_workspace(self.n, self.table, self.max_cells)
+        return self._diagnostics
+
+    @property
+    def list_rebuilds(self) -> int:
+        return int(self.ws.nlist.status[0]["rebuilds"])
+
+    def refresh_forces(self, p: StepParams) -> int:
+        """The forces at the current state (their damping part becomes the next step's start)."""
+        with threads_for(self.n):
+            clamps, _ = compute_forces(self.state, self.ws, p)
+        self.state.damping[0] = self.state.damping[1]
+        self._ended_with = None
+        return clamps
+
+    def state_changed(self, p: StepParams) -> bool:
+        """Whether the state or the parameters changed since the last complete call: a write into pos or vel, a
+        live edit, picking or dragging. Comparing is a cheap pass; recomputing a full force evaluation (and
+        skipping it keeps step(10) equal to step(5) + step(5))."""
+        s, b = self.state, self.ws.backup
+        return not (self._ended_with == p and same_state(b.pos, s.pos, b.vel, s.vel))
+
+    def run(self, p: StepParams, nsteps: int) -> np.ndarray:
+        """One call of `advance`; returns its statistics record. The state before the call is the backup
+        (`ws.backup`) until the call ends without a bad step."""
+        with threads_for(self.n):
+            if self.state_changed(p):
+                self.refresh_forces(p)
+                copy_pair(self.state.pos, self.state.vel, self.ws.backup.pos, self.ws.backup.vel)
+            self.ws.hits.obstacle[:] = -1
+            stats = new_call_stats()
+            advance(self.state, self.ws, p, nsteps, stats)
+        self._grow_list_if_needed()
+        self._ended_with = None if blew_up(stats) else p
+        return stats
+
+    def restore_backup(self):
+        """Back to the state the current call started from (after a bad step), with the list invalidated: the
+        replay must not reuse the order the bad call left."""
+        self.state.pos[...] = self.ws.backup.pos
+        self.state.vel[...] = self.ws.backup.vel
+        self.ws.nlist.status[0]["valid"] = False
+        self._ended_with = None
+
+    def _grow_list_if_needed(self):
+        nl = self.ws.nlist
+        need = int(nl.status[0]["need"])
+        if self.path == ForcePath.NEIGHBOR_LIST and need > nl.flat.shape[0]:
+            self.ws = self.ws._replace(nlist=with_capacity(nl, need * LIST_GROWTH))
