@@ -169,11 +169,13 @@ HEADER = ("particles  obst  p-steps/s     ns/p-step    steps  compile_s  rss_MB 
 def bench_recording(n_particles: int, frames: int, steps_per_frame: int = 10, budget: float | None = None,
                     tmpdir=None) -> dict:
     """Wall time of the same headless run without and with a recording to a file, in one process; the
-    overhead is (with - without) / without. `budget` as in Recorder (None: every frame is logged)."""
+    overhead is (with - without) / without. Both runs go through a `lab.session.Session`, as `particle-lab run`
+    does; the recording's first frame (the state before the timed frames) is logged before the clock starts and
+    is not counted in `logged_frames`. `budget` as in Recorder (None: every frame is logged)."""
     import pathlib
     import tempfile
 
-    from .recorder import Recorder
+    from .session import Session
     grid_size = max(1, int(round(math.sqrt(n_particles))))
     params = Params(grid_size=grid_size, obstacles_on=False)
     warm = Simulation(params)
@@ -184,17 +186,16 @@ def bench_recording(n_particles: int, frames: int, steps_per_frame: int = 10, bu
         for mode in ("off", "on"):
             sim = Simulation(params)
             sim.step(1)
-            recorder = Recorder(sim, path=path, budget=budget) if mode == "on" else None
+            session = Session(sim)
+            if mode == "on":
+                session.start_recording(path=path, budget=budget)
             t0 = time.perf_counter()
             for _ in range(frames):
-                sim.step(steps_per_frame)
-                if recorder is not None:
-                    recorder.log_frame(sim)
-            if recorder is not None:
-                recorder.close()
+                session.advance_frame(steps_per_frame)
+            recorder = session.stop_recording()
             timings[mode] = time.perf_counter() - t0
         size = path.stat().st_size
-        logged = len(recorder.logged_frames)
+        logged = len(recorder.logged_frames) - 1
     return {"particles": sim.n, "frames": frames, "steps_per_frame": steps_per_frame, "budget": budget,
             "wall_off_s": timings["off"], "wall_on_s": timings["on"],
             "overhead": timings["on"] / timings["off"] - 1.0, "logged_frames": logged,

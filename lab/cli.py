@@ -190,19 +190,25 @@ def cmd_run(args) -> int:
         _usage_error(f"--record-budget = {args.record_budget}: must be in (0, 1]")
     params = params_from_args(args)
     _note_if_compiling()
+    from sim import Simulation
+
     from .headless import run_headless
-    recorder = None
-    on_frame = None
+    from .session import Session
+    session = Session(Simulation(params))
     if args.record is not None or args.spawn or args.connect is not None:
-        recorder, on_frame = _open_recorder(args, params)
+        budget = args.record_budget
+        if budget is None and session.sim.n >= 5000:
+            budget = 0.15  # above 5,000 particles logging every frame would cost more than the run (README)
+        session.start_recording(**_recording_destination(args), max_arrows=args.max_arrows, budget=budget)
+    recorder = session.recorder
+    # SIGTERM becomes a KeyboardInterrupt, which run_headless takes between frames; either way the session is
+    # closed below, so the recording ends at a complete frame.
     previous = signal.signal(signal.SIGTERM, _raise_interrupt)
     try:
-        report = run_headless(params, args.frames, args.steps_per_frame, args.verify, on_frame=on_frame,
-                              sim=recorder.sim if recorder else None)
+        report = run_headless(session, args.frames, args.steps_per_frame, args.verify)
     finally:
         signal.signal(signal.SIGTERM, previous)
-        if recorder is not None:
-            recorder.close()
+        session.close()
     if recorder is not None:
         report["recording"] = str(recorder.path) if recorder.path else None
         report["recorded_frames"] = len(recorder.logged_frames)
@@ -231,33 +237,15 @@ def _raise_interrupt(signum, frame):
     raise KeyboardInterrupt
 
 
-def _open_recorder(args, params):
-    """A Recorder for `run`, and the per-frame hook that feeds it (fps and throughput from wall time)."""
-    import time
-
-    from sim import Simulation
-
-    from .recorder import Recorder, default_recording_path
-    sim = Simulation(params)
-    budget = args.record_budget if args.record_budget is not None else (0.15 if sim.n >= 5000 else None)
-    path = None
+def _recording_destination(args) -> dict:
+    """Where `run` records, as Recorder arguments: a file (--record, with or without a path) wins over a spawned
+    viewer (--spawn), which wins over a running one (--connect)."""
+    from .recorder import default_recording_path
     if args.record is not None:
-        path = args.record or default_recording_path()
-    recorder = Recorder(sim, path=path, spawn=args.spawn and path is None,
-                        connect=(args.connect or "rerun+http://127.0.0.1:9876/proxy")
-                        if args.connect is not None and path is None and not args.spawn else None,
-                        max_arrows=args.max_arrows, budget=budget)
-    recorder.sim = sim
-    last = [time.perf_counter(), 0]
-
-    def on_frame(s):
-        now = time.perf_counter()
-        dt = max(now - last[0], 1e-9)
-        rate = s.n * (s.steps - last[1]) / dt
-        last[0], last[1] = now, s.steps
-        recorder.log_frame(s, fps=1.0 / dt, particle_steps_per_s=rate)
-    recorder.log_frame(sim, force=True)  # frame 0: the initial state
-    return recorder, on_frame
+        return {"path": args.record or default_recording_path()}
+    if args.spawn:
+        return {"spawn": True}
+    return {"connect": args.connect or "rerun+http://127.0.0.1:9876/proxy"}
 
 
 def cmd_replay(args) -> int:

@@ -1,12 +1,13 @@
-"""The headless run: advance a simulation for a number of frames and report what happened.
+"""The headless run: advance a session's simulation for a number of frames and report what happened.
 
-Contract: `run_headless(params, frames, steps_per_frame, verify_every, on_frame)` steps `frames` frames of
-`steps_per_frame` steps each and returns a JSON-ready dict (see `particle-lab run --help`). With `verify_every`
-K > 0, the grid forces are compared with the brute-force reference after every K-th step and the largest
-relative deviation (max |F_grid - F_ref| / max |F_ref|) is reported. A blow-up stops the run; the report then has
-`nan: true` and a `blowup` entry naming the particle and the step. `on_frame(sim)` is called after every
-complete frame (the recorder hooks in there), never after a failed one. KeyboardInterrupt (Ctrl-C, or SIGTERM
-turned into it by the CLI) stops the run between frames; the report then has `interrupted: true`.
+Contract: `run_headless(session, frames, steps_per_frame, verify_every)` steps `frames` frames of
+`steps_per_frame` steps each through `session` (a `lab.session.Session`, recording or not) and returns a JSON-ready
+dict (see `particle-lab run --help`). With `verify_every` K > 0, the grid forces are compared with the
+brute-force reference after every K-th step and the largest relative deviation (max |F_grid - F_ref| /
+max |F_ref|) is reported. A blow-up stops the run; the report then has `nan: true` and a `blowup` entry naming
+the particle and the step. Every complete frame is ended with `session.end_frame()` (where the recording hooks
+in), never a failed one. KeyboardInterrupt (Ctrl-C, or SIGTERM turned into it by the CLI) stops the run between
+frames; the report then has `interrupted: true`. Closing the session is the caller's part.
 """
 
 from __future__ import annotations
@@ -15,7 +16,9 @@ import time
 
 import numpy as np
 
-from sim import BlowUp, Params, Simulation
+from sim import BlowUp, Simulation
+
+from .session import Session
 
 
 def force_deviation(sim: Simulation) -> float:
@@ -25,9 +28,9 @@ def force_deviation(sim: Simulation) -> float:
     return float(np.max(np.abs(grid - ref))) / scale if scale > 0 else float(np.max(np.abs(grid - ref), initial=0.0))
 
 
-def run_headless(params: Params, frames: int, steps_per_frame: int = 10, verify_every: int = 0,
-                 on_frame=None, sim: Simulation | None = None) -> dict:
-    sim = sim if sim is not None else Simulation(params)
+def run_headless(session: Session, frames: int, steps_per_frame: int = 10, verify_every: int = 0) -> dict:
+    sim = session.sim
+    params = sim.params
     e0 = sim.energy()
     max_err = None
     blowup = None
@@ -48,10 +51,9 @@ def run_headless(params: Params, frames: int, steps_per_frame: int = 10, verify_
                         err = force_deviation(sim)
                         max_err = err if max_err is None else max(max_err, err)
                         done_since_verify = 0
+                session.end_frame()
             else:
-                sim.step(steps_per_frame)
-            if on_frame is not None:
-                on_frame(sim)
+                session.advance_frame(steps_per_frame)
     except BlowUp as exc:
         blowup = {"particle": exc.particle, "step": exc.step, "time": exc.time, "reason": exc.reason,
                   "message": str(exc)}

@@ -61,6 +61,16 @@ def test_bench_json_rows():
     assert all(row["particle_steps_per_s"] > 0 and row["compile_s"] >= 0 for row in rows)
 
 
+def test_bench_recording_times_the_same_run_with_and_without_a_recording():
+    r = run_cli("bench", "--recording", "--sizes", "100", "--frames", 3, "--json")
+    assert r.returncode == 0, r.stderr
+    every, budgeted = json.loads(r.stdout)
+    assert every["particles"] == budgeted["particles"] == 100 and every["budget"] is None
+    assert every["logged_frames"] == 3 and every["rrd_bytes"] > 0  # every timed frame, the initial one apart
+    assert budgeted["budget"] == 0.15 and 0 <= budgeted["logged_frames"] <= 3
+    assert every["wall_on_s"] > 0 and every["wall_off_s"] > 0
+
+
 def test_replay_of_a_missing_file_is_a_one_line_error(tmp_path):
     r = run_cli("replay", tmp_path / "nothing.rrd")
     assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1 and "no such file" in r.stderr

@@ -1,0 +1,91 @@
+"""One run of the lab: a simulation, the recording that follows it (if any), and the hook that ends each frame.
+
+Contract. `Session(sim)` owns `sim` and at most one `Recorder` at a time. `start_recording(path=..., spawn=...,
+connect=..., max_arrows=..., budget=...)` opens a Recorder on this simulation (the arguments are Recorder's) and
+logs the current state as the recording's first frame; if the recorder cannot start, the exception propagates
+and the session stays without one. `advance_frame(steps)` steps the simulation and ends the frame;
+`end_frame()` ends a frame that the caller stepped itself (in pieces, as `run --verify` does). Ending a frame
+measures `fps` and `particle_steps_per_s` from the wall time since the previous frame ended (or since recording
+started) and, while recording, logs the frame with them (the Recorder's budget decides whether it is written).
+A BlowUp from the step propagates before the frame is ended, so a failed frame is never logged.
+`stop_recording()` closes the recorder (a complete file) and returns it; `close()` (also the context manager's
+exit) does the same, which is what `particle-lab run` relies on after Ctrl-C or SIGTERM.
+
+`particle-lab run`, the panel and `bench --recording` all drive their simulation through a Session, so a recording
+made by any of them holds the same data.
+"""
+
+from __future__ import annotations
+
+import time
+
+from sim import Simulation
+
+
+class Session:
+    def __init__(self, sim: Simulation, clock=time.perf_counter):
+        self.sim = sim
+        self.recorder = None
+        self.fps = 0.0                  # of the last frame, from wall time
+        self.particle_steps_per_s = 0.0  # of the last frame, from wall time
+        self._clock = clock
+        self._restart_clock()
+
+    @property
+    def recording(self) -> bool:
+        return self.recorder is not None
+
+    def start_recording(self, path=None, spawn: bool = False, connect: str | None = None, max_arrows: int = 2000,
+                        budget: float | None = None):
+        """Open a Recorder (see lab.recorder) and log the current state as its first frame; return it."""
+        if self.recorder is not None:
+            raise RuntimeError("already recording; stop_recording() first")
+        from .recorder import Recorder  # Rerun loads only when a recording is asked for
+        recorder = Recorder(self.sim, path=path, spawn=spawn, connect=connect, max_arrows=max_arrows, budget=budget)
+        try:
+            recorder.log_frame(self.sim, force=True)
+        except BaseException:
+            recorder.close()
+            raise
+        self.recorder = recorder
+        self._restart_clock()
+        return recorder
+
+    def stop_recording(self):
+        """Close the recording, if there is one, and return its Recorder (for its path and logged frames)."""
+        recorder, self.recorder = self.recorder, None
+        if recorder is not None:
+            recorder.close()
+        return recorder
+
+    def advance_frame(self, steps: int):
+        """Step `steps` time steps as one frame and end it; returns the step's StepStats."""
+        stats = self.sim.step(steps)
+        self.end_frame()
+        return stats
+
+    def end_frame(self):
+        now = self._clock()
+        elapsed = max(now - self._last_wall, 1e-9)
+        self.fps = 1.0 / elapsed
+        steps = self.sim.steps - self._last_steps
+        if steps < 0:  # the simulation was restarted since the last frame: its step counter began again at 0
+            steps = self.sim.steps
+        self.particle_steps_per_s = self.sim.n * steps / elapsed
+        self._last_wall, self._last_steps = now, self.sim.steps
+        if self.recorder is not None:
+            self.recorder.log_frame(self.sim, fps=self.fps, particle_steps_per_s=self.particle_steps_per_s)
+
+    def _restart_clock(self):
+        self._last_wall = self._clock()
+        self._last_steps = self.sim.steps
+
+    def close(self):
+        self.stop_recording()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+        return False

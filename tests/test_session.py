@@ -1,0 +1,61 @@
+"""The run object shared by `run`, the panel and `bench --recording`: frames, their wall-time rates, and the
+recording that follows them (never a failed frame)."""
+
+import pytest
+
+from lab.session import Session
+from sim import BlowUp, Params, Simulation
+
+
+class FakeClock:
+    def __init__(self):
+        self.now = 100.0
+
+    def __call__(self):
+        return self.now
+
+
+def test_frames_are_timed_from_the_previous_one():
+    clock = FakeClock()
+    session = Session(Simulation(Params()), clock=clock)
+    clock.now += 0.5
+    session.advance_frame(10)
+    assert session.fps == pytest.approx(2.0) and session.particle_steps_per_s == pytest.approx(9 * 10 / 0.5)
+    session.sim.step(30)  # stepped by the caller in pieces (as run --verify does), then ended as one frame
+    session.sim.step(20, count_frame=False)
+    clock.now += 0.25
+    session.end_frame()
+    assert session.fps == pytest.approx(4.0) and session.particle_steps_per_s == pytest.approx(9 * 50 / 0.25)
+    session.sim.restart()  # the step counter starts again: the rate counts the steps since the restart
+    session.sim.step(5)
+    clock.now += 1.0
+    session.end_frame()
+    assert session.particle_steps_per_s == pytest.approx(9 * 5)
+
+
+def test_a_recording_logs_the_start_and_every_complete_frame_but_not_a_failed_one(tmp_path):
+    params = Params(grid_size=6, lambda_=100.0, force_limit=1e12, dt=0.01, integrator="euler", gravity_on=False,
+                    boundary_on=False, obstacles_on=False)
+    path = tmp_path / "run.rrd"
+    with Session(Simulation(params)) as session:
+        recorder = session.start_recording(path=path)
+        assert session.recording and recorder.logged_frames == [0]
+        with pytest.raises(RuntimeError, match="already recording"):
+            session.start_recording(path=tmp_path / "other.rrd")
+        with pytest.raises(BlowUp):
+            for _ in range(200):
+                session.advance_frame(1)
+        # sim.frame counts calls to step, the failed one included: every frame before it was logged, not it.
+        failed = session.sim.frame
+        assert failed >= 2 and recorder.logged_frames == list(range(failed))
+    assert not session.recording and recorder.closed and path.stat().st_size > 0
+
+
+def test_a_recorder_that_cannot_open_leaves_the_session_without_one(tmp_path):
+    (tmp_path / "taken").write_text("")
+    session = Session(Simulation(Params()))
+    with pytest.raises(OSError):
+        session.start_recording(path=tmp_path / "taken" / "run.rrd")
+    assert not session.recording and session.stop_recording() is None
+    session.advance_frame(3)
+    assert session.sim.steps == 3
