@@ -23,7 +23,8 @@ import time
 
 import numpy as np
 
-INTEGRATORS = ("euler", "symplectic_euler", "verlet", "rk4")
+from sim import INTEGRATORS
+
 QUICK_DTS = {
     "spring": (2e-3, 1e-3, 5e-4, 2.5e-4, 1.25e-4),
     "crystal": (4e-4, 2e-4, 1e-4, 5e-5),
