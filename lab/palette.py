@@ -18,13 +18,13 @@ _CELL_PALETTE = np.array([
     [240, 50, 230], [210, 245, 60], [250, 190, 212], [0, 128, 128], [220, 190, 255], [170, 110, 40],
 ], np.uint8)
 # Slow to fast: deep blue, cyan, green, orange, red.
-_SPEED_STOPS = np.array([[40, 70, 200], [40, 190, 230], [70, 200, 90], [250, 160, 40], [220, 40, 40]], np.float64)
+SPEED_STOPS = np.array([[40, 70, 200], [40, 190, 230], [70, 200, 90], [250, 160, 40], [220, 40, 40]], np.float64)
 
 
 def speed_colors(vel: np.ndarray, scale: float) -> np.ndarray:
     """Colour by speed |v| / scale on a blue-to-red ramp (clipped at 1)."""
     out = np.empty((len(vel), 4), np.uint8)
-    _speed_ramp(np.ascontiguousarray(vel, np.float64), max(scale, 1e-300), _SPEED_STOPS, out)
+    _speed_ramp(np.ascontiguousarray(vel, np.float64), max(scale, 1e-300), SPEED_STOPS, out)
     return out
 
 
