@@ -43,8 +43,15 @@ ENERGY_TERMS = ("kinetic", "potential", "gravity", "spring", "ledger", "total", 
 
 
 def default_recording_path() -> pathlib.Path:
+    """`recordings/<timestamp>.rrd`; `<timestamp>-2.rrd` and so on when that file exists (a second recording
+    started within the same second, as a Restart while recording does, must not overwrite the first)."""
     stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
-    return RECORDINGS / f"{stamp}.rrd"
+    path = RECORDINGS / f"{stamp}.rrd"
+    copy = 2
+    while path.exists():
+        path = RECORDINGS / f"{stamp}-{copy}.rrd"
+        copy += 1
+    return path
 
 
 def blueprint() -> rrb.Blueprint:
