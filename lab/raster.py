@@ -1,4 +1,4 @@
-"""Rasterising the scene into an RGBA float32 image, in compiled batches (the panel's canvas).
+"""Drawing primitives for the panel's canvas, in compiled batches (`lab.renderer` draws the scene with them).
 
 Contract: the canvas maps world (x, y) to pixel (col, row) = ((x - x0) * scale, (y_top - y) * scale), y up.
 `draw_discs` paints every particle in one compiled call (no draw item per particle); `draw_line` and

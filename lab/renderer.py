@@ -1,0 +1,94 @@
+"""The panel's picture of a simulation, drawn into a float32 RGB canvas without any GUI (`lab.raster` primitives).
+
+Contract. `SceneRenderer(view).draw(sim, canvas)` paints one frame into `canvas` ((size, size, 3) float32 in
+[0, 1], e.g. `lab.raster.blank(size)`): the static scene (the box outline, the floor, with the boundary on the
+walls and ceiling, the rectangle obstacles filled), then, with show partition, the partition grid, the particles
+(discs of `disc_radius_px` pixels, coloured as `lab.palette.particle_colors` says: by speed, or by cell with show
+partition) and, while a particle is dragged, the spring as a yellow line with the picked particle on top. The
+static scene is drawn once per change of boundary or obstacles and copied in every frame.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from sim import Rect, Simulation
+
+from .palette import particle_colors
+from .raster import View, blank, draw_discs, draw_grid, draw_line, draw_rect_outline
+
+BOX_COLOR = (0.35, 0.35, 0.4)
+WALL_COLOR = (0.8, 0.8, 0.8)
+OBSTACLE_EDGE = (0.75, 0.75, 0.8)
+OBSTACLE_FILL = (0.22, 0.22, 0.26)
+GRID_COLOR = (0.5, 0.5, 0.6, 0.25)  # RGB and alpha: faint, under the particles
+SPRING_COLOR = (1.0, 0.9, 0.0)      # the seed's yellow, as the picked particle
+PICKED_MIN_RADIUS_PX = 3.0          # the picked particle stays visible even when the discs are specks
+
+
+def disc_radius_px(params, view: View) -> float:
+    """The radius a particle is drawn with, in pixels: 0.4 of the block spacing, as the recorder uses."""
+    return 0.4 * params.spacing * view.scale
+
+
+def speed_scale(params) -> float:
+    """The speed shown as the top of the colour ramp: what a fall through the box reaches (at least 1)."""
+    return max(1.0, math.sqrt(2 * params.gravity))
+
+
+class SceneRenderer:
+    def __init__(self, view: View):
+        self.view = view
+        self._background = None
+        self._background_key = None
+
+    def draw(self, sim: Simulation, canvas: np.ndarray) -> np.ndarray:
+        key = _scene_key(sim)
+        if key != self._background_key:
+            self._background = self._draw_background(sim)
+            self._background_key = key
+        np.copyto(canvas, self._background)
+        v = self.view
+        p = sim.params
+        cells = None
+        if p.show_partition:
+            cells = sim.cell_of()
+            grid = sim.grid
+            x_start, y_start = v.to_pixel(grid.ix0 * grid.h, grid.iy0 * grid.h)
+            draw_grid(canvas, x_start, y_start, grid.h * v.scale, grid.ncx, grid.ncy, *GRID_COLOR)
+        colors = particle_colors(sim, p.show_partition, speed_scale=speed_scale(p), cells=cells)
+        radius = disc_radius_px(p, v)
+        draw_discs(canvas, sim.pos, colors, radius, v.lo, v.hi, v.scale)
+        if sim.picked is not None:
+            i = sim.picked
+            a = v.to_pixel(*sim.pos[i])
+            b = v.to_pixel(*sim.target)
+            draw_line(canvas, a[0], a[1], b[0], b[1], *SPRING_COLOR, 1.0)
+            draw_discs(canvas, sim.pos[i:i + 1], colors[i:i + 1], max(radius, PICKED_MIN_RADIUS_PX),
+                       v.lo, v.hi, v.scale)
+        return canvas
+
+    def _draw_background(self, sim: Simulation) -> np.ndarray:
+        v = self.view
+        img = blank(v.size)
+        draw_rect_outline(img, v, 0.0, 0.0, 1.0, 1.0, BOX_COLOR)
+        c0, row = v.to_pixel(v.lo, 0.0)
+        c1, _ = v.to_pixel(v.hi, 0.0)
+        draw_line(img, c0, row, c1, row, *WALL_COLOR, 1.0)  # the floor, across the whole view
+        if sim.params.boundary_on:
+            for (xa, ya, xb, yb) in ((0, 0, 0, 1), (1, 0, 1, 1), (0, 1, 1, 1)):
+                pa, pb = v.to_pixel(xa, ya), v.to_pixel(xb, yb)
+                draw_line(img, pa[0], pa[1], pb[0], pb[1], *WALL_COLOR, 1.0)
+        for shape in sim.obstacles:
+            if isinstance(shape, Rect):
+                draw_rect_outline(img, v, shape.xmin, shape.ymin, shape.xmax, shape.ymax, OBSTACLE_EDGE,
+                                  fill=OBSTACLE_FILL)
+        return img
+
+
+def _scene_key(sim: Simulation):
+    """What the static scene depends on: the walls and the rectangles (a few numbers, cheap to compare)."""
+    rects = tuple((s.xmin, s.ymin, s.xmax, s.ymax) for s in sim.obstacles if isinstance(s, Rect))
+    return sim.params.boundary_on, rects

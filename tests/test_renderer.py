@@ -1,0 +1,90 @@
+"""The panel's picture, rendered headless into a numpy image: particles where the particles are, the obstacles
+filled where they are, the drag spring in yellow, and the static scene redrawn when it changes."""
+
+import numpy as np
+import pytest
+
+from lab.palette import particle_colors
+from lab.raster import View, blank
+from lab.renderer import OBSTACLE_FILL, SceneRenderer, disc_radius_px, speed_scale
+from sim import Params, Rect, Simulation
+
+SIZE = 600
+
+
+def render(sim, renderer=None):
+    renderer = renderer or SceneRenderer(View(SIZE))
+    return renderer.draw(sim, blank(SIZE)), renderer
+
+
+def rects(sim):
+    return [s for s in sim.obstacles if isinstance(s, Rect)]
+
+
+def test_particles_are_drawn_in_their_colours_where_they_are():
+    sim = Simulation(Params(grid_size=5))
+    sim.step(300)  # moving, so the speed colours differ from the background and from each other
+    img, renderer = render(sim)
+    view = renderer.view
+    colors = particle_colors(sim, False, speed_scale(sim.params))[:, :3] / 255.0
+    radius = disc_radius_px(sim.params, view)
+    assert radius > 2
+    for i in range(sim.n):
+        col, row = view.to_pixel(*sim.pos[i])
+        np.testing.assert_allclose(img[int(row), int(col)], colors[i], atol=1e-6)
+    # ...and nowhere else: against the scene without them, the particles change about n discs' worth of pixels.
+    sim.pos = sim.pos + 10.0  # far out of view
+    scenery, _ = render(sim, renderer)
+    changed = np.any(img != scenery, axis=2).sum()
+    assert changed == pytest.approx(sim.n * np.pi * radius ** 2, rel=0.25)
+
+
+def test_obstacles_are_filled_and_go_when_obstacles_are_off():
+    sim = Simulation(Params())
+    img, renderer = render(sim)
+    view = renderer.view
+    fill = np.all(np.isclose(img, OBSTACLE_FILL, atol=1e-6), axis=2)
+    area = 0.0
+    for r in rects(sim):
+        col, row = view.to_pixel(0.5 * (r.xmin + r.xmax), 0.5 * (r.ymin + r.ymax))
+        assert fill[int(row), int(col)]
+        area += (r.xmax - r.xmin) * (r.ymax - r.ymin) * view.scale ** 2
+    assert len(rects(sim)) == 2 and fill.sum() == pytest.approx(area, rel=0.05)
+    sim.restart(sim.params.replace(obstacles_on=False))
+    img, _ = render(sim, renderer)  # the same renderer: its cached scene must follow the change
+    assert not np.any(np.all(np.isclose(img, OBSTACLE_FILL, atol=1e-6), axis=2))
+
+
+def test_the_dragged_particle_and_its_spring_are_yellow():
+    sim = Simulation(Params(obstacles_on=False))
+    view = View(SIZE)
+    sim.pick(*sim.pos[4])
+    sim.drag_to(0.2, 0.3)
+    img, _ = render(sim, SceneRenderer(view))
+    yellow = (img[..., 0] > 0.9) & (img[..., 1] > 0.8) & (img[..., 2] < 0.25)
+    a = np.array(view.to_pixel(*sim.pos[4]))
+    b = np.array(view.to_pixel(0.2, 0.3))
+    for t in (0.25, 0.5, 0.75, 1.0):  # along the spring, up to the pointer
+        col, row = (a + t * (b - a)).astype(int)
+        assert yellow[row - 1:row + 2, col - 1:col + 2].any()
+    col, row = a.astype(int)
+    assert yellow[row, col]  # the picked particle itself
+
+
+def test_show_partition_draws_the_grid_and_colours_by_cell():
+    sim = Simulation(Params(grid_size=20, obstacles_on=False))
+    plain, _ = render(sim)
+    sim.apply_live(sim.params.replace(show_partition=True))
+    parted, _ = render(sim)
+    distinct = lambda img: len(np.unique((img.reshape(-1, 3) * 255).astype(int) // 16, axis=0))
+    assert distinct(parted) > distinct(plain)  # nine cell colours instead of one slow speed
+    # Just above the block, inside the grid: the vertical grid lines, and nothing between them.
+    grid, view = sim.grid, View(SIZE)
+    _, row = view.to_pixel(0.0, (grid.iy0 + grid.ncy) * grid.h - 0.25 * grid.h)
+    assert sim.pos[:, 1].max() + 0.4 * sim.params.spacing < view.to_world(0, row + 1)[1]
+    for k in range(grid.ncx + 1):
+        col, _ = view.to_pixel((grid.ix0 + k) * grid.h, 0.0)
+        assert np.any(parted[int(row), int(col)] != plain[int(row), int(col)])
+        if k < grid.ncx:
+            between = int(col + 0.5 * grid.h * view.scale)
+            np.testing.assert_array_equal(parted[int(row), between], plain[int(row), between])
