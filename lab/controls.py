@@ -4,7 +4,8 @@ Contract. `Controls(sim)` holds the edits a person makes. `edit(field, text)` pa
 validates it with `Params` (so the message names the field and its allowed range), and either applies it at once
 (time step, gravity, show partition, friction and the spring: `sim.params.LIVE_FIELDS`) or keeps it pending until
 `restart()`. It returns `(ok, message)`; on a bad value nothing changes, the old value stays in force and in
-`text_of(field)`. `restart()` starts the simulation again with every pending edit.
+`text_of(field)`. `restart()` starts the simulation again with every pending edit; `restart(params)` with exactly
+`params` (the pending edits are dropped).
 """
 
 from __future__ import annotations
@@ -72,8 +73,8 @@ class Controls:
         self.pending[field] = getattr(candidate, field)
         return True, "pending: applies on Restart"
 
-    def restart(self):
-        params = self.desired
+    def restart(self, params: Params | None = None):
+        params = self.desired if params is None else params
         self.pending.clear()
         self.sim.restart(params)
 

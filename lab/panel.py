@@ -1,44 +1,38 @@
-"""The Dear PyGui control panel: the live lab (seed sections F, G, H and I).
+"""The Dear PyGui control panel: a window over `lab.panel_model.PanelModel` (seed sections F, G, H and I).
 
-Contract. `Panel(params)` builds a window with the canvas (the box, floor, walls, obstacles and particles,
-rasterised into one texture per frame by `lab.raster`) and the controls: an edit box per numeric attribute,
-the four checkboxes, the integrator, steps per frame (auto or a number), Restart, Pause/Resume and Step, a
-Record toggle (to `recordings/<timestamp>.rrd` or a spawned Rerun viewer), FPS, simulated time, particle
-count, steps/s, the energy terms and a live energy plot. Edits go through `lab.controls.Controls`: time step,
-gravity, show partition, friction and the spring apply at once; the rest is marked "pending" until Restart; a
-bad value keeps the old one and shows the reason next to the field. A blow-up pauses the run and says what to
-try. Left-press on a particle picks the nearest one within a few pixels (yellow), dragging pulls it on the
-spring (drawn), release lets go.
+Contract. `Panel(params, steps_per_frame, vsync)` builds a window with the canvas (drawn by
+`lab.renderer.SceneRenderer` into a float32 buffer that a raw texture shows in place) and the controls: an edit
+box per numeric attribute, the four checkboxes, the integrator, steps per frame (auto or a number), Restart,
+Pause/Resume and Step, a Record toggle (to a file or a spawned Rerun viewer), the statistics and a live energy
+plot. What the controls do, and every text the window shows, is the model's (`panel.model`): the callbacks here
+call a model method and copy the model's values and messages back into the widgets; the mouse is handed to the
+model in canvas pixels.
 
 `Panel.frame()` runs one frame (mouse, simulation steps, drawing, widgets, render); `run(frames, screenshot)`
 loops until the window closes or `frames` frames have been shown, then optionally saves the frame buffer.
-Item tags are stable (`input:<field>`, `msg:<field>`, `check:<field>`, `button:restart`, ...) for tests.
+Item tags are stable for tests: `input:<field>`, `msg:<field>`, `check:<field>`, `input:integrator`,
+`input:steps_per_frame`, `button:restart`, `button:pause`, `button:step`, `check:record`, `radio:record_to`,
+`text:record`, `text:stats`, `text:status`, `canvas`, `plot:energy`.
 """
 
 from __future__ import annotations
 
-import collections
-import math
 import os
+import pathlib
 import sys
-import time
 
-import numpy as np
+from sim import INTEGRATORS, Params
 
-from sim import INTEGRATORS, BlowUp, Params, Simulation
+from .controls import BOOL_FIELDS, LABELS, NUMERIC_FIELDS
+from .panel_model import CANVAS_PX, EDIT_FIELDS, PanelModel
+from .raster import blank
+from .renderer import SceneRenderer
 
-from .controls import BOOL_FIELDS, LABELS, NUMERIC_FIELDS, Controls
-from .palette import particle_colors
-from .raster import View, blank, draw_discs, draw_grid, draw_line, draw_rect_outline
-
-CANVAS_PX = 600
-WARMUP_FRAMES = 20  # frames before the steady frame rate is measured (start-up, first compiles)
-PICK_PIXELS = 6           # "within a few pixels" of the particle's edge
-FRAME_BUDGET_S = 0.0025   # auto steps per frame: at most this much stepping per frame (keeps 60 fps)...
-REAL_TIME_FRAME_S = 1 / 60  # ...and no more simulated time than real time at 60 fps
 AMBER = (240, 180, 40)
 RED = (255, 90, 90)
 GREY = (170, 170, 170)
+RECORD_TO_LABELS = {"file": "to file", "viewer": "to viewer"}
+SERIES_LABELS = {"conserved": "total + ledger", "kinetic": "kinetic", "potential": "potential + gravity"}
 
 
 def display_available():
@@ -50,29 +44,19 @@ def display_available():
 
 class Panel:
     def __init__(self, params: Params | None = None, steps_per_frame: int | None = None, vsync: bool = True):
-        self.sim = Simulation(params if params is not None else Params())
-        self.controls = Controls(self.sim)
-        self.view = View(CANVAS_PX)
-        self.steps_per_frame = steps_per_frame  # None: automatic
+        self.model = PanelModel(params, steps_per_frame=steps_per_frame, canvas_px=CANVAS_PX)
+        self.renderer = SceneRenderer(self.model.view)
         self.vsync = vsync
-        self.paused = False
-        self._step_once = False
-        self.recorder = None
-        self.record_to = "file"
-        self.frames_shown = 0
-        self._frame_times = collections.deque(maxlen=60)
-        self._step_cost = 1e-6 * max(self.sim.n, 1) / 5.0  # seconds per step, refined as it runs
-        self._steps_per_s = 0.0
+        self.dpg = None
+        self._canvas = None
         self._mouse_was_down = False
-        self._energy = collections.deque(maxlen=600)
-        self._background = None
-        self._built = False
-        self._steady_start = None
+        self._shown_run_state = None  # (paused, status) as last copied into the widgets
 
     # ----------------------------------------------------------------------------------------------- layout
     def build(self):
         import dearpygui.dearpygui as dpg
         self.dpg = dpg
+        self._shown_run_state = None
         dpg.create_context()
         # Callbacks run on this thread, between frames (Dear PyGui would otherwise run them on a thread of its
         # own, racing the simulation step).
@@ -100,45 +84,43 @@ class Panel:
         dpg.setup_dearpygui()
         dpg.show_viewport()
         dpg.set_primary_window("main", True)
-        self._built = True
-        self._render_background()
 
     def _build_controls(self):
-        dpg = self.dpg
+        dpg, model = self.dpg, self.model
         dpg.add_text("Attributes (press Enter to apply)", color=GREY)
         for field in NUMERIC_FIELDS:
             with dpg.group(horizontal=True):
                 dpg.add_text(f"{LABELS[field]:<22}")
-                dpg.add_input_text(tag=f"input:{field}", default_value=self.controls.text_of(field), width=110,
-                                   on_enter=True, callback=self._on_text, user_data=field)
+                dpg.add_input_text(tag=f"input:{field}", default_value=model.shown_value(field), width=110,
+                                   on_enter=True, callback=self._on_edit, user_data=field)
                 dpg.add_text("", tag=f"msg:{field}", wrap=300)
             with dpg.item_handler_registry(tag=f"handlers:{field}"):
                 dpg.add_item_deactivated_after_edit_handler(callback=self._on_deactivated, user_data=field)
             dpg.bind_item_handler_registry(f"input:{field}", f"handlers:{field}")
         for field in BOOL_FIELDS:
             with dpg.group(horizontal=True):
-                dpg.add_checkbox(label=LABELS[field], tag=f"check:{field}", default_value=getattr(self.sim.params, field),
-                                 callback=self._on_check, user_data=field)
+                dpg.add_checkbox(label=LABELS[field], tag=f"check:{field}", default_value=model.shown_value(field),
+                                 callback=self._on_edit, user_data=field)
                 dpg.add_text("", tag=f"msg:{field}")
         with dpg.group(horizontal=True):
             dpg.add_text(f"{'integrator':<22}")
-            dpg.add_combo(list(INTEGRATORS), tag="input:integrator", default_value=self.sim.params.integrator,
-                          width=160, callback=self._on_combo, user_data="integrator")
+            dpg.add_combo(list(INTEGRATORS), tag="input:integrator", default_value=model.shown_value("integrator"),
+                          width=160, callback=self._on_edit, user_data="integrator")
             dpg.add_text("", tag="msg:integrator")
         with dpg.group(horizontal=True):
             dpg.add_text(f"{'steps per frame':<22}")
             dpg.add_input_text(tag="input:steps_per_frame", width=110, on_enter=True, callback=self._on_steps,
-                               default_value="auto" if self.steps_per_frame is None else str(self.steps_per_frame))
+                               default_value=model.steps_per_frame_text)
             dpg.add_text("", tag="msg:steps_per_frame")
         dpg.add_spacer(height=4)
         with dpg.group(horizontal=True):
             dpg.add_button(label="Restart", tag="button:restart", width=90, callback=lambda: self.restart())
             dpg.add_button(label="Pause", tag="button:pause", width=90, callback=lambda: self.toggle_pause())
-            dpg.add_button(label="Step", tag="button:step", width=90, callback=lambda: self.request_step())
+            dpg.add_button(label="Step", tag="button:step", width=90, callback=lambda: self.model.request_step())
         with dpg.group(horizontal=True):
-            dpg.add_checkbox(label="Record", tag="check:record", callback=lambda s, a: self.set_recording(a))
-            dpg.add_radio_button(["to file", "to viewer"], tag="radio:record_to", horizontal=True,
-                                 callback=lambda s, a: setattr(self, "record_to", "file" if a == "to file" else "viewer"))
+            dpg.add_checkbox(label="Record", tag="check:record", callback=lambda s, on: self.set_recording(on))
+            dpg.add_radio_button(list(RECORD_TO_LABELS.values()), tag="radio:record_to", horizontal=True,
+                                 callback=self._on_record_to)
         dpg.add_text("", tag="text:record", wrap=480)
         dpg.add_separator()
         dpg.add_text("", tag="text:stats")
@@ -150,249 +132,126 @@ class Panel:
             dpg.add_plot_legend()
             dpg.add_plot_axis(dpg.mvXAxis, label="t (s)", tag="axis:x")
             with dpg.plot_axis(dpg.mvYAxis, label="energy", tag="axis:y"):
-                dpg.add_line_series([], [], label="total + ledger", tag="series:conserved")
-                dpg.add_line_series([], [], label="kinetic", tag="series:kinetic")
-                dpg.add_line_series([], [], label="potential + gravity", tag="series:potential")
+                for name, label in SERIES_LABELS.items():
+                    dpg.add_line_series([], [], label=label, tag=f"series:{name}")
 
-    # ----------------------------------------------------------------------------------------------- callbacks
-    def _on_text(self, sender, app_data, field):
-        self.apply_edit(field, app_data)
-
-    def _on_deactivated(self, sender, app_data, field):
-        text = self.dpg.get_value(f"input:{field}")
-        if text != self.controls.text_of(field):  # Enter already applied it (or put the old value back)
-            self.apply_edit(field, text)
-
-    def _on_check(self, sender, value, field):
-        self.apply_edit(field, bool(value))
-
-    def _on_combo(self, sender, value, field):
-        self.apply_edit(field, value)
-
-    def _on_steps(self, sender, text):
-        raw = str(text).strip().lower()
-        msg = ""
-        if raw in ("", "auto"):
-            self.steps_per_frame = None
-        else:
-            try:
-                value = int(raw)
-                if not 1 <= value <= 100_000:
-                    raise ValueError
-                self.steps_per_frame = value
-            except ValueError:
-                msg = f"steps per frame = {text!r}: must be 'auto' or an integer in [1, 100000]"
-                self.dpg.set_value("input:steps_per_frame",
-                                   "auto" if self.steps_per_frame is None else str(self.steps_per_frame))
-        self._show_message("steps_per_frame", msg, error=bool(msg))
-
+    # ----------------------------------------------------------------------------------------------- actions
+    # Each calls the model, then copies back what it changed.
     def apply_edit(self, field, value):
-        """Apply one edit as the panel does: valid values take effect (live) or wait (pending)."""
-        ok, msg = self.controls.edit(field, value)
-        dpg = self.dpg
-        if field in BOOL_FIELDS:
-            dpg.set_value(f"check:{field}", getattr(self.controls.desired, field))
-        elif field == "integrator":
-            dpg.set_value("input:integrator", self.controls.desired.integrator)
-        else:
-            dpg.set_value(f"input:{field}", self.controls.text_of(field))
-        self._show_message(field, msg, error=not ok)
-        if ok and field in ("gravity_on", "boundary_on", "obstacles_on"):
-            self._render_background()
-        return ok, msg
+        """Apply one edit as typing it and pressing Enter does; returns the model's (ok, message)."""
+        result = self.model.edit(field, value)
+        self._show_field(field)
+        return result
 
-    def _show_message(self, field, msg, error):
-        dpg = self.dpg
-        dpg.set_value(f"msg:{field}", msg)
-        dpg.bind_item_theme(f"msg:{field}", "theme:error" if error else "theme:pending")
-
-    def restart(self):
-        recording = self.recorder is not None
-        if recording:
-            self.set_recording(False)
-        self.controls.restart()
-        self.paused = False
-        self._energy.clear()
-        for field in NUMERIC_FIELDS + BOOL_FIELDS + ("integrator",):
-            self._show_message(field, "", error=False)  # pending marks are done; old errors are stale
-        self.dpg.set_value("text:status", "")
-        self.dpg.configure_item("button:pause", label="Pause")
-        self._render_background()
-        if recording:
-            self.set_recording(True)
+    def restart(self, params: Params | None = None):
+        """Restart button (with the pending edits), or with exactly `params`."""
+        self.model.restart(params)
+        for field in EDIT_FIELDS:
+            self._show_field(field)
+        self._show_recording()
+        self._show_run_state()
 
     def toggle_pause(self):
-        self.paused = not self.paused
-        self.dpg.configure_item("button:pause", label="Resume" if self.paused else "Pause")
-
-    def request_step(self):
-        self._step_once = True
+        self.model.toggle_pause()
+        self._show_run_state()
 
     def set_recording(self, on: bool):
-        from .recorder import Recorder, default_recording_path
-        if on and self.recorder is None:
-            try:
-                if self.record_to == "file":
-                    self.recorder = Recorder(self.sim, path=default_recording_path())
-                    where = f"recording to {self.recorder.path}"
-                else:
-                    self.recorder = Recorder(self.sim, spawn=True)
-                    where = "streaming to a Rerun viewer"
-                self.recorder.log_frame(self.sim, force=True)
-            except Exception as exc:  # a viewer that cannot start must not take the panel down
-                self.recorder = None
-                where = f"cannot record: {exc}"
-                self.dpg.set_value("check:record", False)
-            self.dpg.set_value("text:record", where)
-        elif not on and self.recorder is not None:
-            self.recorder.close()
-            self.dpg.set_value("text:record", f"saved {self.recorder.path}" if self.recorder.path else "stopped")
-            self.recorder = None
+        self.model.set_recording(on)
+        self._show_recording()
 
-    # ----------------------------------------------------------------------------------------------- mouse
-    def canvas_mouse(self):
-        """The mouse in world coordinates and whether it is over the canvas."""
+    def _on_edit(self, sender, value, field):
+        self.apply_edit(field, value)
+
+    def _on_deactivated(self, sender, app_data, field):
+        # Leaving an edit box without Enter applies it too, unless Enter already did (or put the old value back).
+        text = self.dpg.get_value(f"input:{field}")
+        if text != self.model.shown_value(field):
+            self.apply_edit(field, text)
+
+    def _on_steps(self, sender, text):
+        self.model.set_steps_per_frame(text)
+        self.dpg.set_value("input:steps_per_frame", self.model.steps_per_frame_text)
+        self._show_message("steps_per_frame")
+
+    def _on_record_to(self, sender, label):
+        self.model.record_to = next(where for where, text in RECORD_TO_LABELS.items() if text == label)
+
+    # ----------------------------------------------------------------------------------------------- copying back
+    def _show_field(self, field):
+        if field in BOOL_FIELDS:
+            tag = f"check:{field}"
+        else:
+            tag = f"input:{field}"  # the edit boxes and the integrator's combo
+        self.dpg.set_value(tag, self.model.shown_value(field))
+        self._show_message(field)
+
+    def _show_message(self, field):
+        message = self.model.messages[field]
+        self.dpg.set_value(f"msg:{field}", message.text)
+        self.dpg.bind_item_theme(f"msg:{field}", "theme:error" if message.error else "theme:pending")
+
+    def _show_recording(self):
+        self.dpg.set_value("check:record", self.model.recording)
+        self.dpg.set_value("text:record", self.model.record_text)
+
+    def _show_run_state(self):
+        """Pause label and status line: a blow-up changes them in the middle of a frame, so every frame looks."""
+        dpg, model = self.dpg, self.model
+        state = (model.paused, model.status)
+        if state == self._shown_run_state:
+            return
+        dpg.configure_item("button:pause", label="Resume" if model.paused else "Pause")
+        dpg.set_value("text:status", model.status.text)
+        dpg.bind_item_theme("text:status", "theme:error" if model.status.error else "theme:pending")
+        self._shown_run_state = state
+
+    def _show_readouts(self):
+        dpg, model = self.dpg, self.model
+        dpg.set_value("text:stats", "\n".join(model.stats_lines))
+        if model.energy_history:
+            for name, (times, values) in model.energy_series().items():
+                dpg.set_value(f"series:{name}", [times, values])
+            dpg.fit_axis_data("axis:x")
+            dpg.fit_axis_data("axis:y")
+
+    # ----------------------------------------------------------------------------------------------- frame loop
+    def canvas_pixel(self):
+        """The mouse in canvas pixels (col, row); outside the canvas when not within [0, CANVAS_PX)."""
         dpg = self.dpg
         mx, my = dpg.get_mouse_pos(local=False)
         x0, y0 = dpg.get_item_rect_min("canvas")
-        col, row = mx - x0, my - y0
-        inside = 0 <= col < CANVAS_PX and 0 <= row < CANVAS_PX
-        return self.view.to_world(col, row), inside
+        return mx - x0, my - y0
 
     def _handle_mouse(self):
         dpg = self.dpg
         down = dpg.is_mouse_button_down(dpg.mvMouseButton_Left)
-        (x, y), inside = self.canvas_mouse()
-        if down and not self._mouse_was_down and inside:
-            radius = (PICK_PIXELS + self._radius_px()) / self.view.scale
-            self.sim.pick(x, y, radius=radius)
-        elif down and self.sim.picked is not None:
-            self.sim.drag_to(x, y)
-        elif not down and self.sim.picked is not None:
-            self.sim.release()
+        col, row = self.canvas_pixel()
+        if down and not self._mouse_was_down:
+            self.model.press(col, row)
+        elif down:
+            self.model.move(col, row)
+        else:
+            self.model.release()
         self._mouse_was_down = down
 
-    # ----------------------------------------------------------------------------------------------- drawing
-    def _radius_px(self):
-        return 0.4 * self.sim.params.spacing * self.view.scale
-
-    def _render_background(self):
-        """The static scene (box, boundary, obstacles), drawn once per change instead of every frame."""
-        img = blank(CANVAS_PX)
-        v = self.view
-        draw_rect_outline(img, v, 0.0, 0.0, 1.0, 1.0, (0.35, 0.35, 0.4))
-        c0, r = v.to_pixel(-0.04, 0.0)
-        c1, _ = v.to_pixel(1.04, 0.0)
-        draw_line(img, c0, r, c1, r, 0.8, 0.8, 0.8, 1.0)  # the floor
-        if self.sim.params.boundary_on:
-            for (xa, ya, xb, yb) in ((0, 0, 0, 1), (1, 0, 1, 1), (0, 1, 1, 1)):
-                pa, pb = v.to_pixel(xa, ya), v.to_pixel(xb, yb)
-                draw_line(img, pa[0], pa[1], pb[0], pb[1], 0.8, 0.8, 0.8, 1.0)
-        from sim import Rect
-        for shape in self.sim.obstacles:
-            if isinstance(shape, Rect):
-                draw_rect_outline(img, v, shape.xmin, shape.ymin, shape.xmax, shape.ymax, (0.75, 0.75, 0.8),
-                                  fill=(0.22, 0.22, 0.26))
-        self._background = img
-
-    def draw(self):
-        img = self._canvas
-        np.copyto(img, self._background)
-        sim = self.sim
-        v = self.view
-        p = sim.params
-        cells = None
-        if p.show_partition:
-            cells = sim.cell_of()
-            ix0, iy0, ncx, ncy, h = sim.grid
-            x_start, y_start = v.to_pixel(ix0 * h, iy0 * h)
-            draw_grid(img, x_start, y_start, h * v.scale, ncx, ncy, 0.5, 0.5, 0.6, 0.25)
-        colors = particle_colors(sim, p.show_partition, speed_scale=max(1.0, math.sqrt(2 * p.gravity)), cells=cells)
-        draw_discs(img, sim.pos, colors, self._radius_px(), v.lo, v.hi, v.scale)
-        if sim.picked is not None:
-            a = v.to_pixel(*sim.pos[sim.picked])
-            b = v.to_pixel(*sim.target)
-            draw_line(img, a[0], a[1], b[0], b[1], 1.0, 0.9, 0.0, 1.0)
-            draw_discs(img, sim.pos[sim.picked:sim.picked + 1], colors[sim.picked:sim.picked + 1],
-                       max(self._radius_px(), 3.0), v.lo, v.hi, v.scale)
-
-    # ----------------------------------------------------------------------------------------------- frame loop
-    def steps_this_frame(self) -> int:
-        if self.steps_per_frame is not None:
-            return self.steps_per_frame
-        by_budget = FRAME_BUDGET_S / max(self._step_cost, 1e-9)
-        by_real_time = REAL_TIME_FRAME_S / self.sim.params.dt
-        return max(1, int(min(by_budget, by_real_time)))
-
-    def _advance(self):
-        if self.paused and not self._step_once:
-            return
-        steps = 1 if (self.paused and self._step_once) else self.steps_this_frame()
-        self._step_once = False
-        t0 = time.perf_counter()
-        try:
-            self.sim.step(steps)
-        except BlowUp as exc:
-            self.paused = True
-            self.dpg.configure_item("button:pause", label="Resume")
-            self.dpg.set_value("text:status", f"Paused: {exc}. Press Restart after changing them.")
-            self.dpg.bind_item_theme("text:status", "theme:error")
-            return
-        elapsed = time.perf_counter() - t0
-        self._step_cost = 0.8 * self._step_cost + 0.2 * elapsed / steps
-        self._steps_per_s = steps / max(elapsed, 1e-9)
-        if self.recorder is not None:
-            self.recorder.log_frame(self.sim, fps=self.fps, particle_steps_per_s=self._steps_per_s * self.sim.n)
-
-    @property
-    def fps(self) -> float:
-        if len(self._frame_times) < 2:
-            return 0.0
-        return (len(self._frame_times) - 1) / max(self._frame_times[-1] - self._frame_times[0], 1e-9)
-
-    def _update_widgets(self):
-        sim = self.sim
-        dpg = self.dpg
-        # Text and plot are read by a person, not a camera: refreshing them every 4th frame (15 Hz at 60 fps) is
-        # plenty and saves the energy pass over all pairs and the widget updates in the other frames.
-        if self.frames_shown % 4 != 0 and self.frames_shown > 1:
-            return
-        e = sim.energy()
-        self._energy.append((sim.time, e.total_plus_ledger, e.kinetic, e.potential + e.gravity))
-        dpg.set_value("text:stats", "\n".join([
-            f"FPS {self.fps:6.1f}    t = {sim.time:8.3f} s    frame {sim.frame}",
-            f"particles {sim.n:,d}    steps/frame {self.steps_this_frame() if not self.paused else 0}",
-            f"steps/s {self._steps_per_s:,.0f}    particle-steps/s {self._steps_per_s * sim.n:,.3g}",
-            f"kinetic {e.kinetic:.4g}   potential {e.potential:.4g}   gravity {e.gravity:.4g}",
-            f"spring {e.spring:.4g}   total {e.total:.5g}   + ledger {e.total_plus_ledger:.5g}",
-            f"clamp hits {sim.clamp_hits:,d}   collisions {sim.collisions:,d}",
-            f"picked {sim.picked if sim.picked is not None else '-'}" + ("   PAUSED" if self.paused else ""),
-        ]))
-        if self._energy:
-            data = np.array(self._energy)
-            for k, tag in ((1, "series:conserved"), (2, "series:kinetic"), (3, "series:potential")):
-                dpg.set_value(tag, [data[:, 0].tolist(), data[:, k].tolist()])
-            dpg.fit_axis_data("axis:x")
-            dpg.fit_axis_data("axis:y")
-
     def frame(self):
-        if not self._built:
+        if self.dpg is None:
             self.build()
         self._handle_mouse()
-        self._advance()
-        self.draw()
-        self._update_widgets()
+        self.model.advance()
+        self.renderer.draw(self.model.sim, self._canvas)
+        if self.model.refresh_readouts():
+            self._show_readouts()
+        self._show_run_state()
         self.dpg.render_dearpygui_frame()
         self.dpg.run_callbacks(self.dpg.get_callback_queue())
-        self.frames_shown += 1
-        self._frame_times.append(time.perf_counter())
+        self.model.frame_shown()
 
     def running(self) -> bool:
-        return self._built and self.dpg.is_dearpygui_running()
+        return self.dpg is not None and self.dpg.is_dearpygui_running()
 
     def screenshot(self, path):
         """Save the window (Dear PyGui's frame buffer) to a PNG; renders frames until it is written."""
-        import pathlib
         path = pathlib.Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
         path.unlink(missing_ok=True)
@@ -404,19 +263,16 @@ class Panel:
         return path
 
     def close(self):
-        if self.recorder is not None:
-            self.set_recording(False)
-        if self._built:
+        self.model.close()
+        if self.dpg is not None:
             self.dpg.destroy_context()
-            self._built = False
+            self.dpg = None
 
     def run(self, frames: int | None = None, screenshot=None) -> int:
         self.build()
         try:
-            while self.running() and (frames is None or self.frames_shown < frames):
+            while self.running() and (frames is None or self.model.frames_shown < frames):
                 self.frame()
-                if self.frames_shown == WARMUP_FRAMES:
-                    self._steady_start = (time.perf_counter(), self.frames_shown)
             if screenshot:
                 self.screenshot(screenshot)
         finally:
@@ -428,10 +284,6 @@ def run_panel(frames=None, screenshot=None, params: Params | None = None, steps_
               report=False) -> int:
     panel = Panel(params, steps_per_frame=steps_per_frame, vsync=frames is None)
     code = panel.run(frames=frames, screenshot=screenshot)
-    if report and panel._steady_start is not None:
-        t0, f0 = panel._steady_start
-        wall = panel._frame_times[-1] - t0
-        shown = panel.frames_shown - f0
-        print(f"{shown} frames after {f0} of warm-up in {wall:.2f} s: {shown / wall:.1f} frames/s with "
-              f"{panel.sim.n:,d} particles, {panel.sim.steps} steps in all")
+    if report and panel.model.steady_report() is not None:
+        print(panel.model.steady_report())
     return code

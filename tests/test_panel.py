@@ -1,4 +1,5 @@
-"""The control panel in a real window under Xvfb, driven by real X input events (xdotool)."""
+"""The control panel in a real window under Xvfb, driven by real X input events (xdotool). What the panel does
+without a window is tested in test_panel_model.py; this is the window: widgets, mouse, screenshots."""
 
 import os
 import shutil
@@ -12,8 +13,10 @@ import pytest
 from conftest import ROOT
 from xvfb import image_stats, xvfb_display
 
-pytestmark = pytest.mark.skipif(shutil.which("xdotool") is None and not os.environ.get("CI"),
-                                reason="xdotool is not installed")
+pytestmark = [
+    pytest.mark.ui,
+    pytest.mark.skipif(shutil.which("xdotool") is None and not os.environ.get("CI"), reason="xdotool is not installed"),
+]
 
 
 @pytest.fixture(scope="module")
@@ -77,7 +80,7 @@ class Driver:
     def world_to_screen(self, x, y):
         dpg = self.panel.dpg
         cx, cy = dpg.get_item_rect_min("canvas")
-        col, row = self.panel.view.to_pixel(x, y)
+        col, row = self.panel.model.view.to_pixel(x, y)
         return int(self.origin[0] + cx + col), int(self.origin[1] + cy + row)
 
 
@@ -96,12 +99,8 @@ def reset(d, **changes):
     """Test set-up: back to the demo (or the demo with `changes`), running, nothing picked."""
     from sim import Params
     panel = d.panel
-    if panel.sim.picked is not None:
-        panel.sim.release()
-    panel.controls.pending = {k: v for k, v in Params(**changes).to_dict().items()
-                              if v != getattr(panel.sim.params, k)}
-    panel.restart()
-    panel.apply_edit("dt", str(Params(**changes).dt))
+    panel.model.release()
+    panel.restart(Params(**changes))
     d.frames(3)
     return panel
 
@@ -116,14 +115,15 @@ def canvas_pixels(path, panel):
     from PIL import Image
     img = np.asarray(Image.open(path).convert("RGB")).astype(int)
     x0, y0 = (int(v) for v in panel.dpg.get_item_rect_min("canvas"))
-    return img[y0:y0 + panel.view.size, x0:x0 + panel.view.size]
+    size = panel.model.view.size
+    return img[y0:y0 + size, x0:x0 + size]
 
 
 def test_starts_with_the_demo_and_shows_particles_and_obstacles(driver, output_dir):
     panel = driver.panel
-    assert panel.sim.n == 9 and panel.sim.params.obstacles_on
+    assert panel.model.sim.n == 9 and panel.model.sim.params.obstacles_on
     driver.frames(30)
-    assert panel.sim.frame >= 30 and panel.sim.time > 0  # it is running
+    assert panel.model.sim.frame >= 30 and panel.model.sim.time > 0  # it is running
     shot = panel.screenshot(output_dir / "panel-demo.png")
     w, h, distinct, std = image_stats(shot)
     assert w >= 1000 and distinct > 30 and std > 5
@@ -137,10 +137,10 @@ def test_starts_with_the_demo_and_shows_particles_and_obstacles(driver, output_d
 def test_grid_size_30_and_restart_gives_900_particles(driver, output_dir):
     driver.type_into("input:grid_size", "30")
     panel = driver.panel
-    assert panel.sim.n == 9  # grid size waits for Restart...
+    assert panel.model.sim.n == 9  # grid size waits for Restart...
     assert "pending" in panel.dpg.get_value("msg:grid_size")
     driver.click("button:restart")
-    assert panel.sim.n == 900 and panel.sim.params.grid_size == 30
+    assert panel.model.sim.n == 900 and panel.model.sim.params.grid_size == 30
     assert panel.dpg.get_value("msg:grid_size") == ""
     driver.frames(20)
     panel.screenshot(output_dir / "panel-30x30.png")
@@ -148,58 +148,58 @@ def test_grid_size_30_and_restart_gives_900_particles(driver, output_dir):
 
 def test_toggle_gravity_applies_at_once(driver):
     panel = driver.panel
-    assert panel.sim.params.gravity_on
+    assert panel.model.sim.params.gravity_on
     driver.click("check:gravity_on")
-    assert panel.sim.params.gravity_on is False
+    assert panel.model.sim.params.gravity_on is False
     driver.click("check:gravity_on")
-    assert panel.sim.params.gravity_on is True
+    assert panel.model.sim.params.gravity_on is True
 
 
 def test_invalid_time_step_keeps_the_old_value_and_says_why(driver, output_dir):
     panel = driver.panel
-    old = panel.sim.params.dt
+    old = panel.model.sim.params.dt
     for bad in ("-1", "abc", "nan"):
         driver.type_into("input:dt", bad)
-        assert panel.sim.params.dt == old
+        assert panel.model.sim.params.dt == old
         assert panel.dpg.get_value("input:dt") == f"{old:g}"
         msg = panel.dpg.get_value("msg:dt")
         assert msg.startswith("dt") and "must be" in msg
     driver.type_into("input:grid_size", "5000")
-    assert "grid_size" in panel.dpg.get_value("msg:grid_size") and panel.controls.pending == {}
+    assert "grid_size" in panel.dpg.get_value("msg:grid_size") and panel.model.pending == {}
     panel.screenshot(output_dir / "panel-invalid-input.png")
     driver.type_into("input:dt", "0.0002")  # a valid one applies at once (dt is live)
-    assert panel.sim.params.dt == 0.0002 and panel.dpg.get_value("msg:dt") == ""
+    assert panel.model.sim.params.dt == 0.0002 and panel.dpg.get_value("msg:dt") == ""
 
 
 def test_press_on_a_particle_and_drag_it(driver, output_dir):
     panel = driver.panel
     panel.toggle_pause()  # set-up: hold the block still so we know where the particle is
-    assert panel.paused
+    assert panel.model.paused
     i = 4  # the centre of the 3x3 block
-    x, y = panel.sim.pos[i]
+    x, y = panel.model.sim.pos[i]
     sx, sy = driver.world_to_screen(x, y)
     xdo("mousemove", sx + 2, sy + 1)
     driver.frames(2)
     xdo("mousedown", 1)
     driver.frames(3)
-    assert panel.sim.picked == i
+    assert panel.model.sim.picked == i
     target = (0.25, 0.55)
     tx, ty = driver.world_to_screen(*target)
     for k in range(1, 6):
         xdo("mousemove", sx + (tx - sx) * k // 5, sy + (ty - sy) * k // 5)
         driver.frames(2)
-    assert panel.sim.target == pytest.approx(target, abs=3 / panel.view.scale)
+    assert panel.model.sim.target == pytest.approx(target, abs=3 / panel.model.view.scale)
     panel.toggle_pause()  # resume (the mouse is busy holding the particle): the spring pulls it to the cursor
-    start = np.linalg.norm(panel.sim.pos[i] - target)
+    start = np.linalg.norm(panel.model.sim.pos[i] - target)
     driver.frames(40)
     shot = panel.screenshot(output_dir / "panel-drag.png")
-    assert np.linalg.norm(panel.sim.pos[i] - target) < 0.7 * start
+    assert np.linalg.norm(panel.model.sim.pos[i] - target) < 0.7 * start
     canvas = canvas_pixels(shot, panel)
     yellow = (canvas[..., 0] > 230) & (canvas[..., 1] > 200) & (canvas[..., 2] < 60)
     assert yellow.sum() > 30  # the picked particle (and the spring line) in yellow
     xdo("mouseup", 1)
     driver.frames(3)
-    assert panel.sim.picked is None
+    assert panel.model.sim.picked is None
 
 
 def test_picking_works_at_100x100(shared_driver):
@@ -208,20 +208,20 @@ def test_picking_works_at_100x100(shared_driver):
     try:
         d.click("button:pause")
         i = 5050
-        sx, sy = d.world_to_screen(*panel.sim.pos[i])
+        sx, sy = d.world_to_screen(*panel.model.sim.pos[i])
         xdo("mousemove", sx, sy)
         d.frames(2)
         xdo("mousedown", 1)
         d.frames(2)
-        picked = panel.sim.picked
+        picked = panel.model.sim.picked
         assert picked is not None
         # The nearest particle to the cursor, within a pixel of the one aimed at.
-        assert np.linalg.norm(panel.sim.pos[picked] - panel.sim.pos[i]) <= 1.5 / panel.view.scale + 1e-12
+        assert np.linalg.norm(panel.model.sim.pos[picked] - panel.model.sim.pos[i]) <= 1.5 / panel.model.view.scale + 1e-12
         xdo("mouseup", 1)
         d.frames(2)
-        assert panel.sim.picked is None
+        assert panel.model.sim.picked is None
     finally:
-        if panel.paused:
+        if panel.model.paused:
             panel.toggle_pause()
 
 
@@ -230,10 +230,10 @@ def test_blowup_pauses_and_says_what_to_try(shared_driver):
     panel = reset(d, grid_size=6, lambda_=100.0, force_limit=1e12, dt=0.01, integrator="euler",
                   gravity_on=False, boundary_on=False, obstacles_on=False)
     d.frames(200)
-    assert panel.paused
+    assert panel.model.paused
     status = panel.dpg.get_value("text:status")
     assert "blow-up" in status and "particle" in status and "time step" in status
-    assert np.all(np.isfinite(panel.sim.pos))
+    assert np.all(np.isfinite(panel.model.sim.pos))
 
 
 def test_screenshot_cli_and_no_display_message(display, output_dir, tmp_path):
@@ -254,25 +254,26 @@ def test_show_partition_colours_by_cell_and_draws_the_grid(driver, output_dir):
     driver.frames(5)
     before = canvas_pixels(panel.screenshot(output_dir / "panel-speed-colours.png"), panel)
     driver.click("check:show_partition")
-    assert panel.sim.params.show_partition is True  # applies at once
+    assert panel.model.sim.params.show_partition is True  # applies at once
     driver.frames(5)
     after = canvas_pixels(panel.screenshot(output_dir / "panel-partition.png"), panel)
     distinct = lambda img: len(np.unique(img.reshape(-1, 3) // 16, axis=0))
     assert distinct(after) > distinct(before)  # nine cell colours instead of a speed ramp, plus the grid lines
     driver.click("check:show_partition")
-    assert panel.sim.params.show_partition is False
+    assert panel.model.sim.params.show_partition is False
 
 
 def test_record_toggle_saves_a_verifiable_recording(driver):
     import pathlib
     panel = driver.panel
     driver.click("check:record")
-    assert panel.recorder is not None, panel.dpg.get_value("text:record")
-    assert panel.recorder.path is not None
-    path = pathlib.Path(panel.recorder.path)
+    assert panel.model.recording and panel.dpg.get_value("check:record"), panel.dpg.get_value("text:record")
+    assert panel.model.recording_path is not None
+    path = pathlib.Path(panel.model.recording_path)
+    assert str(path) in panel.dpg.get_value("text:record")
     driver.frames(30)
     driver.click("check:record")
-    assert panel.recorder is None and "saved" in panel.dpg.get_value("text:record")
+    assert not panel.model.recording and "saved" in panel.dpg.get_value("text:record")
     rerun = str(pathlib.Path(sys.executable).with_name("rerun"))
     r = subprocess.run([rerun, "rrd", "verify", str(path)], capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr

@@ -1,0 +1,234 @@
+"""The panel's model without a display: edits, restart, pause and step, steps per frame, picking in canvas
+pixels, blow-ups, the read-outs and the record toggle, all through PanelModel's public members."""
+
+import pathlib
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from lab.panel_model import FPS_WINDOW, PICK_PIXELS, READOUT_EVERY, REAL_TIME_FRAME_S, WARMUP_FRAMES, PanelModel
+from lab.renderer import disc_radius_px
+from sim import Params
+
+RERUN = str(pathlib.Path(sys.executable).with_name("rerun"))
+BLOWUP = dict(grid_size=6, lambda_=100.0, force_limit=1e12, dt=0.01, integrator="euler", gravity_on=False,
+              boundary_on=False, obstacles_on=False)
+
+
+@pytest.fixture
+def model():
+    m = PanelModel()
+    yield m
+    m.close()
+
+
+def pixel_of(model, i):
+    return model.view.to_pixel(*model.sim.pos[i])
+
+
+# ---------------------------------------------------------------------------------------------------- edits
+def test_a_live_edit_applies_at_once(model):
+    ok, msg = model.edit("gravity", "4.5")
+    assert ok and msg == "" and model.sim.params.gravity == 4.5
+    assert model.messages["gravity"].text == "" and not model.messages["gravity"].error
+    assert model.shown_value("gravity") == "4.5"
+    ok, _ = model.edit("gravity_on", False)
+    assert ok and model.sim.params.gravity_on is False and model.shown_value("gravity_on") is False
+
+
+def test_a_restart_only_edit_is_pending_until_restart(model):
+    ok, msg = model.edit("grid_size", "5")
+    assert ok and msg == "pending: applies on Restart"
+    assert model.messages["grid_size"].text == msg and not model.messages["grid_size"].error
+    assert model.sim.n == 9 and model.sim.params.grid_size == 3  # still the old block
+    assert model.pending == {"grid_size": 5} and model.shown_value("grid_size") == "5"
+    model.edit("dt", "0.0002")  # a live edit meanwhile applies and leaves the pending one pending
+    assert model.sim.params.dt == 0.0002 and model.pending == {"grid_size": 5}
+    model.restart()
+    assert model.sim.n == 25 and model.sim.params.grid_size == 5 and model.sim.params.dt == 0.0002
+    assert model.pending == {} and model.messages["grid_size"].text == ""
+
+
+def test_editing_back_to_the_value_in_force_clears_the_pending_mark(model):
+    model.edit("integrator", "rk4")
+    assert model.pending == {"integrator": "rk4"}
+    ok, msg = model.edit("integrator", "verlet")
+    assert ok and msg == "" and model.pending == {}
+
+
+@pytest.mark.parametrize("field,text,shown,range_", [
+    ("dt", "-1", "0.0001", "(0, 0.01]"), ("dt", "abc", "0.0001", "(0, 0.01]"), ("dt", "nan", "0.0001", "(0, 0.01]"),
+    ("grid_size", "5000", "3", "[1, 2000]"), ("lambda_", "-3", None, "[0, 10000]"), ("friction", "2", None, "[0, 1]"),
+])
+def test_a_bad_value_keeps_the_old_one_and_names_the_field_and_range(model, field, text, shown, range_):
+    before = model.sim.params
+    old_text = model.shown_value(field)
+    ok, msg = model.edit(field, text)
+    assert not ok and model.sim.params == before and model.pending == {}
+    assert model.shown_value(field) == old_text and (shown is None or old_text == shown)
+    name = "lambda" if field == "lambda_" else field
+    assert msg.startswith(f"{name} =") and range_ in msg
+    assert model.messages[field].text == msg and model.messages[field].error
+
+
+def test_restart_with_params_takes_exactly_those(model):
+    model.edit("grid_size", "7")
+    model.restart(Params(grid_size=4, obstacles_on=False))
+    assert model.sim.n == 16 and model.sim.params.obstacles_on is False and model.pending == {}
+
+
+# ---------------------------------------------------------------------------------------------------- run control
+def test_pause_holds_the_simulation_and_step_advances_one_step(model):
+    assert model.advance() > 0
+    model.toggle_pause()
+    steps, pos = model.sim.steps, model.sim.pos.copy()
+    assert model.advance() == 0 and model.sim.steps == steps
+    np.testing.assert_array_equal(model.sim.pos, pos)
+    model.request_step()
+    assert model.advance() == 1 and model.sim.steps == steps + 1
+    assert model.advance() == 0 and model.sim.steps == steps + 1  # one step per request
+    model.toggle_pause()
+    assert not model.paused and model.advance() > 0
+
+
+def test_steps_per_frame_fixed_auto_and_bad_values(model):
+    ok, msg = model.set_steps_per_frame("50")
+    assert ok and msg == "" and model.steps_per_frame == 50
+    steps = model.sim.steps
+    assert model.advance() == 50 and model.sim.steps == steps + 50
+    for bad in ("0", "100001", "-3", "abc", "2.5"):
+        ok, msg = model.set_steps_per_frame(bad)
+        assert not ok and "steps per frame" in msg and "[1, 100000]" in msg
+        assert model.steps_per_frame == 50 and model.steps_per_frame_text == "50"  # the old value stays
+        assert model.messages["steps_per_frame"].error
+    ok, _ = model.set_steps_per_frame("auto")
+    assert ok and model.steps_per_frame is None and model.steps_per_frame_text == "auto"
+    assert model.messages["steps_per_frame"].text == ""
+    # Auto: never more simulated time per frame than real time at 60 fps.
+    for _ in range(5):
+        assert 1 <= model.advance() <= REAL_TIME_FRAME_S / model.sim.params.dt
+    with pytest.raises(ValueError, match="steps per frame"):
+        PanelModel(steps_per_frame=0)
+
+
+# ---------------------------------------------------------------------------------------------------- picking
+def test_press_on_a_particle_picks_it_drag_moves_the_target_release_drops_it(model):
+    model.toggle_pause()  # hold the block still
+    col, row = pixel_of(model, 4)  # the centre of the 3x3 block
+    assert model.press(col + 2, row + 1) == 4
+    assert model.sim.picked == 4
+    model.move(150.0, 250.0)
+    assert model.sim.target == pytest.approx(model.view.to_world(150.0, 250.0))
+    model.toggle_pause()
+    start = np.linalg.norm(model.sim.pos[4] - model.sim.target)
+    for _ in range(40):
+        model.advance()
+    assert np.linalg.norm(model.sim.pos[4] - model.sim.target) < 0.7 * start  # the spring pulls it there
+    model.release()
+    assert model.sim.picked is None
+
+
+def test_the_pick_radius_is_the_disc_plus_a_few_pixels():
+    model = PanelModel(Params(grid_size=1))
+    model.toggle_pause()
+    col, row = pixel_of(model, 0)
+    reach = PICK_PIXELS + disc_radius_px(model.sim.params, model.view)
+    assert model.press(col + reach + 1, row) is None and model.sim.picked is None
+    assert model.press(col, row - (reach + 1)) is None
+    assert model.press(col + reach - 1, row) == 0
+    model.release()
+    assert model.press(-1, row) is None  # outside the canvas: nothing, however near
+
+
+def test_picking_in_a_100x100_block_gets_the_particle_under_the_pointer():
+    model = PanelModel(Params(grid_size=100))
+    model.toggle_pause()
+    i = 5050
+    picked = model.press(*pixel_of(model, i))
+    assert picked is not None
+    # The nearest particle to the pointer: within a pixel of the one aimed at.
+    assert np.linalg.norm(model.sim.pos[picked] - model.sim.pos[i]) <= 1.5 / model.view.scale
+
+
+# ---------------------------------------------------------------------------------------------------- blow-up
+def test_blowup_pauses_and_says_what_to_try():
+    model = PanelModel(Params(**BLOWUP))
+    for _ in range(200):
+        model.advance()
+        if model.paused:
+            break
+    assert model.paused and model.status.error
+    assert "blow-up" in model.status.text and "particle" in model.status.text and "time step" in model.status.text
+    assert np.all(np.isfinite(model.sim.pos))  # the last good state
+    model.restart(Params())
+    assert not model.paused and model.status.text == ""
+
+
+# ---------------------------------------------------------------------------------------------------- read-outs
+def test_fps_and_the_steady_report_come_from_frame_times(model):
+    assert model.fps == 0.0 and model.steady_report() is None
+    for k in range(WARMUP_FRAMES + 10):
+        model.frame_shown(now=0.1 * k)
+    assert model.fps == pytest.approx(10.0)
+    report = model.steady_report()
+    assert report.startswith(f"10 frames after {WARMUP_FRAMES} of warm-up") and "10.0 frames/s" in report
+    for k in range(FPS_WINDOW):  # the window forgets the old rate
+        model.frame_shown(now=3.0 + 0.05 * (k + 1))
+    assert model.fps == pytest.approx(20.0)
+
+
+def test_energy_history_and_stats_refresh_every_few_frames(model):
+    refreshed = 0
+    for _ in range(4 * READOUT_EVERY):
+        model.advance()
+        refreshed += model.refresh_readouts()
+        model.frame_shown()
+    # Frames 0 and 1, then every READOUT_EVERY-th.
+    assert refreshed == len(model.energy_history) == 2 + (4 * READOUT_EVERY - 1) // READOUT_EVERY
+    series = model.energy_series()
+    times, conserved = series["conserved"]
+    assert len(times) == len(conserved) == len(model.energy_history)
+    assert times == sorted(times) and times[-1] > 0
+    assert conserved[-1] == pytest.approx(model.sim.energy().total_plus_ledger, rel=1e-3)
+    assert model.stats_lines[0].startswith("FPS") and "particles 9" in model.stats_lines[1]
+    model.restart()
+    assert len(model.energy_history) == 0
+
+
+# ---------------------------------------------------------------------------------------------------- recording
+def verify(path):
+    r = subprocess.run([RERUN, "rrd", "verify", str(path)], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stdout + r.stderr
+
+
+def test_record_toggle_writes_a_recording_that_survives_a_restart(model, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    assert model.set_recording(True) and model.recording
+    first = tmp_path / model.recording_path
+    assert first.parent == tmp_path / "recordings" and first.suffix == ".rrd"
+    assert str(model.recording_path) in model.record_text
+    for _ in range(5):
+        model.advance()
+    assert model.session.recorder.logged_frames == list(range(6))  # the initial state and every frame stepped
+    model.restart()  # recording goes on, into a new file
+    assert model.recording and tmp_path / model.recording_path != first
+    second = tmp_path / model.recording_path
+    for _ in range(5):
+        model.advance()
+    assert not model.set_recording(False) and not model.recording and model.recording_path is None
+    assert model.record_text == f"saved {second.relative_to(tmp_path)}"
+    for path in (first, second):
+        assert path.stat().st_size > 0
+        verify(path)
+
+
+def test_a_recorder_that_cannot_start_leaves_recording_off(model, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "recordings").write_text("a file where the folder should be")
+    assert not model.set_recording(True) and not model.recording
+    assert model.record_text.startswith("cannot record:")
+    assert model.advance() > 0  # the panel goes on
+    with pytest.raises(ValueError, match="record_to"):
+        model.record_to = "printer"
