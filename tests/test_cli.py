@@ -81,6 +81,7 @@ def test_bench_bad_sizes():
     assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1
 
 
+@pytest.mark.slow  # LAMMPS and our code, side by side: about 40 s on two cores
 def test_bench_vs_lammps_runs_both_codes_or_says_what_is_missing():
     from lab.vs_lammps import find_lammps
     r = run_cli("bench", "--vs-lammps", "--sizes", "400", "--repeats", "1", "--json", timeout=600)

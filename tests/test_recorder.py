@@ -141,6 +141,7 @@ def test_record_without_path_writes_into_recordings(tmp_path):
     verify(made[0])
 
 
+@pytest.mark.ui  # the real Rerun viewer, in its own Xvfb
 def test_viewer_opens_the_recording_and_shows_it(tmp_path, output_dir):
     path = tmp_path / "view.rrd"
     r = run_cli("run", "--frames", 400, "--steps-per-frame", 25, "--record", path)
