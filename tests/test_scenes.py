@@ -101,6 +101,7 @@ def test_collision_tests_only_the_obstacles_listed_for_the_cell():
         assert (pos[0, 1] == 0.0) == expect_moved and (ncoll == 1) == expect_moved
 
 
+@pytest.mark.slow  # two minutes: the whole quick sweep on a dask cluster
 def test_chart_quick_writes_every_row(tmp_path):
     out = tmp_path / "chart"
     r = subprocess.run([sys.executable, "-m", "lab", "chart", "--quick", "--out", str(out)], cwd=ROOT,
