@@ -11,9 +11,9 @@ sizes in `obstacles_compare`, to show what collision handling costs), the defaul
 small random thermal velocity (1% of the velocity scale sqrt(lambda)) so that the lattice is not a perfectly
 symmetric, unrepresentative case. The time step is the one molecular dynamics uses in Lennard-Jones units,
 0.005 tau with tau = sigma sqrt(m / lambda) and sigma = r0 / 2^(1/6) (`lj_time_step`): the same physics at every
-size (a fixed dt would be 14 times too coarse for the 1M block, whose r0 is 10 times smaller). After the compile call, a warm-up of a few steps, then steps in calls of
-`steps_per_call` until `seconds` have passed. Figures are wall-clock on a shared machine: compare rows of one
-run with each other, as ratios.
+size (a fixed dt would be 14 times too coarse for the 1M block, whose r0 is 10 times smaller). After the
+compile call, a warm-up of a few steps, then steps in calls of `steps_per_call` until `seconds` have passed.
+Figures are wall-clock on a shared machine: compare rows of one run with each other, as ratios.
 """
 
 from __future__ import annotations

@@ -385,8 +385,9 @@ def record_hit(hits, j, r):
 
 @njit(cache=True, inline="always")
 def is_sane(m, far, vfar):
-    """m (a Motion or an Outcome) is finite, nearer than `far` to the origin and slower than `vfar` (the blow-up guard's test). A NaN or an
-    infinity fails the comparisons by itself, so no separate finiteness test is needed."""
+    """m (a Motion or an Outcome) is finite, nearer than `far` to the origin and slower than `vfar` (the blow-up
+    guard's test). A NaN or an infinity fails the comparisons by itself, so no separate finiteness test is
+    needed."""
     return abs(m.x) < far and abs(m.y) < far and abs(m.vx) < vfar and abs(m.vy) < vfar
 
 
@@ -394,9 +395,9 @@ def is_sane(m, far, vfar):
 def collide_step(pos, vel, kick, c, hits, far, vfar):
     """The per-step pass of the reference steppers, fused: finish the step's velocity (vel += kick * force,
     velocity Verlet's second half kick; kick = 0 for the other integrators), resolve collisions against the
-    obstacles of each particle's cell (Collider c; hits recorded in `hits`), and check the particle is finite and not flung out: farther
-    than `far` from the origin, or faster than `vfar` (a box width per step: walls would hide such a particle
-    inside the box, but it is no longer physics).
+    obstacles of each particle's cell (Collider c; hits recorded in `hits`), and check the particle is finite
+    and not flung out: farther than `far` from the origin, or faster than `vfar` (a box width per step: walls
+    would hide such a particle inside the box, but it is no longer physics).
 
     Returns (collisions, energy removed by collisions, max penetration left, the lowest index of a bad particle
     or -1). Allocates nothing."""

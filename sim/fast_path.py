@@ -60,10 +60,10 @@ def drift(s, dt, ref_pos):
 @njit(cache=True, parallel=True)
 def kick_collide_drift(s, order, ref_pos, c, hits, p, sp, drift_next):
     """The rest of a velocity Verlet step and the start of the next, in one pass over the slots of `s` (slot
-    order; c: its Collider, hits by particle into `hits`): gravity into the force (but for slot sp, the picked particle, whose force is
-    already complete), the second half kick, the collisions, the guard, and (if drift_next) the next step's
-    saved state and first half. Returns (collisions, energy removed, max penetration, lowest bad particle or
-    -1, largest squared displacement from ref_pos)."""
+    order; c: its Collider, hits by particle into `hits`): gravity into the force (but for slot sp, the picked
+    particle, whose force is already complete), the second half kick, the collisions, the guard, and (if
+    drift_next) the next step's saved state and first half. Returns (collisions, energy removed, max
+    penetration, lowest bad particle or -1, largest squared displacement from ref_pos)."""
     pos = s.pos  # every array out of the tuple before the prange loop: writes through it there are lost
     vel = s.vel
     force = s.force

@@ -6,9 +6,9 @@ Contract.
   `flat[first[k] : first[k] + cnt[k]]`, the slots m > k within rl of slot k in ascending order (a half list:
   each pair once). Its `status` record says whether it is valid, how often it was rebuilt, the capacity the
   last build needed, the list grid's shape (for the cell-list fallback) and whether the slot-order arrays
-  still hold the state the last fast-path call ended with. Thread t builds and later reads the rows of its block of slots [lo_t, hi_t) inside its own
-  region t of `flat`, so the build needs one pass and no prefix sum. `ref_pos[k]` is where slot k was at the
-  build, `spans[t]` = (lo_t, one past the highest slot block t reaches).
+  still hold the state the last fast-path call ended with. Thread t builds and later reads the rows of its
+  block of slots [lo_t, hi_t) inside its own region t of `flat`, so the build needs one pass and no prefix sum.
+  `ref_pos[k]` is where slot k was at the build, `spans[t]` = (lo_t, one past the highest slot block t reaches).
 - It stays valid while no particle has moved more than skin / 2 since the build (two particles then cannot have
   closed the skin between them unseen): the drift returns the largest squared displacement and the caller
   rebuilds when it passes (skin / 2)^2.

@@ -28,7 +28,7 @@ import math
 import numpy as np
 
 from . import forces as F
-from .codes import Integrator, code
+from .codes import ForcePath, Integrator, code, names
 from .collision import CollisionEvents
 from .drag import Drag
 from .engine import SKIN, Engine, choose_path
@@ -41,7 +41,7 @@ from .scene import initial_block, scene_obstacles
 from .shapes import pack_shapes
 from .workspace import StepParams
 
-FORCE_PATHS = ("auto", "brute", "cells", "neighbor_list")
+FORCE_PATHS = ("auto",) + names(ForcePath)
 
 __all__ = ["Simulation", "BlowUp", "FORCE_PATHS"]
 

@@ -1,0 +1,60 @@
+"""The Simulation facade: typed results, live edits that refuse restart-only fields, threads chosen per call."""
+
+import numba
+import numpy as np
+import pytest
+
+from sim import FORCE_PATHS, INTEGRATORS, BlowUp, ForcePath, Integrator, Params, Simulation
+
+
+def test_step_returns_this_calls_statistics_and_the_ledger_sums_them():
+    sim = Simulation(Params(grid_size=10))
+    calls = [sim.step(2000) for _ in range(5)]  # 1 s: the block falls onto the obstacles
+    assert all(c.steps == 2000 for c in calls)
+    assert sum(c.collisions for c in calls) == sim.collisions > 0
+    assert sum(c.loss_collision for c in calls) == pytest.approx(sim.ledger.loss_collision)
+    e = sim.energy()
+    assert e.total == pytest.approx(e.kinetic + e.potential + e.gravity + e.spring)
+    assert e.total_plus_ledger == pytest.approx(e.total + e.ledger)
+    events = sim.frame_events()
+    assert len(events.particle) == len(events.obstacle) == len(events.contact) == len(events.normal)
+
+
+def test_apply_live_takes_live_fields_and_refuses_a_restart_only_one_by_name():
+    sim = Simulation()
+    sim.step(10)
+    pos = sim.pos.copy()
+    with pytest.raises(ValueError, match=r"grid_size = 5: applies on restart only"):
+        sim.apply_live(sim.params.replace(grid_size=5, dt=2e-4))
+    assert sim.params.grid_size == 3 and sim.params.dt == 1e-4  # nothing applied, not even the live part
+    np.testing.assert_array_equal(sim.pos, pos)
+    sim.apply_live(sim.params.replace(dt=2e-4, friction=0.9))
+    assert sim.params.dt == 2e-4 and sim.params.friction == 0.9
+    sim.restart(sim.params.replace(grid_size=5))
+    assert sim.n == 25
+
+
+@pytest.mark.skipif(numba.config.NUMBA_NUM_THREADS < 2, reason="needs two threads to tell the choice apart")
+def test_the_thread_count_is_chosen_per_call_and_the_process_keeps_its_own():
+    big = Simulation(Params(grid_size=32))       # 1,024 particles: stepped on every thread
+    small = Simulation(Params(grid_size=3))      # 9: stepped on one
+    numba.set_num_threads(1)
+    try:
+        big.step(5)
+        assert numba.get_num_threads() == 1
+    finally:
+        numba.set_num_threads(numba.config.NUMBA_NUM_THREADS)
+    small.step(5)
+    assert numba.get_num_threads() == numba.config.NUMBA_NUM_THREADS
+    small.vel[0] = (np.nan, 0.0)
+    with pytest.raises(BlowUp):
+        small.step(5)
+    assert numba.get_num_threads() == numba.config.NUMBA_NUM_THREADS  # also when a step raises
+
+
+def test_the_named_choices_have_one_source():
+    assert INTEGRATORS == tuple(m.name.lower() for m in Integrator) == ("euler", "symplectic_euler", "verlet", "rk4")
+    assert FORCE_PATHS == ("auto", "brute", "cells", "neighbor_list")
+    assert [ForcePath[p.upper()] for p in FORCE_PATHS[1:]] == list(ForcePath)
+    for path in FORCE_PATHS[1:]:
+        assert Simulation(Params(grid_size=5), force_path=path).force_path == path
