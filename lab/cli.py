@@ -201,13 +201,14 @@ def cmd_run(args) -> int:
             budget = 0.15  # above 5,000 particles logging every frame would cost more than the run (README)
         session.start_recording(**_recording_destination(args), max_arrows=args.max_arrows, budget=budget)
     recorder = session.recorder
-    # SIGTERM becomes a KeyboardInterrupt, which run_headless takes between frames; either way the session is
-    # closed below, so the recording ends at a complete frame.
-    previous = signal.signal(signal.SIGTERM, _raise_interrupt)
+    # Ctrl-C and SIGTERM only ask the run to stop; run_headless looks between frames, and the session is closed
+    # below, so the recording ends at a complete frame. (An exception raised from the handler could land inside
+    # numba's dispatcher while it types a call's arguments, and crash the process: seen as a segfault.)
+    stop = StopRequest()
     try:
-        report = run_headless(session, args.frames, args.steps_per_frame, args.verify)
+        report = run_headless(session, args.frames, args.steps_per_frame, args.verify, stop=stop)
     finally:
-        signal.signal(signal.SIGTERM, previous)
+        stop.restore()
         session.close()
     if recorder is not None:
         report["recording"] = str(recorder.path) if recorder.path else None
@@ -233,8 +234,23 @@ def cmd_run(args) -> int:
     return 0
 
 
-def _raise_interrupt(signum, frame):
-    raise KeyboardInterrupt
+class StopRequest:
+    """While it lives, SIGINT and SIGTERM set `requested` instead of raising; `restore()` puts the old handlers
+    back. Calling it says whether a stop was asked for."""
+
+    def __init__(self, signals=(signal.SIGINT, signal.SIGTERM)):
+        self.requested = False
+        self._previous = {s: signal.signal(s, self._ask) for s in signals}
+
+    def _ask(self, signum, frame):
+        self.requested = True
+
+    def __call__(self) -> bool:
+        return self.requested
+
+    def restore(self):
+        for s, handler in self._previous.items():
+            signal.signal(s, handler)
 
 
 def _recording_destination(args) -> dict:

@@ -6,8 +6,9 @@ dict (see `particle-lab run --help`). With `verify_every` K > 0, the grid forces
 brute-force reference after every K-th step and the largest relative deviation (max |F_grid - F_ref| /
 max |F_ref|) is reported. A blow-up stops the run; the report then has `nan: true` and a `blowup` entry naming
 the particle and the step. Every complete frame is ended with `session.end_frame()` (where the recording hooks
-in), never a failed one. KeyboardInterrupt (Ctrl-C, or SIGTERM turned into it by the CLI) stops the run between
-frames; the report then has `interrupted: true`. Closing the session is the caller's part.
+in), never a failed one. `stop()` (if given: the CLI's Ctrl-C and SIGTERM) is asked before each frame, and a
+KeyboardInterrupt is caught: either stops the run between frames, and the report then has `interrupted: true`.
+Closing the session is the caller's part.
 """
 
 from __future__ import annotations
@@ -28,7 +29,8 @@ def force_deviation(sim: Simulation) -> float:
     return float(np.max(np.abs(grid - ref))) / scale if scale > 0 else float(np.max(np.abs(grid - ref), initial=0.0))
 
 
-def run_headless(session: Session, frames: int, steps_per_frame: int = 10, verify_every: int = 0) -> dict:
+def run_headless(session: Session, frames: int, steps_per_frame: int = 10, verify_every: int = 0,
+                 stop=None) -> dict:
     sim = session.sim
     params = sim.params
     e0 = sim.energy()
@@ -39,6 +41,9 @@ def run_headless(session: Session, frames: int, steps_per_frame: int = 10, verif
     done_since_verify = 0
     try:
         for _ in range(frames):
+            if stop is not None and stop():
+                interrupted = True
+                break
             if verify_every > 0:
                 # Break the frame where a verification falls due, so every K-th step is checked.
                 left = steps_per_frame

@@ -57,8 +57,9 @@ def draw_discs(img, pos, colors, radius_px, lo, hi, scale):
 
 
 @njit(cache=True)
-def draw_line(img, x0, y0, x1, y1, r, g, b, a):
-    """A 1-pixel line between two pixel positions, alpha-blended."""
+def draw_line(img, x0, y0, x1, y1, rgba):
+    """A 1-pixel line between two pixel positions, alpha-blended; rgba = (r, g, b, alpha) in [0, 1]."""
+    r, g, b, a = rgba
     h, w = img.shape[0], img.shape[1]
     n = int(max(abs(x1 - x0), abs(y1 - y0))) + 1
     for k in range(n + 1):
@@ -72,16 +73,16 @@ def draw_line(img, x0, y0, x1, y1, r, g, b, a):
 
 
 @njit(cache=True)
-def draw_grid(img, x_start, y_start, step, count_x, count_y, r, g, b, a):
+def draw_grid(img, x_start, y_start, step, count_x, count_y, rgba):
     """Faint partition grid: count_x + 1 vertical and count_y + 1 horizontal lines, in pixels."""
     h = img.shape[0]
     w = img.shape[1]
     for k in range(count_x + 1):
         x = x_start + k * step
-        draw_line(img, x, max(y_start - count_y * step, 0.0), x, min(y_start, h - 1.0), r, g, b, a)
+        draw_line(img, x, max(y_start - count_y * step, 0.0), x, min(y_start, h - 1.0), rgba)
     for k in range(count_y + 1):
         y = y_start - k * step
-        draw_line(img, max(x_start, 0.0), y, min(x_start + count_x * step, w - 1.0), y, r, g, b, a)
+        draw_line(img, max(x_start, 0.0), y, min(x_start + count_x * step, w - 1.0), y, rgba)
 
 
 def draw_rect_outline(img, view: View, xmin, ymin, xmax, ymax, color, fill=None):
@@ -93,7 +94,7 @@ def draw_rect_outline(img, view: View, xmin, ymin, xmax, ymax, color, fill=None)
         if a < b and c < d:
             img[c:d, a:b, :3] = fill
     for (xa, ya, xb, yb) in ((c0, r0, c1, r0), (c1, r0, c1, r1), (c1, r1, c0, r1), (c0, r1, c0, r0)):
-        draw_line(img, xa, ya, xb, yb, *color, 1.0)
+        draw_line(img, xa, ya, xb, yb, (*color, 1.0))
 
 
 def blank(size: int, background=(0.08, 0.08, 0.1)) -> np.ndarray:

@@ -57,7 +57,7 @@ class SceneRenderer:
             cells = sim.cell_of()
             grid = sim.grid
             x_start, y_start = v.to_pixel(grid.ix0 * grid.h, grid.iy0 * grid.h)
-            draw_grid(canvas, x_start, y_start, grid.h * v.scale, grid.ncx, grid.ncy, *GRID_COLOR)
+            draw_grid(canvas, x_start, y_start, grid.h * v.scale, grid.ncx, grid.ncy, GRID_COLOR)
         colors = particle_colors(sim, p.show_partition, speed_scale=speed_scale(p), cells=cells)
         radius = disc_radius_px(p, v)
         draw_discs(canvas, sim.pos, colors, radius, v.lo, v.hi, v.scale)
@@ -65,7 +65,7 @@ class SceneRenderer:
             i = sim.picked
             a = v.to_pixel(*sim.pos[i])
             b = v.to_pixel(*sim.target)
-            draw_line(canvas, a[0], a[1], b[0], b[1], *SPRING_COLOR, 1.0)
+            draw_line(canvas, a[0], a[1], b[0], b[1], (*SPRING_COLOR, 1.0))
             draw_discs(canvas, sim.pos[i:i + 1], colors[i:i + 1], max(radius, PICKED_MIN_RADIUS_PX),
                        v.lo, v.hi, v.scale)
         return canvas
@@ -76,11 +76,11 @@ class SceneRenderer:
         draw_rect_outline(img, v, 0.0, 0.0, 1.0, 1.0, BOX_COLOR)
         c0, row = v.to_pixel(v.lo, 0.0)
         c1, _ = v.to_pixel(v.hi, 0.0)
-        draw_line(img, c0, row, c1, row, *WALL_COLOR, 1.0)  # the floor, across the whole view
+        draw_line(img, c0, row, c1, row, (*WALL_COLOR, 1.0))  # the floor, across the whole view
         if sim.params.boundary_on:
             for (xa, ya, xb, yb) in ((0, 0, 0, 1), (1, 0, 1, 1), (0, 1, 1, 1)):
                 pa, pb = v.to_pixel(xa, ya), v.to_pixel(xb, yb)
-                draw_line(img, pa[0], pa[1], pb[0], pb[1], *WALL_COLOR, 1.0)
+                draw_line(img, pa[0], pa[1], pb[0], pb[1], (*WALL_COLOR, 1.0))
         for shape in sim.obstacles:
             if isinstance(shape, Rect):
                 draw_rect_outline(img, v, shape.xmin, shape.ymin, shape.xmax, shape.ymax, OBSTACLE_EDGE,
