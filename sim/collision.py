@@ -73,6 +73,17 @@ class Outcome(NamedTuple):
     obstacle: int      # the last obstacle responded to (-1: none), and its face normal
     nx: float
     ny: float
+    impulse: float     # momentum (unit mass) pushed into the obstacle along that normal: (v_out - v_in) . n
+
+
+class PassResult(NamedTuple):
+    """What one collision pass over all particles found."""
+    collisions: int
+    removed: float           # energy the collisions removed
+    max_penetration: float
+    bad: int                 # lowest index of a bad particle (the blow-up guard), or -1
+    impulse: float           # momentum the obstacles received along their normals, summed
+    worst: float             # the fast path's largest squared displacement since the list build (else 0)
 
 
 class EventLog(NamedTuple):
@@ -348,6 +359,7 @@ def collide_particle(k, j, new, c):
     last = -1
     nx = 0.0
     ny = 0.0
+    impulse = 0.0
     if bits != 0:
         old = Motion(c.old_pos[k, 0], c.old_pos[k, 1], c.old_vel[k, 0], c.old_vel[k, 1])
         r = resolve_particle(j, old, new, c.table, bits, c.all_bits, c.friction, EventLog(c.log_rows, c.log_count))
@@ -358,18 +370,21 @@ def collide_particle(k, j, new, c):
             # (-F . dx; exact for gravity, which is linear).
             removed = (0.5 * (vx * vx + vy * vy - m.vx * m.vx - m.vy * m.vy)
                        + c.force[k, 0] * (m.x - x) + c.force[k, 1] * (m.y - y))
+            last = r.obstacle
+            nx = r.nx
+            ny = r.ny
+            # What the particle's momentum gained along the face's outward normal, the obstacle received
+            # pushed into it (the wall pressure's momentum transfer).
+            impulse = (m.vx - vx) * nx + (m.vy - vy) * ny
             x = m.x
             y = m.y
             vx = m.vx
             vy = m.vy
-            last = r.obstacle
-            nx = r.nx
-            ny = r.ny
             bits = c.all_bits
         for m in range(c.table.shape[0]):
             if (bits >> m) & 1:
                 pen = max(pen, penetration_depth(c.table, m, x, y))
-    return Outcome(x, y, vx, vy, nresp, removed, pen, last, nx, ny)
+    return Outcome(x, y, vx, vy, nresp, removed, pen, last, nx, ny, impulse)
 
 
 @njit(cache=True)
@@ -399,13 +414,13 @@ def collide_step(pos, vel, kick, c, hits, far, vfar):
     and not flung out: farther than `far` from the origin, or faster than `vfar` (a box width per step: walls
     would hide such a particle inside the box, but it is no longer physics).
 
-    Returns (collisions, energy removed by collisions, max penetration left, the lowest index of a bad particle
-    or -1). Allocates nothing."""
+    Returns a PassResult. Allocates nothing."""
     force = c.force
     n = pos.shape[0]
     collisions = 0
     removed = 0.0
     max_pen = 0.0
+    impulse = 0.0
     bad = n
     for i in prange(n):
         vx = vel[i, 0]
@@ -417,6 +432,7 @@ def collide_step(pos, vel, kick, c, hits, far, vfar):
         collisions += m.responses
         removed += m.removed
         max_pen = max(max_pen, m.penetration)
+        impulse += m.impulse
         if m.responses > 0:
             pos[i, 0] = m.x
             pos[i, 1] = m.y
@@ -426,4 +442,4 @@ def collide_step(pos, vel, kick, c, hits, far, vfar):
             vel[i, 1] = m.vy
         if not is_sane(m, far, vfar):
             bad = min(bad, i)
-    return collisions, removed, max_pen, (bad if bad < n else -1)
+    return PassResult(collisions, removed, max_pen, (bad if bad < n else -1), impulse, 0.0)

@@ -1,14 +1,14 @@
 """The engine: one run's compiled core (state, workspaces, force path) and `advance`, many steps per call.
 
 Contract.
-- `advance(s, ws, p, nsteps, stats)` (compiled) advances `nsteps` steps inside compiled code (Python is paid once
+- `advance(s, ws, p, bath, nsteps, stats)` (compiled) advances `nsteps` steps inside compiled code (Python is paid once
   per call, i.e. once per frame). Velocity Verlet on the neighbour list takes the hot path (sim.fast_path);
   everything else takes a reference step (sim.integrators) followed by the collision pass
   (sim.collision.collide_step: seed D, whose "new velocity" is the one computed from the new force), so
   `s.force` always holds the force at the current positions (as computed before the collision projection,
   which moves a particle by at most its penetration). The loop stops early at the first step that leaves a
   particle non-finite, farther than `p.far` from the origin or faster than `p.vfar`; `stats` (sim.ledger) then
-  says which particle and step. After a call with no bad step `ws.backup` holds the final state.
+  says which particle and step. The heat bath (sim.thermostat) acts after the steps its schedule names. After a call with no bad step `ws.backup` holds the final state.
 - `Engine(pos, vel, table, path, rk4)` owns the arrays for one run. `run(p, nsteps)` is one call: it chooses
   the thread count for this call only (restoring the process's own), recomputes the forces first when the state
   or the parameters changed since the last call (`state_changed`), and grows the neighbour list after a call
@@ -31,6 +31,7 @@ from .fast_path import advance_verlet_sorted
 from .force_paths import compute_forces
 from .integrators import copy_pair, reference_step
 from .ledger import blew_up, book_damping, book_step, new_call_stats
+from .thermostat import Bath, apply_bath, bath_applies
 from .neighbors import with_capacity
 from .workspace import StepParams, new_state, new_workspace
 
@@ -47,24 +48,28 @@ SKIN = 0.3  # neighbour-list skin, in units of r0: the list holds pairs within (
 # within (2 + SKIN) r0; a denser state makes the first build ask for more and the list grows (by LIST_GROWTH).
 LIST_ROOM = 14
 LIST_GROWTH = 1.25
+NO_BATH = Bath(False, 0.0, 1.0, 0, np.empty((0, 2)))
 
 
 @njit(cache=True)
-def advance(s, ws, p, nsteps, stats):
+def advance(s, ws, p, bath, nsteps, stats):
     """See the module docstring."""
     if p.integrator == Integrator.VERLET and p.path == ForcePath.NEIGHBOR_LIST:
         if nsteps > 0:
-            advance_verlet_sorted(s, ws, p, nsteps, stats)
+            advance_verlet_sorted(s, ws, p, bath, nsteps, stats)
         else:
             copy_pair(s.pos, s.vel, ws.backup.pos, ws.backup.vel)
         return
+    applications = 0
     for step in range(nsteps):
         clamps, kick = reference_step(s, ws, p)
         book_damping(s, p.spring.particle, stats)
         c = collider(s.old_pos, s.old_vel, s.force, p.friction, ws)
-        collisions, removed, max_pen, bad = collide_step(s.pos, s.vel, kick, c, ws.hits, p.far, p.vfar)
-        if book_step(stats, clamps, collisions, removed, max_pen, bad, step):
+        if book_step(stats, clamps, collide_step(s.pos, s.vel, kick, c, ws.hits, p.far, p.vfar), step):
             return
+        if bath_applies(bath, step):
+            apply_bath(s.vel, bath, applications, stats)
+            applications += 1
     copy_pair(s.pos, s.vel, ws.backup.pos, ws.backup.vel)
 
 
@@ -135,16 +140,17 @@ class Engine:
         s, b = self.state, self.ws.backup
         return not (self._ended_with == p and same_state(b.pos, s.pos, b.vel, s.vel))
 
-    def run(self, p: StepParams, nsteps: int) -> np.ndarray:
-        """One call of `advance`; returns its statistics record. The state before the call is the backup
-        (`ws.backup`) until the call ends without a bad step."""
+    def run(self, p: StepParams, nsteps: int, bath: Bath | None = None) -> np.ndarray:
+        """One call of `advance` (with the heat bath `bath`, default none); returns its statistics record. The
+        state before the call is the backup (`ws.backup`) until the call ends without a bad step."""
+        bath = bath if bath is not None else NO_BATH
         with threads_for(self.n):
             if self.state_changed(p):
                 self.refresh_forces(p)
                 copy_pair(self.state.pos, self.state.vel, self.ws.backup.pos, self.ws.backup.vel)
             self.ws.hits.obstacle[:] = -1
             stats = new_call_stats()
-            advance(self.state, self.ws, p, nsteps, stats)
+            advance(self.state, self.ws, p, bath, nsteps, stats)
         self._grow_list_if_needed()
         self._ended_with = None if blew_up(stats) else p
         return stats

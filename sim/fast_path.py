@@ -16,10 +16,11 @@ from __future__ import annotations
 from numba import njit, prange
 
 from .codes import StepStatus
-from .collision import Motion, collide_particle, collider, is_sane, record_hit
+from .collision import Motion, PassResult, collide_particle, collider, is_sane, record_hit
 from .force_paths import add_spring
 from .forces import Spring
 from .ledger import book_damping, book_step
+from .thermostat import apply_bath, bath_applies
 from .neighbors import displacement2, gather, listed_pair_forces, rebuild_list, resort_and_rebuild, scatter
 from .workspace import State
 
@@ -62,8 +63,8 @@ def kick_collide_drift(s, order, ref_pos, c, hits, p, sp, drift_next):
     """The rest of a velocity Verlet step and the start of the next, in one pass over the slots of `s` (slot
     order; c: its Collider, hits by particle into `hits`): gravity into the force (but for slot sp, the picked
     particle, whose force is already complete), the second half kick, the collisions, the guard, and (if
-    drift_next) the next step's saved state and first half. Returns (collisions, energy removed, max
-    penetration, lowest bad particle or -1, largest squared displacement from ref_pos)."""
+    drift_next) the next step's saved state and first half. Returns a PassResult (worst: the largest squared
+    displacement from ref_pos)."""
     pos = s.pos  # every array out of the tuple before the prange loop: writes through it there are lost
     vel = s.vel
     force = s.force
@@ -77,6 +78,7 @@ def kick_collide_drift(s, order, ref_pos, c, hits, p, sp, drift_next):
     collisions = 0
     removed = 0.0
     max_pen = 0.0
+    impulse = 0.0
     bad = n
     worst = 0.0
     for k in prange(n):
@@ -91,6 +93,7 @@ def kick_collide_drift(s, order, ref_pos, c, hits, p, sp, drift_next):
         collisions += r.responses
         removed += r.removed
         max_pen = max(max_pen, r.penetration)
+        impulse += r.impulse
         if r.responses > 0:
             record_hit(hits, j, r)
         m = Motion(r.x, r.y, r.vx, r.vy)
@@ -107,7 +110,7 @@ def kick_collide_drift(s, order, ref_pos, c, hits, p, sp, drift_next):
         pos[k, 1] = m.y
         vel[k, 0] = m.vx
         vel[k, 1] = m.vy
-    return collisions, removed, max_pen, (bad if bad < n else -1), worst
+    return PassResult(collisions, removed, max_pen, (bad if bad < n else -1), impulse, worst)
 
 
 @njit(cache=True)
@@ -122,9 +125,10 @@ def slot_of(order, particle):
 
 
 @njit(cache=True)
-def advance_verlet_sorted(s, ws, p, nsteps, stats):
+def advance_verlet_sorted(s, ws, p, bath, nsteps, stats):
     """See the module docstring. `s` is in particle order; `ws.backup` receives the final state after a call
-    with no bad step."""
+    with no bad step. A step after which the heat bath acts (sim.thermostat) ends without the fused drift: the
+    bath rescales the step's final velocities, then the next step's drift runs on its own."""
     slots = ws.slots
     order = ws.sort.order
     nl = ws.nlist
@@ -142,6 +146,7 @@ def advance_verlet_sorted(s, ws, p, nsteps, stats):
     spring = p.spring
     sp = slot_of(order, spring.particle)
     d2 = drift(in_slots, p.dt, nl.ref_pos)
+    applications = 0
     for step in range(nsteps):
         if not (st.valid and d2 <= half * half):
             resort_and_rebuild(ws, s.old_pos, s.old_vel, p)
@@ -152,10 +157,17 @@ def advance_verlet_sorted(s, ws, p, nsteps, stats):
         add_spring(in_slots, Spring(sp, spring.tx, spring.ty, spring.k, spring.damping, spring.rest), 0.0, False)
         book_damping(in_slots, sp, stats)
         c = collider(s.old_pos, s.old_vel, slots.force, p.friction, ws)  # a rebuild may re-choose the grid
-        ncoll, removed, max_pen, bad, d2 = kick_collide_drift(in_slots, order, nl.ref_pos, c, ws.hits, p, sp,
-                                                              step + 1 < nsteps)
-        if book_step(stats, clamps, ncoll, removed, max_pen, bad, step):
+        more = step + 1 < nsteps
+        bathed = bath_applies(bath, step)
+        result = kick_collide_drift(in_slots, order, nl.ref_pos, c, ws.hits, p, sp, more and not bathed)
+        d2 = result.worst
+        if book_step(stats, clamps, result, step):
             break
+        if bathed:
+            apply_bath(slots.vel, bath, applications, stats)
+            applications += 1
+            if more:
+                d2 = drift(in_slots, p.dt, nl.ref_pos)
     if stats[0].status == StepStatus.OK:
         scatter(slots.pos, order, s.pos, ws.backup.pos)  # the state, and its backup for the next call, in one pass
         scatter(slots.vel, order, s.vel, ws.backup.vel)

@@ -257,17 +257,28 @@ def brute_pair_forces(pos, law, force):
     return clamps // 2
 
 
+@njit(cache=True, inline="always")
+def pair_energy_and_virial(r2, law, c, limit2):
+    """U_L(r) and the pair's virial r . F = ff r^2 (with the limit) of one pair within the cutoff."""
+    ff, hit = limited(pair_ff(r2, law.lam, c.r0sq, c.g_c), r2, limit2)
+    return pair_energy_limited(r2, law, c), ff * r2
+
+
 @njit(cache=True, parallel=True, error_model="numpy")
-def grid_pair_energy(spos, scell, cell_start, grid, law):
-    """The pair energy (U_L summed over pairs) over the cell list, particles in cell order as for the forces."""
+def grid_pair_sums(spos, scell, cell_start, grid, law):
+    """(pair energy, pair virial): U_L and r . F summed over pairs, over the cell list (particles in cell order
+    as for the forces). The virial gives the pressure (sim.instruments)."""
     c = smoothing(law.lam, law.r0)
     rc2 = c.rc2
+    limit2 = law.limit * law.limit
     ncx = grid.ncx
     ncy = grid.ncy
-    total = 0.0
+    energy = 0.0
+    virial = 0.0
     for k in prange(spos.shape[0]):
         cx, cy, row0, row1 = neighbour_rows(scell[k], ncx, ncy)
         e = 0.0
+        w = 0.0
         for ry in range(row0, row1):
             start, stop = row_span(cell_start, ncx, cx, ry)
             for m in range(start, stop):
@@ -275,28 +286,37 @@ def grid_pair_energy(spos, scell, cell_start, grid, law):
                 dy = spos[k, 1] - spos[m, 1]
                 r2 = dx * dx + dy * dy
                 if r2 < rc2 and m != k:
-                    e += pair_energy_limited(r2, law, c)
-        total += 0.5 * e
-    return total
+                    u, v = pair_energy_and_virial(r2, law, c, limit2)
+                    e += u
+                    w += v
+        energy += 0.5 * e
+        virial += 0.5 * w
+    return energy, virial
 
 
 @njit(cache=True, parallel=True, error_model="numpy")
-def brute_pair_energy(pos, law):
+def brute_pair_sums(pos, law):
     """The same by all pairs."""
     c = smoothing(law.lam, law.r0)
     rc2 = c.rc2
+    limit2 = law.limit * law.limit
     n = pos.shape[0]
-    total = 0.0
+    energy = 0.0
+    virial = 0.0
     for i in prange(n):
         e = 0.0
+        w = 0.0
         for j in range(i + 1, n):
             dx = pos[i, 0] - pos[j, 0]
             dy = pos[i, 1] - pos[j, 1]
             r2 = dx * dx + dy * dy
             if r2 < rc2:
-                e += pair_energy_limited(r2, law, c)
-        total += e
-    return total
+                u, v = pair_energy_and_virial(r2, law, c, limit2)
+                e += u
+                w += v
+        energy += e
+        virial += w
+    return energy, virial
 
 
 @njit(cache=True)

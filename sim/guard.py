@@ -1,7 +1,7 @@
 """The blow-up guard: a bad step is reported with the particle and the step, and the state rolled back.
 
 Contract. When a call of the engine stops at a bad particle (non-finite, flung farther than `FAR` from the
-origin, or faster than a box width per step), `roll_back(engine, p, stats)` replays the good steps from the
+origin, or faster than a box width per step), `roll_back(engine, p, stats, bath_for)` replays the good steps from the
 call's starting point and returns their statistics record and how many steps they were; `BlowUp` is what
 `Simulation.step` then raises, naming the particle, the step (counted from the start of the run), what
 happened (`reason`) and what to try. Nothing non-finite is ever passed on: the state kept is the last one
@@ -42,8 +42,9 @@ def reason(pos: np.ndarray, vel: np.ndarray, particle: int, dt: float) -> str:
     return f"was flung out of the box (to ({x:.3g}, {y:.3g}))"
 
 
-def roll_back(engine, p, stats):
+def roll_back(engine, p, stats, bath_for):
     """Replay the good steps of a call that stopped at a bad one (see module); returns (stats, steps).
+    `bath_for(steps)` is the heat bath of a replay of that many steps (the same draws as the call's).
 
     The brute-force and cell paths are deterministic, so the replay lands exactly on the last state where every
     particle was finite. The neighbour list may be rebuilt at other steps in the replay (other rounding):
@@ -51,7 +52,7 @@ def roll_back(engine, p, stats):
     good_steps = int(stats[0]["bad_step"])
     while True:
         engine.restore_backup()
-        replay = engine.run(p, good_steps)
+        replay = engine.run(p, good_steps, bath_for(good_steps))
         if not blew_up(replay):
             return replay, good_steps
         good_steps = int(replay[0]["bad_step"])

@@ -6,8 +6,9 @@ Contract.
   how the call ended (`status`, a `StepStatus`; with `BLOWUP`, `bad_particle` and `bad_step`, the step counted
   from 0 within the call). Kernels write its fields by name (`stats[0].collisions += k`).
 - `StepStats` is what `Simulation.step` returns: the same figures of one call, read-only.
-- `Ledger` keeps the run's totals: counters (clamp hits, collisions, the largest penetration) and the energy
-  removed by collisions, by the spring's damping, and by external changes (moving the spring's target, picking,
+- `Ledger` keeps the run's totals: counters (clamp hits, collisions, the largest penetration, the momentum the
+  walls received) and the energy removed by collisions, by the spring's damping, by the heat bath, and by
+  external changes (moving the spring's target, picking,
   releasing, switching gravity or the spring live). `book(call)` adds one call; `book_external(before, after)`
   one external change.
 - `EnergyTerms` is what `Simulation.energy` returns. `total + ledger` (`total_plus_ledger`) is the quantity the
@@ -26,7 +27,8 @@ from .codes import StepStatus
 STEP_STATS = np.dtype([
     ("steps", np.int64), ("clamps", np.int64), ("collisions", np.int64), ("loss_collision", np.float64),
     ("loss_damping", np.float64), ("max_penetration", np.float64), ("status", np.int64),
-    ("bad_particle", np.int64), ("bad_step", np.int64)], align=True)
+    ("bad_particle", np.int64), ("bad_step", np.int64), ("loss_thermostat", np.float64),
+    ("wall_impulse", np.float64)], align=True)
 
 
 def new_call_stats() -> np.ndarray:
@@ -42,12 +44,15 @@ class StepStats(NamedTuple):
     max_penetration: float = 0.0   # deepest any particle was left inside an obstacle after a step
     loss_collision: float = 0.0    # energy the collisions removed
     loss_damping: float = 0.0      # energy the drag spring's damping removed
+    loss_thermostat: float = 0.0   # energy the heat bath removed (negative: heat put in)
+    wall_impulse: float = 0.0      # momentum the walls, floor and obstacles received along their normals
 
     @staticmethod
     def from_record(stats: np.ndarray) -> "StepStats":
         s = stats[0]
         return StepStats(int(s["steps"]), int(s["clamps"]), int(s["collisions"]), float(s["max_penetration"]),
-                         float(s["loss_collision"]), float(s["loss_damping"]))
+                         float(s["loss_collision"]), float(s["loss_damping"]), float(s["loss_thermostat"]),
+                         float(s["wall_impulse"]))
 
 
 def blew_up(stats: np.ndarray) -> bool:
@@ -55,9 +60,15 @@ def blew_up(stats: np.ndarray) -> bool:
 
 
 @njit(cache=True)
-def book_step(stats, clamps, collisions, removed, max_pen, bad, step):
-    """Add one step to the call's statistics; a bad particle (bad >= 0) stops the call: returns True."""
+def book_step(stats, clamps, pass_result, step):
+    """Add one step to the call's statistics (pass_result: the collision pass's PassResult); a bad particle
+    stops the call: returns True."""
     st = stats[0]
+    collisions = pass_result.collisions
+    removed = pass_result.removed
+    max_pen = pass_result.max_penetration
+    bad = pass_result.bad
+    st.wall_impulse += pass_result.impulse
     st.clamps += clamps
     st.collisions += collisions
     st.loss_collision += removed
@@ -90,11 +101,12 @@ class EnergyTerms(NamedTuple):
     gravity: float
     spring: float
     total: float
-    ledger: float             # energy removed so far: loss_collision + loss_damping + loss_external
+    ledger: float             # energy removed so far: the four losses below
     total_plus_ledger: float  # the conserved quantity
     loss_collision: float
     loss_damping: float
     loss_external: float
+    loss_thermostat: float    # negative: heat the bath put in
 
 
 class Ledger:
@@ -107,6 +119,8 @@ class Ledger:
         self.loss_collision = 0.0
         self.loss_damping = 0.0
         self.loss_external = 0.0
+        self.loss_thermostat = 0.0
+        self.wall_impulse = 0.0
 
     def book(self, call: StepStats):
         self.clamp_hits += call.clamp_hits
@@ -114,6 +128,8 @@ class Ledger:
         self.max_penetration = max(self.max_penetration, call.max_penetration)
         self.loss_collision += call.loss_collision
         self.loss_damping += call.loss_damping
+        self.loss_thermostat += call.loss_thermostat
+        self.wall_impulse += call.wall_impulse
 
     def book_external(self, energy_before: float, energy_after: float):
         """An external change moved the energy from `energy_before` to `energy_after`: the ledger books the
@@ -122,9 +138,9 @@ class Ledger:
 
     @property
     def removed(self) -> float:
-        return self.loss_collision + self.loss_damping + self.loss_external
+        return self.loss_collision + self.loss_damping + self.loss_external + self.loss_thermostat
 
     def terms(self, kinetic, potential, gravity, spring) -> EnergyTerms:
         total = kinetic + potential + gravity + spring
         return EnergyTerms(kinetic, potential, gravity, spring, total, self.removed, total + self.removed,
-                           self.loss_collision, self.loss_damping, self.loss_external)
+                           self.loss_collision, self.loss_damping, self.loss_external, self.loss_thermostat)

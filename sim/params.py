@@ -1,4 +1,5 @@
-"""The 14 attributes of the seed's particle system, plus the integrator, validated where they enter.
+"""The 14 attributes of the seed's particle system, plus the integrator and the heat bath, validated where they
+enter.
 
 Contract: a `Params` is immutable and always valid. Constructing one with a bad value (NaN, inf, a value outside
 its range, a wrong type, an unknown integrator) raises `ValueError` whose message names the field and its
@@ -9,10 +10,10 @@ Units: the box is the unit square [0, 1]^2 (length unit), particles have unit ma
 simulated time. Energies are in mass * length^2 / s^2.
 
 Which fields apply when (seed section I): `dt`, `gravity_on`, `gravity` and `show_partition` apply at once to a
-running simulation; `friction`, `spring_k`, `spring_damping` and `spring_rest_length` are also safe to apply live
-(they change no array shape and no initial condition). Everything else (`lambda_`, `r0`, `force_limit`,
-`boundary_on`, `obstacles_on`, `grid_size`, `integrator`) applies on restart. `LIVE_FIELDS` and
-`RESTART_FIELDS` say so for the panel.
+running simulation; `friction`, `spring_k`, `spring_damping`, `spring_rest_length` and the heat bath
+(`thermostat_on`, `thermostat_target`, `thermostat_tau`) are also safe to apply live (they change no array shape
+and no initial condition). Everything else (`lambda_`, `r0`, `force_limit`, `boundary_on`, `obstacles_on`,
+`grid_size`, `integrator`, `seed`) applies on restart. `LIVE_FIELDS` and `RESTART_FIELDS` say so for the panel.
 """
 
 from __future__ import annotations
@@ -57,7 +58,8 @@ def _range_text(m) -> str:
     kind = "an integer" if m["kind"] == "int" else "a finite number"
     left = "(" if m["lo_open"] else "["
     right = ")" if m["hi_open"] else "]"
-    text = f"must be {kind} in {left}{m['lo']:g}, {m['hi']:g}{right}"
+    lo, hi = (f"{int(m['lo'])}", f"{int(m['hi'])}") if m["kind"] == "int" else (f"{m['lo']:g}", f"{m['hi']:g}")
+    text = f"must be {kind} in {left}{lo}, {hi}{right}"
     if m.get("allow_none"):
         text += " or None (auto)"
     return text
@@ -104,6 +106,16 @@ class Params:
         False, "Colour particles by partition cell and draw the grid.", when="live")
     integrator: str = field(default="verlet", metadata=dict(
         kind="choice", choices=INTEGRATORS, doc="Time integration method.", when="restart"))
+    thermostat_on: bool = _bool_field(
+        False, "Heat bath (stochastic velocity rescaling, sim.thermostat) at thermostat_target.", when="live")
+    thermostat_target: float = _number_field(
+        0.01, 0.0, 1e4, unit="energy", when="live",
+        doc="Temperature the heat bath holds (k_B = 1: an energy per degree of freedom).")
+    thermostat_tau: float = _number_field(
+        0.05, 0.0, 1e3, lo_open=True, unit="s", when="live",
+        doc="Time constant of the heat bath: how fast it brings the temperature to its target.")
+    seed: int = _number_field(
+        0, 0, 2 ** 32 - 1, integer=True, unit="1", doc="Seed of the heat bath's random numbers (reproducible runs).")
 
     def __post_init__(self):
         for f in fields(self):

@@ -23,7 +23,9 @@ Contract.
 
 from __future__ import annotations
 
+import collections
 import math
+from typing import NamedTuple
 
 import numpy as np
 
@@ -33,15 +35,34 @@ from .collision import CollisionEvents
 from .drag import Drag
 from .engine import SKIN, Engine, choose_path
 from .guard import FAR, BlowUp, reason, roll_back
+from . import instruments as I
 from .ledger import EnergyTerms, Ledger, StepStats, blew_up
 from .neighbors import gather_cells
 from .params import LIVE_FIELDS, RESTART_FIELDS, Params
 from .partition import Grid, obstacle_grid, sort_into_cells
 from .scene import initial_block, scene_obstacles
-from .shapes import pack_shapes
+from .shapes import Plane2D, Rect, pack_shapes
+from .thermostat import Thermostat
 from .workspace import StepParams
 
 FORCE_PATHS = ("auto",) + names(ForcePath)
+WALL_WINDOW = 0.05  # s of simulated time the wall pressure averages over (a few hundred wall hits in a gas)
+
+
+class Pressure(NamedTuple):
+    """The two pressure measurements (sim.instruments), in energy per unit area."""
+    virial: float      # (N_f T + sum r . F) / (2 A)
+    kinetic: float     # its kinetic part N_f T / (2 A)
+    wall: float        # momentum to the walls per unit time and length over `window` (nan before any)
+    window: float      # the simulated time the wall figure averages over
+
+
+class Measurements(NamedTuple):
+    """The instruments' reading of one frame."""
+    temperature: float
+    temperature_over_lambda: float
+    pressure: Pressure
+    psi6: float
 
 __all__ = ["Simulation", "BlowUp", "FORCE_PATHS"]
 
@@ -86,6 +107,8 @@ class Simulation:
                               rk4=self.params.integrator == "rk4")
         self._law = F.pair_law(self.params.lambda_, self.params.spacing, self.params.force_limit)
         self._drag = Drag()
+        self._thermostat = Thermostat(self.params.seed)
+        self._impulses = collections.deque()  # (simulated seconds, wall impulse) of each call, for WALL_WINDOW
         self.ledger = Ledger()
         self.last_step_stats = StepStats()
         self.time = 0.0
@@ -211,11 +234,13 @@ class Simulation:
         if n < 0:
             raise ValueError(f"n = {n}: must be an integer >= 0")
         p = self.step_params()
-        stats = self._engine.run(p, n)
+        bath, drawn_from = self._thermostat.bath(self.params, self.n, self.steps, n)
+        stats = self._engine.run(p, n, bath)
         if blew_up(stats):
             particle = int(stats[0]["bad_particle"])
             why = reason(self.pos, self.vel, particle, self.params.dt)
-            good, good_steps = roll_back(self._engine, p, stats)
+            good, good_steps = roll_back(self._engine, p, stats, lambda k: self._thermostat.rewind(
+                drawn_from, self.params, self.n, self.steps, k))
             self._account(good, good_steps, count_frame)
             raise BlowUp(particle, self.steps + 1, why, self.time + self.params.dt)
         self._account(stats, n, count_frame)
@@ -227,6 +252,10 @@ class Simulation:
         self.frame += 1 if count_frame else 0
         self.last_step_stats = StepStats.from_record(stats)
         self.ledger.book(self.last_step_stats)
+        if n > 0:
+            self._impulses.append((n * self.params.dt, self.last_step_stats.wall_impulse))
+            while len(self._impulses) > 1 and sum(d for d, _ in self._impulses) - self._impulses[0][0] >= WALL_WINDOW:
+                self._impulses.popleft()
 
     def frame_events(self) -> CollisionEvents:
         """The collisions of the last `step` call: for each particle that collided, its last contact."""
@@ -269,14 +298,22 @@ class Simulation:
         self._book_external(lambda: setattr(self._drag, "picked", None))
 
     # ----------------------------------------------------------------------------------------------- diagnostics
-    def pair_energy(self) -> float:
+    def pair_sums(self) -> tuple[float, float]:
+        """(pair energy, pair virial sum r . F) of the current state, by the cell list."""
         grid = self._partition()
         ws = self._engine.diagnostics
         gather_cells(self.pos, ws.sort, ws.slots.pos, ws.slots.cell)
-        return F.grid_pair_energy(ws.slots.pos, ws.slots.cell, ws.sort.cell_start, grid, self._law)
+        return F.grid_pair_sums(ws.slots.pos, ws.slots.cell, ws.sort.cell_start, grid, self._law)
+
+    def pair_sums_reference(self) -> tuple[float, float]:
+        """The same by all pairs."""
+        return F.brute_pair_sums(self.pos, self._law)
+
+    def pair_energy(self) -> float:
+        return self.pair_sums()[0]
 
     def pair_energy_reference(self) -> float:
-        return F.brute_pair_energy(self.pos, self._law)
+        return self.pair_sums_reference()[0]
 
     def energy(self) -> EnergyTerms:
         kinetic = 0.5 * float(np.sum(self.vel * self.vel))
@@ -285,6 +322,57 @@ class Simulation:
 
     def momentum(self) -> np.ndarray:
         return self.vel.sum(axis=0)
+
+    # ----------------------------------------------------------------------------------------------- instruments
+    @property
+    def area(self) -> float:
+        """The area the particles move in: the unit box less the obstacles inside it."""
+        return 1.0 - sum((r.xmax - r.xmin) * (r.ymax - r.ymin) for r in self.obstacles if isinstance(r, Rect))
+
+    @property
+    def wall_length(self) -> float:
+        """The length of obstacle face the particles can reach: each box side in use, each rectangle's perimeter,
+        less a rectangle's bottom face and the floor under it where it stands on the floor."""
+        length = 0.0
+        for shape in self.obstacles:
+            if isinstance(shape, Plane2D):
+                length += 1.0
+            else:
+                w, h = shape.xmax - shape.xmin, shape.ymax - shape.ymin
+                length += 2.0 * (w + h) - (2.0 * w if shape.ymin <= 0.0 else 0.0)
+        return length
+
+    def temperature(self) -> float:
+        """The kinetic temperature (sim.instruments), energy units."""
+        return I.kinetic_temperature(self.vel)
+
+    def wall_pressure(self) -> tuple[float, float]:
+        """(momentum the walls received per unit time and unit length over the last WALL_WINDOW s (or what
+        has run, if less), that time); nan before any step."""
+        duration = sum(d for d, _ in self._impulses)
+        if duration <= 0.0:
+            return math.nan, 0.0
+        return sum(j for _, j in self._impulses) / (duration * self.wall_length), duration
+
+    def pressure(self) -> Pressure:
+        t = self.temperature()
+        _, virial = self.pair_sums()
+        wall, window = self.wall_pressure()
+        return Pressure(I.virial_pressure(t, self.n, virial, self.area), I.virial_pressure(t, self.n, 0.0, self.area),
+                        wall, window)
+
+    def psi6(self) -> float:
+        """The mean local hexatic order (sim.instruments)."""
+        grid = self._partition()
+        ws = self._engine.diagnostics
+        gather_cells(self.pos, ws.sort, ws.slots.pos, ws.slots.cell)
+        return I.psi6_cells(ws.slots.pos, ws.slots.cell, ws.sort.cell_start, grid, I.PSI6_SHELL * self.params.spacing)
+
+    def measure(self) -> Measurements:
+        """Every instrument's reading of the current state (once per frame)."""
+        t = self.temperature()
+        return Measurements(t, t / self.params.lambda_ if self.params.lambda_ > 0 else math.inf, self.pressure(),
+                            self.psi6())
 
 
 def _as_state(value, shape, name):

@@ -1,0 +1,148 @@
+"""The lab's instruments: temperature, pressure, the speed distribution, g(r) and the hexatic order psi6.
+
+Contract. Every instrument reads a state (positions, velocities; unit mass, k_B = 1, 2D) and is meant to run
+once per frame, not per step. Formulas:
+- Kinetic temperature T = sum |v_i - v_cm|^2 / N_f with N_f = 2 N - 2 degrees of freedom: the centre-of-mass
+  motion (a block falling under gravity) is flow, not heat, so its two degrees of freedom are not counted. In
+  energy units (lambda's); T / lambda is the reduced temperature.
+- Virial pressure P = (N_f T + sum_pairs r_ij . F_ij) / (2 A), the 2D virial theorem (Allen and Tildesley eq.
+  2.60 with d = 2), over the box area A (the unit box, less the obstacles inside it). `wall_pressure` is the
+  second, independent measurement: the momentum the walls, floor and obstacles receive per unit time and unit
+  length of their faces, from the collision pass's impulses over a window of simulated time.
+- Speeds: the distribution of |v_i - v_cm| against the 2D Maxwell-Boltzmann (Rayleigh) law
+  p(v) = (v / T) exp(-v^2 / (2 T)), with a Kolmogorov-Smirnov test (`ks_test`) against its CDF.
+- g(r): pair counts in shells of r, normalised by the ideal-gas count N (N - 1) / 2 * 2 pi r dr / A; centres are
+  all particles up to `G_OF_R_CENTRES`, else an even subset of them (the estimate's cost stays bounded).
+- psi6: the local bond-orientational order min(|sum_k exp(6 i theta_jk)| / 6, 1) over the neighbours k within
+  `PSI6_SHELL` r0 (between the triangular lattice's first shell at r0 and its second at sqrt(3) r0), averaged
+  over the particles. Divided by the lattice's coordination 6 rather than by the neighbour count, so that a
+  lone pair in a gas scores 1/6, not 1: 1 inside a triangular crystal (2/3 on its straight edges), lower in a
+  liquid, near 0 in a dilute gas.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit, prange
+
+from .partition import neighbour_rows, row_span
+
+PSI6_SHELL = 1.5
+G_OF_R_CENTRES = 2000
+
+
+def degrees_of_freedom(n: int) -> int:
+    return max(2 * n - 2, 0)
+
+
+def kinetic_temperature(vel: np.ndarray) -> float:
+    """T of the thermal velocities (see module); 0 for fewer than two particles."""
+    n_dof = degrees_of_freedom(vel.shape[0])
+    if n_dof == 0:
+        return 0.0
+    thermal = vel - vel.mean(axis=0)
+    return float(np.sum(thermal * thermal)) / n_dof
+
+
+def virial_pressure(temperature: float, n: int, pair_virial: float, area: float) -> float:
+    """P = (N_f T + sum r . F) / (2 A) (see module)."""
+    return (degrees_of_freedom(n) * temperature + pair_virial) / (2.0 * area)
+
+
+def thermal_speeds(vel: np.ndarray) -> np.ndarray:
+    return np.hypot(*(vel - vel.mean(axis=0)).T)
+
+
+def rayleigh_pdf(v, temperature: float):
+    """The 2D Maxwell-Boltzmann speed density at T (unit mass)."""
+    v = np.asarray(v, dtype=np.float64)
+    return v / temperature * np.exp(-v * v / (2.0 * temperature))
+
+
+def rayleigh_cdf(v, temperature: float):
+    v = np.asarray(v, dtype=np.float64)
+    return 1.0 - np.exp(-v * v / (2.0 * temperature))
+
+
+def speed_histogram(vel: np.ndarray, bins: int = 40, v_max: float | None = None):
+    """(bin edges, density of the thermal speeds, the Rayleigh density at the bin centres at the measured T)."""
+    speeds = thermal_speeds(vel)
+    t = kinetic_temperature(vel)
+    top = v_max if v_max is not None else max(4.0 * math.sqrt(max(t, 1e-300)), float(speeds.max(initial=0.0)))
+    density, edges = np.histogram(speeds, bins=bins, range=(0.0, max(top, 1e-12)), density=True)
+    centres = 0.5 * (edges[1:] + edges[:-1])
+    return edges, density, (rayleigh_pdf(centres, t) if t > 0 else np.zeros_like(centres))
+
+
+def ks_test(samples: np.ndarray, cdf) -> tuple[float, float]:
+    """(D, p): the Kolmogorov-Smirnov statistic of `samples` against `cdf` and its asymptotic p-value
+    (Stephens' small-sample correction of the Kolmogorov distribution)."""
+    x = np.sort(np.asarray(samples, dtype=np.float64))
+    n = len(x)
+    f = cdf(x)
+    d = max(float(np.max(np.arange(1, n + 1) / n - f)), float(np.max(f - np.arange(n) / n)))
+    lam = (math.sqrt(n) + 0.12 + 0.11 / math.sqrt(n)) * d
+    k = np.arange(1, 101)
+    p = float(2.0 * np.sum((-1.0) ** (k - 1) * np.exp(-2.0 * k * k * lam * lam)))
+    return d, min(max(p, 0.0), 1.0)
+
+
+@njit(cache=True)
+def _pair_counts(pos, centres, r_max, bins):
+    counts = np.zeros(bins, np.int64)
+    dr = r_max / bins
+    r_max2 = r_max * r_max
+    for a in range(centres.shape[0]):
+        i = centres[a]
+        for j in range(pos.shape[0]):
+            if j == i:
+                continue
+            dx = pos[i, 0] - pos[j, 0]
+            dy = pos[i, 1] - pos[j, 1]
+            r2 = dx * dx + dy * dy
+            if r2 < r_max2:
+                counts[int(math.sqrt(r2) / dr)] += 1
+    return counts
+
+
+def radial_distribution(pos: np.ndarray, r_max: float, bins: int = 100, area: float = 1.0):
+    """(bin centres, g(r)) of the positions (see module)."""
+    n = pos.shape[0]
+    step = max(1, -(-n // G_OF_R_CENTRES))
+    centres = np.arange(0, n, step, dtype=np.int64)
+    counts = _pair_counts(np.ascontiguousarray(pos, dtype=np.float64), centres, float(r_max), int(bins))
+    edges = np.linspace(0.0, r_max, bins + 1)
+    shell = math.pi * (edges[1:] ** 2 - edges[:-1] ** 2)
+    ideal = len(centres) * (n - 1) / area * shell  # pairs an ideal gas of the same density puts in each shell
+    return 0.5 * (edges[1:] + edges[:-1]), counts / np.maximum(ideal, 1e-300)
+
+
+@njit(cache=True, parallel=True)
+def psi6_cells(spos, scell, cell_start, grid, r_cut):
+    """The mean local |psi6| (see module) over particles in cell order on `grid` (cells >= r_cut)."""
+    ncx = grid.ncx
+    ncy = grid.ncy
+    r_cut2 = r_cut * r_cut
+    total = 0.0
+    for k in prange(spos.shape[0]):
+        cx, cy, row0, row1 = neighbour_rows(scell[k], ncx, ncy)
+        re = 0.0
+        im = 0.0
+        count = 0
+        for ry in range(row0, row1):
+            start, stop = row_span(cell_start, ncx, cx, ry)
+            for m in range(start, stop):
+                dx = spos[m, 0] - spos[k, 0]
+                dy = spos[m, 1] - spos[k, 1]
+                r2 = dx * dx + dy * dy
+                if r2 < r_cut2 and m != k:
+                    theta = math.atan2(dy, dx)
+                    re += math.cos(6.0 * theta)
+                    im += math.sin(6.0 * theta)
+                    count += 1
+        # Divided by 6 (the triangular lattice's coordination), not by the count: a particle with one or two
+        # neighbours (a gas) would otherwise score 1.
+        total += min(math.sqrt(re * re + im * im) / 6.0, 1.0)
+    return total / max(spos.shape[0], 1)
