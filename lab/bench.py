@@ -87,29 +87,45 @@ def bench_case(n_particles: int, obstacles: bool, seconds: float = 2.0, seed: in
             "bytes_per_particle": None if grown is None else grown * 2 ** 20 / sim.n}
 
 
-def bench_obstacles(n_particles: int, seconds: float = 4.0, rounds: int = 8, seed: int = 0) -> dict:
-    """Obstacles on against off at one size, interleaved: both simulations advance in alternating short
-    rounds, so a noisy moment of the machine hits both alike. Returns the two rates and their ratio."""
-    sims = {}
-    for obstacles in (False, True):
-        sim = bench_scene(n_particles, obstacles, seed)
+def interleaved_rates(sims: dict, seconds: float = 4.0, rounds: int = 8) -> dict:
+    """Particle-steps/s of each simulation in `sims` (name -> Simulation), advanced in alternating short rounds
+    so a noisy moment of the machine hits all alike; the median over the rounds, by name."""
+    for sim in sims.values():
         sim.step(3)
-        sims[obstacles] = sim
-    steps_per_call = max(1, min(200, int(2e6 / sims[False].n)))
-    walls = {False: [], True: []}
-    per_round = seconds / (2 * rounds)
+    steps_per_call = max(1, min(200, int(2e6 / next(iter(sims.values())).n)))
+    rates = {name: [] for name in sims}
+    per_round = seconds / (len(sims) * rounds)
     for _ in range(rounds):
-        for obstacles, sim in sims.items():
+        for name, sim in sims.items():
             t0 = time.perf_counter()
             steps = 0
             while time.perf_counter() - t0 < per_round:
                 sim.step(steps_per_call)
                 steps += steps_per_call
-            walls[obstacles].append(sim.n * steps / (time.perf_counter() - t0))
-    off = float(np.median(walls[False]))
-    on = float(np.median(walls[True]))
-    return {"particles": sims[False].n, "rate_obstacles_off": off, "rate_obstacles_on": on, "ratio_on_off": on / off,
-            "collisions": sims[True].collisions}
+            rates[name].append(sim.n * steps / (time.perf_counter() - t0))
+    return {name: float(np.median(r)) for name, r in rates.items()}
+
+
+def bench_obstacles(n_particles: int, seconds: float = 4.0, rounds: int = 8, seed: int = 0) -> dict:
+    """Obstacles on against off at one size, interleaved (`interleaved_rates`). Returns the two rates and their
+    ratio."""
+    sims = {obstacles: bench_scene(n_particles, obstacles, seed) for obstacles in (False, True)}
+    rates = interleaved_rates(sims, seconds, rounds)
+    return {"particles": sims[False].n, "rate_obstacles_off": rates[False], "rate_obstacles_on": rates[True],
+            "ratio_on_off": rates[True] / rates[False], "collisions": sims[True].collisions}
+
+
+def bench_thermostat(n_particles: int, seconds: float = 4.0, rounds: int = 8, seed: int = 0) -> dict:
+    """The heat bath on against off on the bench scene, interleaved: what measuring-free heat exchange costs.
+    The bath holds the scene's own temperature (its thermal velocities' T), so both runs do the same physics."""
+    sims = {}
+    for on in (False, True):
+        sim = bench_scene(n_particles, False, seed)
+        sim.apply_live(sim.params.replace(thermostat_on=on, thermostat_target=sim.temperature()))
+        sims[on] = sim
+    rates = interleaved_rates(sims, seconds, rounds)
+    return {"particles": sims[False].n, "rate_thermostat_off": rates[False], "rate_thermostat_on": rates[True],
+            "ratio_on_off": rates[True] / rates[False], "heat_exchanged": -sims[True].ledger.loss_thermostat}
 
 
 def bench(sizes=DEFAULT_SIZES, seconds: float = 2.0, obstacles_compare=(10_000,), progress=None) -> list[dict]:

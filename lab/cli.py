@@ -308,18 +308,23 @@ def cmd_bench(args) -> int:
     if not args.json:
         print(HEADER)
     rows = bench(sizes, args.seconds, progress=None if args.json else (lambda r: print(format_row(r), flush=True)))
-    from .bench import bench_obstacles
+    from .bench import bench_obstacles, bench_thermostat
     pair = bench_obstacles(10_000) if 10_000 in sizes else None
+    bath = bench_thermostat(10_000) if 10_000 in sizes else None
     if args.json:
-        if pair is not None:  # the interleaved comparison goes with the 10k rows it compares
+        if pair is not None:  # the interleaved comparisons go with the 10k rows they compare
             for r in rows:
                 if r["particles"] == pair["particles"]:
                     r["interleaved_ratio_obstacles_on_off"] = pair["ratio_on_off"]
+                    r["interleaved_ratio_thermostat_on_off"] = bath["ratio_on_off"]
         print(json.dumps(rows))
     elif pair is not None:
         print(f"obstacles on/off at {pair['particles']:,d}, interleaved rounds: on {pair['rate_obstacles_on']:.3e}, "
               f"off {pair['rate_obstacles_off']:.3e} particle-steps/s, ratio {pair['ratio_on_off']:.3f} "
               f"(collision handling costs {100 * (1 - pair['ratio_on_off']):.1f}%)")
+        print(f"heat bath on/off at {bath['particles']:,d}, interleaved rounds: on {bath['rate_thermostat_on']:.3e}, "
+              f"off {bath['rate_thermostat_off']:.3e} particle-steps/s, ratio {bath['ratio_on_off']:.3f} "
+              f"(the bath costs {100 * (1 - bath['ratio_on_off']):.1f}%)")
     return 0
 
 

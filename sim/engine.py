@@ -1,14 +1,15 @@
 """The engine: one run's compiled core (state, workspaces, force path) and `advance`, many steps per call.
 
 Contract.
-- `advance(s, ws, p, bath, nsteps, stats)` (compiled) advances `nsteps` steps inside compiled code (Python is paid once
-  per call, i.e. once per frame). Velocity Verlet on the neighbour list takes the hot path (sim.fast_path);
-  everything else takes a reference step (sim.integrators) followed by the collision pass
+- `advance(s, ws, p, bath, nsteps, stats)` (compiled) advances `nsteps` steps inside compiled code (Python is
+  paid once per call, i.e. once per frame). Velocity Verlet on the neighbour list takes the hot path
+  (sim.fast_path); everything else takes a reference step (sim.integrators) followed by the collision pass
   (sim.collision.collide_step: seed D, whose "new velocity" is the one computed from the new force), so
   `s.force` always holds the force at the current positions (as computed before the collision projection,
   which moves a particle by at most its penetration). The loop stops early at the first step that leaves a
   particle non-finite, farther than `p.far` from the origin or faster than `p.vfar`; `stats` (sim.ledger) then
-  says which particle and step. The heat bath (sim.thermostat) acts after the steps its schedule names. After a call with no bad step `ws.backup` holds the final state.
+  says which particle and step. The heat bath (sim.thermostat) acts after the steps its schedule names. After
+  a call with no bad step `ws.backup` holds the final state.
 - `Engine(pos, vel, table, path, rk4)` owns the arrays for one run. `run(p, nsteps)` is one call: it chooses
   the thread count for this call only (restoring the process's own), recomputes the forces first when the state
   or the parameters changed since the last call (`state_changed`), and grows the neighbour list after a call

@@ -1,11 +1,12 @@
 """States of matter: the scenes `solid`, `liquid` and `gas`, each in the closed box with the heat bath on.
 
 Contract. `make(name, n_side=20, seed=0)` returns a ready `Simulation` of n_side^2 particles (400 by default) with
-gravity and obstacles off, the boundary on, the pair law of `Params` with `R0` and lambda = `LAMBDA`, and the heat
-bath holding the scene's temperature; `scene(name, ...)` the (Params, positions, velocities) it starts from.
+gravity and obstacles off, the boundary on with elastic walls (friction 1: the container of thermodynamics, which
+takes no heat; the seed's lossy walls would cool the gas the bath heats), the pair law of `Params` with `R0` and
+lambda = `LAMBDA`, and the heat bath holding the scene's temperature; `scene(name, ...)` the (Params, positions, velocities) it starts from.
 Temperatures are in units of lambda (T / lambda), as the panel shows them:
 - `solid`: a triangular crystal at the law's minimum r_min (`well_minimum`, within 0.3% of r0), at T = 0.02;
-- `liquid`: the same crystal at T = 0.3, which melts into a drop (below the law's critical temperature the
+- `liquid`: the same crystal at T = 0.45, which melts into a drop (below the law's critical temperature the
   dilute box holds a liquid drop and its vapour, as in PhET's "States of Matter");
 - `gas`: the particles spread evenly over the box (spacing 1 / n_side, twice r0 and more) at T = 2.
 Velocities start from the 2D Maxwell-Boltzmann distribution at the scene's temperature, seeded.
@@ -24,7 +25,7 @@ from .simulation import Simulation
 SCENES = ("solid", "liquid", "gas")
 R0 = 0.025
 LAMBDA = 0.1
-TEMPERATURE = {"solid": 0.02, "liquid": 0.3, "gas": 2.0}  # T / lambda
+TEMPERATURE = {"solid": 0.02, "liquid": 0.45, "gas": 2.0}  # T / lambda
 DT = 1e-4
 TAU = 0.05
 
@@ -58,7 +59,8 @@ def scene(name: str, n_side: int = 20, seed: int = 0):
         raise ValueError(f"scene = {name!r}: must be one of {', '.join(SCENES)}")
     t = TEMPERATURE[name] * LAMBDA
     params = Params(grid_size=n_side, r0=R0, lambda_=LAMBDA, gravity_on=False, boundary_on=True,
-                    obstacles_on=False, dt=DT, thermostat_on=True, thermostat_target=t, thermostat_tau=TAU, seed=seed)
+                    obstacles_on=False, friction=1.0, dt=DT, thermostat_on=True, thermostat_target=t,
+                    thermostat_tau=TAU, seed=seed)
     if name == "gas":
         spacing = 1.0 / n_side
         g = (np.arange(n_side) + 0.5) * spacing

@@ -97,8 +97,10 @@ def test_collision_tests_only_the_obstacles_listed_for_the_cell():
         c = Collider(old_pos=old, old_vel=vel.copy(), force=np.zeros((1, 2)), friction=0.5, table=table,
                      all_bits=1, masks=np.array([mask], np.int64), ix0=0, iy0=-1, ncx=1, ncy=1, h=10.0,
                      inv_h=0.1, log_rows=np.empty((0, 6)), log_count=np.zeros(1, np.int64))
-        ncoll, removed, pen, bad = collide_step(pos, vel, 0.0, c, new_hits(1), 100.0, 1e9)
-        assert (pos[0, 1] == 0.0) == expect_moved and (ncoll == 1) == expect_moved
+        result = collide_step(pos, vel, 0.0, c, new_hits(1), 100.0, 1e9)
+        assert (pos[0, 1] == 0.0) == expect_moved and (result.collisions == 1) == expect_moved
+        # The floor took the particle's momentum change along its normal: from -1 to +friction.
+        assert result.impulse == (pytest.approx(1.5) if expect_moved else 0.0)
 
 
 @pytest.mark.slow  # two minutes: the whole quick sweep on a dask cluster

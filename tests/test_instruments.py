@@ -1,0 +1,165 @@
+"""The instruments and the heat bath as physics: each assertion carries the figure it holds the lab to."""
+
+import math
+
+import numpy as np
+import pytest
+
+from sim import BlowUp, Params, Simulation, matter
+from sim import instruments as I
+from sim.thermostat import EVERY
+
+LAMBDA = matter.LAMBDA
+
+
+def averaged(sim, frames, steps, *readings):
+    """Step `frames` frames of `steps` and return each reading's values, one per frame."""
+    out = [[] for _ in readings]
+    for _ in range(frames):
+        sim.step(steps)
+        for values, read in zip(out, readings):
+            values.append(read(sim))
+    return [np.array(v) for v in out]
+
+
+def kinetic_xy(sim):
+    thermal = sim.vel - sim.vel.mean(axis=0)
+    return 0.5 * np.sum(thermal ** 2, axis=0)
+
+
+def test_temperature_counts_thermal_motion_only():
+    vel = np.random.default_rng(3).normal(0.0, 0.2, (500, 2))
+    t = I.kinetic_temperature(vel)
+    assert t == pytest.approx(np.var(vel, axis=0, ddof=1).mean(), rel=1e-12)  # N_f = 2N - 2 in 2D
+    assert I.kinetic_temperature(vel + (3.0, -1.0)) == pytest.approx(t, rel=1e-12)  # a flow is not heat
+    assert I.kinetic_temperature(vel[:1]) == 0.0
+
+
+@pytest.mark.parametrize("name", ["gas", "liquid"])
+def test_the_bath_holds_its_target_and_samples_maxwell_boltzmann(name):
+    sim = matter.make(name)
+    target = sim.params.thermostat_target
+    e0 = sim.energy().total_plus_ledger
+    # 10 s (200 tau): with 400 particles T fluctuates by sqrt(2 / N_f) = 5% from frame to frame, so the mean of
+    # the second half's 100 frames has a spread of about 0.5%.
+    (temps,) = averaged(sim, 200, 500, lambda s: s.temperature())
+    assert abs(temps[100:].mean() / target - 1) < 0.02
+    # Speeds of one frame against the 2D Maxwell-Boltzmann (Rayleigh) law at the measured temperature.
+    d, p = I.ks_test(I.thermal_speeds(sim.vel), lambda v: I.rayleigh_cdf(v, sim.temperature()))
+    assert p > 0.01, (d, p)
+    # The heat the bath exchanged is booked: total + ledger stays the conserved quantity.
+    assert sim.ledger.loss_thermostat != 0.0
+    assert abs(sim.energy().total_plus_ledger - e0) < 1e-3 * abs(e0)
+
+
+@pytest.mark.slow  # 10 s of a 900-particle gas
+def test_equipartition_between_x_and_y():
+    # 900 particles of gas over 10 s: the x and y kinetic energies agree (their ratio fluctuates by a few % over
+    # a second with 400 particles, since the bath rescales both alike and only collisions exchange them).
+    sim = matter.make("gas", n_side=30)
+    sim.step(5000)
+    (kxy,) = averaged(sim, 100, 1000, kinetic_xy)
+    kx, ky = kxy.mean(axis=0)
+    assert abs(kx / ky - 1) < 0.02
+
+
+def test_the_bath_is_reproducible_and_split_calls_give_the_same_bits():
+    runs = []
+    for calls in ((1000,), (3, 17, 480, 500)):
+        sim = matter.make("gas", seed=5)
+        for n in calls:
+            sim.step(n)
+        runs.append(sim)
+    np.testing.assert_array_equal(runs[0].pos, runs[1].pos)
+    assert runs[0].ledger.loss_thermostat == pytest.approx(runs[1].ledger.loss_thermostat, rel=1e-12)  # summed per call
+    other = matter.make("gas", seed=6)
+    other.step(1000)
+    assert not np.array_equal(other.pos, runs[0].pos)  # the seed matters
+
+
+def test_the_bath_acts_every_EVERY_steps_and_not_when_off():
+    sim = matter.make("gas")
+    sim.step(EVERY - 1)
+    assert sim.ledger.loss_thermostat == 0.0
+    sim.step(1)
+    assert sim.ledger.loss_thermostat != 0.0
+    off = matter.make("gas")
+    off.apply_live(off.params.replace(thermostat_on=False))
+    e0 = off.energy().total
+    off.step(500)
+    assert off.ledger.loss_thermostat == 0.0 and abs(off.energy().total - e0) < 1e-3 * abs(e0)
+
+
+def test_dilute_gas_virial_pressure_is_the_ideal_gas_law():
+    sim = matter.make("gas", n_side=8)  # 64 particles, 5 r0 apart on average, at T = 2 lambda
+    sim.step(2000)
+    virial, ideal = averaged(sim, 60, 250, lambda s: s.pressure().virial,
+                             lambda s: s.n * s.temperature() / s.area)
+    assert abs(virial.mean() / ideal.mean() - 1) < 0.03
+
+
+def test_wall_pressure_agrees_with_the_virial_pressure_in_a_closed_box():
+    # NVE in the closed box without gravity, elastic walls (the scene's): the walls' momentum per unit time and
+    # length and the virial theorem's pressure are two measurements of one quantity.
+    params, pos, vel = matter.scene("gas")
+    sim = Simulation(params.replace(thermostat_on=False), positions=pos, velocities=vel)
+    sim.step(2000)
+    j0, t0 = sim.ledger.wall_impulse, sim.time
+    (virial,) = averaged(sim, 80, 250, lambda s: s.pressure().virial)
+    wall = (sim.ledger.wall_impulse - j0) / ((sim.time - t0) * sim.wall_length)
+    assert abs(wall / virial.mean() - 1) < 0.05
+    shown = sim.pressure()
+    assert shown.window == pytest.approx(0.05) and shown.wall > 0  # the panel's running figure
+
+
+def test_solid_g_of_r_peaks_at_the_triangular_lattice_shells():
+    sim = matter.make("solid")
+    sim.step(2000)
+    r0 = sim.params.spacing
+    r, g = I.radial_distribution(sim.pos, 2.3 * r0, bins=230, area=sim.area)
+    for shell in (1.0, math.sqrt(3.0), 2.0):
+        window = (r > (shell - 0.15) * r0) & (r < (shell + 0.15) * r0)
+        peak = r[window][np.argmax(g[window])]
+        assert abs(peak / (shell * r0) - 1) < 0.02, (shell, peak / r0)
+
+
+def test_psi6_tells_solid_from_liquid_from_gas():
+    readings = {}
+    for name in matter.SCENES:
+        sim = matter.make(name)
+        sim.step(10000)
+        readings[name] = sim.psi6()
+    assert readings["solid"] > 0.9 > 0.5 > readings["liquid"] > readings["gas"]
+
+
+@pytest.mark.slow
+def test_cooling_a_gas_freezes_it():
+    # The panel's Cool button, pressed every simulated second from 2 lambda down to 0.1 lambda (x / 1.25 each).
+    sim = matter.make("gas")
+    assert sim.psi6() < 0.2
+    target = sim.params.thermostat_target
+    while target > 0.1 * LAMBDA:
+        target = max(target / 1.25, 0.1 * LAMBDA)
+        sim.apply_live(sim.params.replace(thermostat_target=target))
+        sim.step(10000)
+    sim.step(50000)
+    assert sim.temperature() / LAMBDA == pytest.approx(0.1, rel=0.1)
+    assert sim.psi6() > 0.7
+
+
+def test_a_rolled_back_call_replays_the_same_bath_draws():
+    # A blow-up with the bath on: the state kept is the one a run of just the good steps reaches, bit for bit,
+    # so the replay drew the same random numbers in the same order.
+    params, pos, vel = matter.scene("gas", n_side=10)
+    # A deep well at a step too large for it, no force limit: it blows up after about a hundred steps.
+    params = params.replace(dt=4e-4, lambda_=3.0, force_limit=1e12, thermostat_target=6.0)
+    vel = vel * math.sqrt(3.0 / LAMBDA)
+    blown = Simulation(params, positions=pos, velocities=vel)
+    with pytest.raises(BlowUp) as exc:
+        blown.step(2000)
+    good = blown.steps
+    assert good == exc.value.step - 1 and good >= EVERY  # the bath acted before the blow-up
+    clean = Simulation(params, positions=pos, velocities=vel)
+    clean.step(good)
+    np.testing.assert_array_equal(blown.pos, clean.pos)
+    np.testing.assert_array_equal(blown.vel, clean.vel)
