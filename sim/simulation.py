@@ -347,8 +347,9 @@ class Simulation:
         return I.kinetic_temperature(self.vel)
 
     def wall_pressure(self) -> tuple[float, float]:
-        """(momentum the walls received per unit time and unit length over the last WALL_WINDOW s (or what
-        has run, if less), that time); nan before any step."""
+        """(momentum the walls received per unit time and unit length, the simulated time it averages over):
+        over the last step calls that cover WALL_WINDOW s (fewer if less has run; one call may cover more);
+        nan before any step."""
         duration = sum(d for d, _ in self._impulses)
         if duration <= 0.0:
             return math.nan, 0.0
