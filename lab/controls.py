@@ -2,25 +2,27 @@
 
 Contract. `Controls(sim)` holds the edits a person makes. `edit(field, text)` parses the text for that field,
 validates it with `Params` (so the message names the field and its allowed range), and either applies it at once
-(time step, gravity, show partition, friction and the spring: `sim.params.LIVE_FIELDS`) or keeps it pending until
-`restart()`. It returns `(ok, message)`; on a bad value nothing changes, the old value stays in force and in
-`text_of(field)`. `restart()` starts the simulation again with every pending edit; `restart(params)` with exactly
-`params` (the pending edits are dropped).
+(time step, gravity, show partition, friction, the spring and the heat bath: `sim.params.LIVE_FIELDS`) or keeps it
+pending until a restart. It returns `(ok, message)`; on a bad value nothing changes, the old value stays in force and in
+`text_of(field)`. `desired` is the params in force with the pending edits: what a restart uses (the panel's model
+starts a new simulation with them, and a new Controls for it).
 """
 
 from __future__ import annotations
 
 from sim import LIVE_FIELDS, Params, Simulation
 
+HEAT_BATH_FIELDS = ("thermostat_target", "thermostat_tau")  # numeric, live; the panel shows them with the bath
 NUMERIC_FIELDS = ("lambda_", "r0", "force_limit", "gravity", "friction", "spring_k", "spring_damping",
-                  "spring_rest_length", "grid_size", "dt")
-BOOL_FIELDS = ("gravity_on", "boundary_on", "obstacles_on", "show_partition")
+                  "spring_rest_length", "grid_size", "dt") + HEAT_BATH_FIELDS
+BOOL_FIELDS = ("gravity_on", "boundary_on", "obstacles_on", "show_partition", "thermostat_on")
 LABELS = {
     "lambda_": "lambda", "r0": "r0", "force_limit": "force limit", "gravity": "gravity constant",
     "friction": "friction", "spring_k": "spring stiffness", "spring_damping": "spring damping",
     "spring_rest_length": "spring natural length", "grid_size": "grid size", "dt": "time step",
     "gravity_on": "Add Gravity", "boundary_on": "Add boundary", "obstacles_on": "Add obstacles",
-    "show_partition": "Show partition", "integrator": "integrator",
+    "show_partition": "Show partition", "integrator": "integrator", "thermostat_on": "Heat bath",
+    "thermostat_target": "bath temperature", "thermostat_tau": "bath time constant",
 }
 
 
@@ -72,11 +74,6 @@ class Controls:
             return True, ""
         self.pending[field] = getattr(candidate, field)
         return True, "pending: applies on Restart"
-
-    def restart(self, params: Params | None = None):
-        params = self.desired if params is None else params
-        self.pending.clear()
-        self.sim.restart(params)
 
     def text_of(self, field: str) -> str:
         value = getattr(self.desired, field)

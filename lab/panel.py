@@ -1,18 +1,24 @@
 """The Dear PyGui control panel: a window over `lab.panel_model.PanelModel` (seed sections F, G, H and I).
 
-Contract. `Panel(params, steps_per_frame, vsync)` builds a window with the canvas (drawn by
-`lab.renderer.SceneRenderer` into a float32 buffer that a raw texture shows in place) and the controls: an edit
-box per numeric attribute, the four checkboxes, the integrator, steps per frame (auto or a number), Restart,
-Pause/Resume and Step, a Record toggle (to a file or a spawned Rerun viewer), the statistics and a live energy
-plot. What the controls do, and every text the window shows, is the model's (`panel.model`): the callbacks here
+Contract. `Panel(params, steps_per_frame, vsync, scene)` builds a window with the canvas (drawn by
+`lab.renderer.SceneRenderer` into a float32 buffer that a raw texture shows in place) and, under it, a live energy
+plot and the speed histogram with the 2D Maxwell-Boltzmann curve at the measured temperature; on the right the
+controls: an edit box per numeric attribute, the four checkboxes, the integrator, the scene (seed demo, solid,
+liquid, gas), steps per frame (auto or a number), Restart, Pause/Resume and Step, the heat bath (on/off, Heat,
+Cool, its temperature and time constant), a Record toggle (to a file or a spawned Rerun viewer), the statistics
+(temperature, pressures and psi6 among them) and the pair-potential diagram (`lab.instrument_plots`: U(r) with r0,
+the cutoff, the force limit's bands and the temperature line, redrawn as lambda, r0 and the force limit are
+edited). What the controls do, and every text the window shows, is the model's (`panel.model`): the callbacks here
 call a model method and copy the model's values and messages back into the widgets; the mouse is handed to the
 model in canvas pixels.
 
 `Panel.frame()` runs one frame (mouse, simulation steps, drawing, widgets, render); `run(frames, screenshot)`
 loops until the window closes or `frames` frames have been shown, then optionally saves the frame buffer.
 Item tags are stable for tests: `input:<field>`, `msg:<field>`, `check:<field>`, `input:integrator`,
-`input:steps_per_frame`, `button:restart`, `button:pause`, `button:step`, `check:record`, `radio:record_to`,
-`text:record`, `text:stats`, `text:status`, `canvas`, `plot:energy`.
+`input:steps_per_frame`, `input:scene`, `msg:scene`, `button:restart`, `button:pause`, `button:step`,
+`button:heat`, `button:cool`, `check:record`, `radio:record_to`, `text:record`, `text:stats`, `text:status`,
+`canvas`, `plot:energy`, `plot:speeds` (series `series:speed_density`, `series:rayleigh`), `plot:potential`
+(series `series:pair_potential`, `series:r0`, `series:cutoff`, `series:clamp`, `series:temperature_level`).
 """
 
 from __future__ import annotations
@@ -23,16 +29,20 @@ import sys
 
 from sim import INTEGRATORS, Params
 
-from .controls import BOOL_FIELDS, LABELS, NUMERIC_FIELDS
+from .controls import BOOL_FIELDS, HEAT_BATH_FIELDS, LABELS, NUMERIC_FIELDS
 from .panel_model import CANVAS_PX, EDIT_FIELDS, PanelModel
 from .raster import blank
 from .renderer import SceneRenderer
+from .scene_choice import SCENE_CHOICES, SEED_DEMO
 
 AMBER = (240, 180, 40)
 RED = (255, 90, 90)
 GREY = (170, 170, 170)
 RECORD_TO_LABELS = {"file": "to file", "viewer": "to viewer"}
 SERIES_LABELS = {"conserved": "total + ledger", "kinetic": "kinetic", "potential": "potential + gravity"}
+# Checkboxes two to a row, the live one first (a restart-only one's "pending" mark then has the end of the row).
+CHECKBOX_ROWS = (("gravity_on", "boundary_on"), ("show_partition", "obstacles_on"))
+PLOT_HEIGHT = 168
 
 
 def display_available():
@@ -43,20 +53,23 @@ def display_available():
 
 
 class Panel:
-    def __init__(self, params: Params | None = None, steps_per_frame: int | None = None, vsync: bool = True):
-        self.model = PanelModel(params, steps_per_frame=steps_per_frame, canvas_px=CANVAS_PX)
+    def __init__(self, params: Params | None = None, steps_per_frame: int | None = None, vsync: bool = True,
+                 scene: str = SEED_DEMO):
+        self.model = PanelModel(params, steps_per_frame=steps_per_frame, canvas_px=CANVAS_PX, scene=scene)
         self.renderer = SceneRenderer(self.model.view)
         self.vsync = vsync
         self.dpg = None
         self._canvas = None
         self._mouse_was_down = False
         self._shown_run_state = None  # (paused, status) as last copied into the widgets
+        self._shown_potential_range = None  # the potential plot's y range as last set
 
     # ----------------------------------------------------------------------------------------------- layout
     def build(self):
         import dearpygui.dearpygui as dpg
         self.dpg = dpg
         self._shown_run_state = None
+        self._shown_potential_range = None
         dpg.create_context()
         # Callbacks run on this thread, between frames (Dear PyGui would otherwise run them on a thread of its
         # own, racing the simulation step).
@@ -77,36 +90,37 @@ class Panel:
             with dpg.group(horizontal=True):
                 with dpg.group():
                     dpg.add_image("canvas_texture", tag="canvas")
-                    self._build_plot()
+                    with dpg.group(horizontal=True):
+                        self._build_energy_plot()
+                        self._build_speed_plot()
                 with dpg.child_window(tag="controls", width=-1, height=-1, border=False):
                     self._build_controls()
         dpg.create_viewport(title="particle-lab", width=CANVAS_PX + 500, height=CANVAS_PX + 190, vsync=self.vsync)
         dpg.setup_dearpygui()
         dpg.show_viewport()
         dpg.set_primary_window("main", True)
+        self._show_potential()
 
     def _build_controls(self):
         dpg, model = self.dpg, self.model
         dpg.add_text("Attributes (press Enter to apply)", color=GREY)
         for field in NUMERIC_FIELDS:
+            if field not in HEAT_BATH_FIELDS:
+                self._add_numeric_row(field)
+        for row in CHECKBOX_ROWS:
             with dpg.group(horizontal=True):
-                dpg.add_text(f"{LABELS[field]:<22}")
-                dpg.add_input_text(tag=f"input:{field}", default_value=model.shown_value(field), width=110,
-                                   on_enter=True, callback=self._on_edit, user_data=field)
-                dpg.add_text("", tag=f"msg:{field}", wrap=300)
-            with dpg.item_handler_registry(tag=f"handlers:{field}"):
-                dpg.add_item_deactivated_after_edit_handler(callback=self._on_deactivated, user_data=field)
-            dpg.bind_item_handler_registry(f"input:{field}", f"handlers:{field}")
-        for field in BOOL_FIELDS:
-            with dpg.group(horizontal=True):
-                dpg.add_checkbox(label=LABELS[field], tag=f"check:{field}", default_value=model.shown_value(field),
-                                 callback=self._on_edit, user_data=field)
-                dpg.add_text("", tag=f"msg:{field}")
+                for field in row:
+                    self._add_checkbox(field, width=150)
         with dpg.group(horizontal=True):
             dpg.add_text(f"{'integrator':<22}")
             dpg.add_combo(list(INTEGRATORS), tag="input:integrator", default_value=model.shown_value("integrator"),
                           width=160, callback=self._on_edit, user_data="integrator")
             dpg.add_text("", tag="msg:integrator")
+        with dpg.group(horizontal=True):
+            dpg.add_text(f"{'scene':<22}")
+            dpg.add_combo(list(SCENE_CHOICES), tag="input:scene", default_value=model.scene, width=160,
+                          callback=lambda s, name: self.choose_scene(name))
+            dpg.add_text("", tag="msg:scene")
         with dpg.group(horizontal=True):
             dpg.add_text(f"{'steps per frame':<22}")
             dpg.add_input_text(tag="input:steps_per_frame", width=110, on_enter=True, callback=self._on_steps,
@@ -118,22 +132,68 @@ class Panel:
             dpg.add_button(label="Pause", tag="button:pause", width=90, callback=lambda: self.toggle_pause())
             dpg.add_button(label="Step", tag="button:step", width=90, callback=lambda: self.model.request_step())
         with dpg.group(horizontal=True):
+            self._add_checkbox("thermostat_on", width=110)
+            dpg.add_button(label="Heat", tag="button:heat", width=70, callback=lambda: self.heat())
+            dpg.add_button(label="Cool", tag="button:cool", width=70, callback=lambda: self.cool())
+        for field in HEAT_BATH_FIELDS:
+            self._add_numeric_row(field)
+        with dpg.group(horizontal=True):
             dpg.add_checkbox(label="Record", tag="check:record", callback=lambda s, on: self.set_recording(on))
             dpg.add_radio_button(list(RECORD_TO_LABELS.values()), tag="radio:record_to", horizontal=True,
                                  callback=self._on_record_to)
-        dpg.add_text("", tag="text:record", wrap=480)
+        dpg.add_text("", tag="text:record", wrap=480, show=False)
         dpg.add_separator()
         dpg.add_text("", tag="text:stats")
-        dpg.add_text("", tag="text:status", wrap=480)
+        dpg.add_text("", tag="text:status", wrap=480, show=False)
+        self._build_potential_plot()
 
-    def _build_plot(self):
+    def _add_numeric_row(self, field):
+        dpg, model = self.dpg, self.model
+        with dpg.group(horizontal=True):
+            dpg.add_text(f"{LABELS[field]:<22}")
+            dpg.add_input_text(tag=f"input:{field}", default_value=model.shown_value(field), width=110,
+                               on_enter=True, callback=self._on_edit, user_data=field)
+            dpg.add_text("", tag=f"msg:{field}", wrap=300)
+        with dpg.item_handler_registry(tag=f"handlers:{field}"):
+            dpg.add_item_deactivated_after_edit_handler(callback=self._on_deactivated, user_data=field)
+        dpg.bind_item_handler_registry(f"input:{field}", f"handlers:{field}")
+
+    def _add_checkbox(self, field, width):
         dpg = self.dpg
-        with dpg.plot(tag="plot:energy", height=140, width=CANVAS_PX, no_menus=True):
+        with dpg.group(horizontal=True, width=width):
+            dpg.add_checkbox(label=LABELS[field], tag=f"check:{field}", default_value=self.model.shown_value(field),
+                             callback=self._on_edit, user_data=field)
+            dpg.add_text("", tag=f"msg:{field}")
+
+    def _build_energy_plot(self):
+        dpg = self.dpg
+        with dpg.plot(tag="plot:energy", height=PLOT_HEIGHT, width=CANVAS_PX // 2 - 4, no_menus=True):
             dpg.add_plot_legend()
             dpg.add_plot_axis(dpg.mvXAxis, label="t (s)", tag="axis:x")
             with dpg.plot_axis(dpg.mvYAxis, label="energy", tag="axis:y"):
                 for name, label in SERIES_LABELS.items():
                     dpg.add_line_series([], [], label=label, tag=f"series:{name}")
+
+    def _build_speed_plot(self):
+        dpg = self.dpg
+        with dpg.plot(tag="plot:speeds", height=PLOT_HEIGHT, width=CANVAS_PX // 2 - 4, no_menus=True):
+            dpg.add_plot_legend(location=dpg.mvPlot_Location_NorthEast)  # the tail of the histogram is low
+            dpg.add_plot_axis(dpg.mvXAxis, label="speed |v - v_cm|", tag="axis:speed_x")
+            with dpg.plot_axis(dpg.mvYAxis, label="density", tag="axis:speed_y"):
+                dpg.add_bar_series([], [], label="measured", tag="series:speed_density")
+                dpg.add_line_series([], [], label="Maxwell-Boltzmann at T", tag="series:rayleigh")
+
+    def _build_potential_plot(self):
+        dpg = self.dpg
+        with dpg.plot(tag="plot:potential", height=-1, width=-1, no_menus=True):
+            dpg.add_plot_legend(location=dpg.mvPlot_Location_NorthEast)  # above the flat tail of U, past r0
+            dpg.add_plot_axis(dpg.mvXAxis, label="r", tag="axis:potential_x")
+            with dpg.plot_axis(dpg.mvYAxis, label="U(r)", tag="axis:potential_y"):
+                dpg.add_shade_series([], [], y2=[], label="force limit", tag="series:clamp")
+                dpg.add_line_series([], [], label="U", tag="series:pair_potential")
+                dpg.add_inf_line_series([], label="r0", tag="series:r0")
+                dpg.add_inf_line_series([], label="cutoff 2 r0", tag="series:cutoff")
+                dpg.add_inf_line_series([], horizontal=True, label="U_min + T", tag="series:temperature_level")
 
     # ----------------------------------------------------------------------------------------------- actions
     # Each calls the model, then copies back what it changed.
@@ -146,10 +206,20 @@ class Panel:
     def restart(self, params: Params | None = None):
         """Restart button (with the pending edits), or with exactly `params`."""
         self.model.restart(params)
-        for field in EDIT_FIELDS:
-            self._show_field(field)
-        self._show_recording()
-        self._show_run_state()
+        self._show_all()
+
+    def choose_scene(self, name: str):
+        """The scene combo: start `name` (see PanelModel.choose_scene)."""
+        self.model.choose_scene(name)
+        self._show_all()
+
+    def heat(self):
+        self.model.heat()
+        self._show_bath()
+
+    def cool(self):
+        self.model.cool()
+        self._show_bath()
 
     def toggle_pause(self):
         self.model.toggle_pause()
@@ -177,6 +247,20 @@ class Panel:
         self.model.record_to = next(where for where, text in RECORD_TO_LABELS.items() if text == label)
 
     # ----------------------------------------------------------------------------------------------- copying back
+    def _show_all(self):
+        """After a restart or a new scene: every field, the scene, the recording, the run state, the diagram."""
+        for field in EDIT_FIELDS:
+            self._show_field(field)
+        self.dpg.set_value("input:scene", self.model.scene)
+        self._show_message("scene")
+        self._show_recording()
+        self._show_run_state()
+        self._show_potential()
+
+    def _show_bath(self):
+        for field in ("thermostat_on",) + HEAT_BATH_FIELDS:
+            self._show_field(field)
+
     def _show_field(self, field):
         if field in BOOL_FIELDS:
             tag = f"check:{field}"
@@ -184,6 +268,8 @@ class Panel:
             tag = f"input:{field}"  # the edit boxes and the integrator's combo
         self.dpg.set_value(tag, self.model.shown_value(field))
         self._show_message(field)
+        if field in ("lambda_", "r0", "force_limit"):
+            self._show_potential()
 
     def _show_message(self, field):
         message = self.model.messages[field]
@@ -192,7 +278,12 @@ class Panel:
 
     def _show_recording(self):
         self.dpg.set_value("check:record", self.model.recording)
-        self.dpg.set_value("text:record", self.model.record_text)
+        self._show_text("text:record", self.model.record_text)
+
+    def _show_text(self, tag, text):
+        """A line that is empty most of the time takes no room while it is (the column is full)."""
+        self.dpg.set_value(tag, text)
+        self.dpg.configure_item(tag, show=bool(text))
 
     def _show_run_state(self):
         """Pause label and status line: a blow-up changes them in the middle of a frame, so every frame looks."""
@@ -201,7 +292,7 @@ class Panel:
         if state == self._shown_run_state:
             return
         dpg.configure_item("button:pause", label="Resume" if model.paused else "Pause")
-        dpg.set_value("text:status", model.status.text)
+        self._show_text("text:status", model.status.text)
         dpg.bind_item_theme("text:status", "theme:error" if model.status.error else "theme:pending")
         self._shown_run_state = state
 
@@ -213,6 +304,33 @@ class Panel:
                 dpg.set_value(f"series:{name}", [times, values])
             dpg.fit_axis_data("axis:x")
             dpg.fit_axis_data("axis:y")
+        if model.speeds is not None:
+            sp = model.speeds
+            dpg.set_value("series:speed_density", [sp.centres.tolist(), sp.density.tolist()])
+            dpg.configure_item("series:speed_density", weight=0.9 * sp.width)
+            dpg.set_value("series:rayleigh", [sp.centres.tolist(), sp.rayleigh.tolist()])
+            dpg.fit_axis_data("axis:speed_x")
+            dpg.fit_axis_data("axis:speed_y")
+        self._show_potential()
+
+    def _show_potential(self):
+        dpg = self.dpg
+        pot = self.model.potential()
+        dpg.set_value("series:pair_potential", [pot.r.tolist(), pot.u.tolist()])
+        dpg.set_value("series:r0", [[pot.r0]])
+        dpg.set_value("series:cutoff", [[pot.cutoff]])
+        dpg.set_value("series:temperature_level", [[pot.temperature_level]])
+        lo, hi = pot.y_range
+        # One shade series for all bands: zero height between them (x must increase).
+        xs, top = [], []
+        for a, b in pot.clamp_bands:
+            xs += [a, a, b, b]
+            top += [lo, hi, hi, lo]
+        dpg.set_value("series:clamp", [xs, [lo] * len(xs), top])
+        if self._shown_potential_range != (pot.r[0], pot.r[-1], lo, hi):
+            dpg.set_axis_limits("axis:potential_x", float(pot.r[0]), float(pot.r[-1]))
+            dpg.set_axis_limits("axis:potential_y", lo, hi)
+            self._shown_potential_range = (pot.r[0], pot.r[-1], lo, hi)
 
     # ----------------------------------------------------------------------------------------------- frame loop
     def canvas_pixel(self):
@@ -281,8 +399,8 @@ class Panel:
 
 
 def run_panel(frames=None, screenshot=None, params: Params | None = None, steps_per_frame=None,
-              report=False) -> int:
-    panel = Panel(params, steps_per_frame=steps_per_frame, vsync=frames is None)
+              report=False, scene: str = SEED_DEMO) -> int:
+    panel = Panel(params, steps_per_frame=steps_per_frame, vsync=frames is None, scene=scene)
     code = panel.run(frames=frames, screenshot=screenshot)
     if report and panel.model.steady_report() is not None:
         print(panel.model.steady_report())

@@ -1,11 +1,11 @@
 """What the control panel does, apart from Dear PyGui: the lab's state, the actions a person takes, what it shows.
 
-Contract. `PanelModel(params, steps_per_frame=None)` owns a `lab.session.Session` (the simulation and, while
+Contract. `PanelModel(params, steps_per_frame=None, scene=SEED_DEMO)` owns a `lab.session.Session` (the simulation and, while
 recording, its Recorder) and everything the panel's widgets show; `lab.panel` only forwards input to it and copies
 its values into widgets, so all of it runs and is tested without a display.
 
-- Edits (`edit(field, value)`, through `lab.controls.Controls`): time step, gravity, show partition, friction and
-  the spring apply at once; the other fields wait for Restart and their message says "pending: applies on
+- Edits (`edit(field, value)`, through `lab.controls.Controls`): time step, gravity, show partition, friction,
+  the spring and the heat bath (`thermostat_on`, `thermostat_target`, `thermostat_tau`) apply at once; the other fields wait for Restart and their message says "pending: applies on
   Restart"; a bad value changes nothing and its message names the field and the allowed range.
   `shown_value(field)` is what the field's widget shows (a value pending Restart included), `messages[field]` the
   `Message` next to it (`error` tells an error from a pending mark).
@@ -13,8 +13,17 @@ its values into widgets, so all of it runs and is tested without a display.
   or an integer in [1, 100000]). Auto: as many steps as take FRAME_BUDGET_S of stepping, and no more simulated
   time than real time at 60 fps. `advance()` runs one frame's steps; a BlowUp pauses the run and `status` says
   what happened and what to try.
-- `restart(params=None)`: the pending edits (or exactly `params`) take effect; messages and the energy history
-  are cleared; a recording goes on, into a new file.
+- `restart(params=None)`: the scene starts again with the pending edits (or exactly `params`); messages, the
+  energy history and the instruments are cleared; a recording goes on, into a new file.
+- Scenes (`lab.scene_choice`): `choose_scene(name)` starts `name` ("seed demo", "solid", "liquid", "gas") with
+  its own params (the pending edits are dropped); `scene` is the one running, and Restart keeps it (a state of
+  matter is rebuilt from `sim.matter.scene` with the grid size and seed in force, so it returns to the same
+  start). An unknown name changes nothing and `messages["scene"]` says why.
+- Heat bath: `heat()` multiplies the bath's target by HEAT_FACTOR (1.25), `cool()` divides it by that; with the
+  bath off, a press switches it on with the target at the current temperature times (or divided by)
+  HEAT_FACTOR. Heat starts from no less than HEAT_FLOOR_OVER_LAMBDA * lambda (a state at rest, T = 0, would
+  otherwise stay at rest: 1.25 x 0 = 0). Both go through `edit`, so a target out of range is refused with the
+  field's message.
 - Picking, in canvas pixels (col, row) of a `canvas_px` square canvas (`view` maps them to the world):
   `press(col, row)` picks the particle nearest the pointer if one is within PICK_PIXELS of its drawn disc,
   `move(col, row)` drags the picked one's spring target there, `release()` lets go.
@@ -22,7 +31,11 @@ its values into widgets, so all of it runs and is tested without a display.
   viewer (`record_to = "viewer"`); a recorder that cannot start leaves recording off and `record_text` says why.
 - Read-outs: `frame_shown()` counts a displayed frame (for `fps` and the steady frame rate `steady_report()`);
   `refresh_readouts()`, every READOUT_EVERY-th frame, samples the energy into `energy_history` (for the plot,
-  `energy_series()`) and rebuilds `stats_lines`.
+  `energy_series()`), reads the instruments once (`measurements`: `sim.measure()`, the temperature, T/lambda, the
+  virial and wall pressures, psi6; `speeds`: the speed histogram with the Rayleigh curve,
+  `lab.instrument_plots.speed_plot`) and rebuilds `stats_lines`. `potential()` is the pair-potential diagram
+  (`lab.instrument_plots.potential_plot`) of the desired params (pending lambda, r0 and force limit included, so
+  it redraws as they are edited) at the temperature last measured.
 """
 
 from __future__ import annotations
@@ -34,8 +47,10 @@ from typing import NamedTuple
 from sim import BlowUp, Params, Simulation
 
 from .controls import BOOL_FIELDS, NUMERIC_FIELDS, Controls
+from .instrument_plots import PotentialPlot, SpeedPlot, potential_plot, speed_plot
 from .raster import View
 from .renderer import disc_radius_px
+from .scene_choice import SCENE_CHOICES, SEED_DEMO, build_simulation, scene_params
 from .session import Session
 
 CANVAS_PX = 600
@@ -52,6 +67,8 @@ FPS_WINDOW = 60             # frames the fps is averaged over
 EDIT_FIELDS = NUMERIC_FIELDS + BOOL_FIELDS + ("integrator",)
 ENERGY_SERIES = ("conserved", "kinetic", "potential")  # total + ledger, kinetic, potential + gravity
 RECORD_TO = ("file", "viewer")
+HEAT_FACTOR = 1.25             # one press of Heat (Cool): the bath's target times (divided by) this
+HEAT_FLOOR_OVER_LAMBDA = 0.01  # Heat starts from at least this T / lambda (half the solid scene's temperature)
 
 
 class Message(NamedTuple):
@@ -62,11 +79,13 @@ class Message(NamedTuple):
 
 class PanelModel:
     def __init__(self, params: Params | None = None, steps_per_frame: int | None = None,
-                 canvas_px: int = CANVAS_PX):
-        self.session = Session(Simulation(params if params is not None else Params()))
+                 canvas_px: int = CANVAS_PX, scene: str = SEED_DEMO):
+        self.scene = scene
+        self.session = Session(build_simulation(scene, params if params is not None else scene_params(scene)))
         self._controls = Controls(self.session.sim)
         self.view = View(canvas_px)
-        self.messages: dict[str, Message] = {field: Message() for field in EDIT_FIELDS + ("steps_per_frame",)}
+        self.messages: dict[str, Message] = {field: Message()
+                                             for field in EDIT_FIELDS + ("steps_per_frame", "scene")}
         self._steps_per_frame: int | None = None  # None: automatic
         if steps_per_frame is not None:
             ok, msg = self.set_steps_per_frame(steps_per_frame)
@@ -79,6 +98,8 @@ class PanelModel:
         self.record_text = ""
         self.energy_history = collections.deque(maxlen=ENERGY_HISTORY)  # (t, total + ledger, kinetic, pot + grav)
         self.stats_lines: list[str] = []
+        self.measurements = None         # sim.measure() of the last read-out (None before the first)
+        self.speeds: SpeedPlot | None = None
         self.frames_shown = 0
         self._frame_times = collections.deque(maxlen=FPS_WINDOW)
         self._steady_start = None  # (time, frames shown) once the warm-up is over
@@ -114,18 +135,56 @@ class PanelModel:
         return self._controls.desired
 
     def restart(self, params: Params | None = None):
-        """Start again with the pending edits (or exactly `params`); a recording goes on, into a new file."""
+        """Start the scene again with the pending edits (or exactly `params`); a recording goes on, into a new
+        file."""
+        self._start(self.scene, self.desired if params is None else params)
+
+    def choose_scene(self, name: str) -> tuple[bool, str]:
+        """Start scene `name` (SCENE_CHOICES) with its own params; returns (ok, message)."""
+        if name not in SCENE_CHOICES:
+            msg = f"scene = {name!r}: must be one of {', '.join(SCENE_CHOICES)}"
+            self.messages["scene"] = Message(msg, error=True)
+            return False, msg
+        self._start(name, scene_params(name))
+        return True, ""
+
+    def _start(self, scene: str, params: Params):
         recording = self.recording
         if recording:
             self.set_recording(False)
-        self._controls.restart(params)
+        # A new simulation every time: a state of matter starts from positions of its own (see scene_choice).
+        self.session = Session(build_simulation(scene, params))
+        self._controls = Controls(self.session.sim)  # the pending edits are in `params` now
+        self.scene = scene
         self.paused = False
         self.status = Message()
         self.energy_history.clear()
-        for field in EDIT_FIELDS:
+        self.measurements = None
+        self.speeds = None
+        for field in EDIT_FIELDS + ("scene",):
             self.messages[field] = Message()  # pending marks are done; old errors are stale
         if recording:
             self.set_recording(True)
+
+    # ------------------------------------------------------------------------------------------- heat bath
+    def heat(self) -> tuple[bool, str]:
+        """Heat button: the bath's target times HEAT_FACTOR (see module)."""
+        return self._nudge_bath(HEAT_FACTOR)
+
+    def cool(self) -> tuple[bool, str]:
+        """Cool button: the bath's target divided by HEAT_FACTOR (see module)."""
+        return self._nudge_bath(1.0 / HEAT_FACTOR)
+
+    def _nudge_bath(self, factor: float) -> tuple[bool, str]:
+        p = self.sim.params
+        base = p.thermostat_target if p.thermostat_on else self.sim.temperature()
+        if factor > 1.0:
+            base = max(base, HEAT_FLOOR_OVER_LAMBDA * p.lambda_)
+        # The target first, then the switch: the bath never acts at a stale target.
+        ok, msg = self.edit("thermostat_target", repr(base * factor))
+        if ok and not p.thermostat_on:
+            ok, msg = self.edit("thermostat_on", True)
+        return ok, msg
 
     # ------------------------------------------------------------------------------------------- run control
     def toggle_pause(self):
@@ -280,13 +339,20 @@ class PanelModel:
         sim = self.sim
         e = sim.energy()
         self.energy_history.append((sim.time, e.total_plus_ledger, e.kinetic, e.potential + e.gravity))
+        m = self.measurements = sim.measure()
+        self.speeds = speed_plot(sim.vel)
+        bath = f"bath at {sim.params.thermostat_target:.4g}" if sim.params.thermostat_on else "bath off"
+        steps = self.steps_this_frame() if not self.paused else 0
+        p = m.pressure
+        # Seven short lines: they share the right column with the controls and the potential diagram.
         self.stats_lines = [
             f"FPS {self.fps:6.1f}    t = {sim.time:8.3f} s    frame {sim.frame}",
-            f"particles {sim.n:,d}    steps/frame {self.steps_this_frame() if not self.paused else 0}",
-            f"steps/s {self.steps_per_s:,.0f}    particle-steps/s {self.steps_per_s * sim.n:,.3g}",
-            f"kinetic {e.kinetic:.4g}   potential {e.potential:.4g}   gravity {e.gravity:.4g}",
-            f"spring {e.spring:.4g}   total {e.total:.5g}   + ledger {e.total_plus_ledger:.5g}",
-            f"clamp hits {sim.clamp_hits:,d}   collisions {sim.collisions:,d}",
+            f"particles {sim.n:,d}   steps/frame {steps}   particle-steps/s {self.steps_per_s * sim.n:,.3g}",
+            f"kinetic {e.kinetic:.4g}  potential {e.potential:.4g}  gravity {e.gravity:.4g}  spring {e.spring:.4g}",
+            f"total {e.total:.5g}  + ledger {e.total_plus_ledger:.5g}  clamp hits {sim.clamp_hits:,d}  "
+            f"collisions {sim.collisions:,d}",
+            f"T {m.temperature:.4g}  T/lambda {m.temperature_over_lambda:.4g}  ({bath})  psi6 {m.psi6:.3f}",
+            f"pressure: virial {p.virial:.4g}   wall {p.wall:.4g} (over the last {p.window:.3g} s)",
             f"picked {sim.picked if sim.picked is not None else '-'}" + ("   PAUSED" if self.paused else ""),
         ]
         return True
@@ -295,6 +361,11 @@ class PanelModel:
         """For the plot: series name (ENERGY_SERIES) -> (times, values)."""
         times = [s[0] for s in self.energy_history]
         return {name: (times, [s[k] for s in self.energy_history]) for k, name in enumerate(ENERGY_SERIES, 1)}
+
+    def potential(self) -> PotentialPlot:
+        """The pair-potential diagram of the desired params at the last measured temperature (see module)."""
+        t = self.measurements.temperature if self.measurements is not None else self.sim.temperature()
+        return potential_plot(self.desired, t)
 
     def close(self):
         """Stop recording (the file is complete)."""
