@@ -2,12 +2,18 @@
 
     particle-lab                     open the control panel (needs a display)
     particle-lab run --frames N ...  headless run; --json prints one JSON object
+    particle-lab measure --scene solid --frames N --out DIR   g(r) and the speed distribution, as CSV and PNG
     particle-lab bench [--json]      particle-steps/s at 1k, 10k, 100k, 1M particles
     particle-lab replay FILE.rrd     open a recording in the Rerun viewer
 
 Contract: bad arguments or parameter values print ONE line naming the field and its allowed range to stderr and
 exit with code 2. A blow-up in `run` prints what happened and exits with code 3 (the JSON, if asked for, is still
 printed, with `nan: true`).
+
+Scenes and the heat bath (panel, `run` and `measure`): `--scene solid|liquid|gas` starts that state of matter
+(`sim.matter`; default the seed's demo) and the other parameter flags then change its params (`--grid-size` its
+particles per side, 20 by default); `--thermostat T[,TAU]` switches the heat bath on at temperature T (energy
+units) with time constant TAU seconds; `--seed N` seeds the bath (and a scene's initial velocities).
 """
 
 from __future__ import annotations
@@ -18,7 +24,7 @@ import os
 import signal
 import sys
 
-from sim import INTEGRATORS, Params
+from sim import INTEGRATORS, Params, matter
 
 EXIT_USAGE = 2
 EXIT_BLOWUP = 3
@@ -58,6 +64,26 @@ def _add_param_args(p):
     p.add_argument("--no-gravity", action="store_true", help="turn gravity off")
     p.add_argument("--no-boundary", action="store_true", help="no ceiling and side walls")
     p.add_argument("--no-obstacles", action="store_true", help="no square and floating rectangle")
+    p.add_argument("--scene", choices=matter.SCENES, help="start a state of matter instead of the seed's demo")
+    p.add_argument("--thermostat", type=_thermostat_arg, metavar="T[,TAU]",
+                   help="heat bath on at temperature T (energy units), time constant TAU s (default 0.05)")
+    p.add_argument("--seed", type=int, help="seed of the heat bath and of a scene's velocities (default 0)")
+
+
+def _thermostat_arg(text):
+    """'T' or 'T,TAU' -> the heat-bath fields (validated later, by Params, so the message names the field)."""
+    parts = text.split(",")
+    if len(parts) > 2:
+        raise argparse.ArgumentTypeError(f"thermostat = {text!r}: T or T,TAU")
+    names = ("thermostat_target", "thermostat_tau")
+    values = {}
+    for name, part in zip(names, parts):
+        try:
+            values[name] = float(part)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} = {part!r}: not a number; "
+                                             f"{Params.describe(name)['range']}") from None
+    return values
 
 
 def _dt_arg(text):
@@ -69,7 +95,9 @@ def _dt_arg(text):
         raise argparse.ArgumentTypeError(f"invalid time step {text!r}: a number or 'auto'") from None
 
 
-def params_from_args(args) -> Params:
+def scene_from_args(args) -> tuple[str, Params]:
+    """(scene name, params): the scene's params (the seed's demo without --scene) with the flags' changes."""
+    from .scene_choice import SEED_DEMO, scene_params
     changes = {field: getattr(args, flag) for flag, field in PARAM_FLAGS.items() if getattr(args, flag) is not None}
     if args.no_gravity:
         changes["gravity_on"] = False
@@ -77,13 +105,19 @@ def params_from_args(args) -> Params:
         changes["boundary_on"] = False
     if args.no_obstacles:
         changes["obstacles_on"] = False
+    if args.thermostat is not None:
+        changes.update(args.thermostat, thermostat_on=True)
+    if args.seed is not None:
+        changes["seed"] = args.seed
+    scene = args.scene or SEED_DEMO
     try:
+        params = scene_params(scene, n_side=changes.get("grid_size"), seed=changes.get("seed", 0))
         if changes.get("dt") == "auto":
             from sim.timestep import auto_dt
             changes.pop("dt")
-            params = Params(**changes)
-            return params.replace(dt=auto_dt(params))
-        return Params(**changes)
+            params = params.replace(**changes)
+            return scene, params.replace(dt=auto_dt(params))
+        return scene, params.replace(**changes)
     except ValueError as exc:
         # Show the flag's spelling, not the Python field name.
         _usage_error(str(exc).replace("lambda_ =", "lambda ="))
@@ -116,6 +150,15 @@ def build_parser():
                           "(default: every frame below 5,000 particles, 0.15 above)")
     run.add_argument("--max-arrows", type=int, default=2000, help="force arrows logged per frame (thinned)")
     _add_param_args(run)
+
+    measure = sub.add_parser("measure", help="run a scene, then write g(r) and the speed distribution (CSV, PNG)")
+    measure.error = parser.error
+    measure.add_argument("--frames", type=int, default=200, help="frames before measuring (default 200)")
+    measure.add_argument("--steps-per-frame", type=int, default=10, help="time steps per frame (default 10)")
+    measure.add_argument("--out", default="measure", help="output folder (default ./measure)")
+    measure.add_argument("--r-max", type=float, default=3.0, help="g(r) up to this many r0 (default 3)")
+    measure.add_argument("--bins", type=int, default=150, help="g(r) bins (default 150)")
+    _add_param_args(measure)
 
     chart = sub.add_parser("chart", help="work-precision chart and stability map (dask)")
     chart.error = parser.error
@@ -152,6 +195,9 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     if args.command == "run":
         return cmd_run(args)
+    if args.command == "measure":
+        from .measure import cmd_measure
+        return cmd_measure(args)
     if args.command == "bench":
         return cmd_bench(args)
     if args.command == "replay":
@@ -188,13 +234,12 @@ def cmd_run(args) -> int:
         _usage_error(f"--verify = {args.verify}: must be an integer >= 0 (0 = off)")
     if args.record_budget is not None and not (0 < args.record_budget <= 1):
         _usage_error(f"--record-budget = {args.record_budget}: must be in (0, 1]")
-    params = params_from_args(args)
+    scene, params = scene_from_args(args)
     _note_if_compiling()
-    from sim import Simulation
-
     from .headless import run_headless
+    from .scene_choice import build_simulation
     from .session import Session
-    session = Session(Simulation(params))
+    session = Session(build_simulation(scene, params))
     if args.record is not None or args.spawn or args.connect is not None:
         budget = args.record_budget
         if budget is None and session.sim.n >= 5000:
@@ -223,6 +268,9 @@ def cmd_run(args) -> int:
               f"(+ ledger {report['energy_final_plus_ledger']:.6g}); clamp hits {report['clamp_hits']}, "
               f"collisions {report['collisions']}, max penetration {report['max_penetration']:.3g}, "
               f"escaped {report['escaped']}")
+        print(f"T {report['temperature']:.4g} (T/lambda {_or_nan(report['temperature_over_lambda']):.4g}), "
+              f"pressure virial {report['pressure_virial']:.4g}, wall {_or_nan(report['pressure_wall']):.4g}, "
+              f"psi6 {report['psi6']:.3f}")
         if report["max_verify_error"] is not None:
             print(f"grid vs brute force: largest relative deviation {report['max_verify_error']:.3g}")
     if report["blowup"]:
@@ -232,6 +280,11 @@ def cmd_run(args) -> int:
         sys.stderr.write("particle-lab: interrupted; the recording ends at the last complete frame\n")
         return 130
     return 0
+
+
+def _or_nan(value):
+    """The JSON report writes a missing figure (no wall hits yet, T/lambda at lambda = 0) as null."""
+    return float("nan") if value is None else value
 
 
 class StopRequest:
@@ -375,7 +428,7 @@ def cmd_panel(args) -> int:
         _usage_error(f"--frames = {args.frames}: must be an integer >= 1")
     if args.panel_steps_per_frame is not None and args.panel_steps_per_frame < 1:
         _usage_error(f"--panel-steps-per-frame = {args.panel_steps_per_frame}: must be an integer >= 1")
-    params = params_from_args(args)
+    scene, params = scene_from_args(args)
     _note_if_compiling()
     return run_panel(frames=args.frames, screenshot=args.screenshot, params=params,
-                     steps_per_frame=args.panel_steps_per_frame, report=args.report_fps)
+                     steps_per_frame=args.panel_steps_per_frame, report=args.report_fps, scene=scene)

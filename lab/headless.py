@@ -4,7 +4,9 @@ Contract: `run_headless(session, frames, steps_per_frame, verify_every)` steps `
 `steps_per_frame` steps each through `session` (a `lab.session.Session`, recording or not) and returns a JSON-ready
 dict (see `particle-lab run --help`). With `verify_every` K > 0, the grid forces are compared with the
 brute-force reference after every K-th step and the largest relative deviation (max |F_grid - F_ref| /
-max |F_ref|) is reported. A blow-up stops the run; the report then has `nan: true` and a `blowup` entry naming
+max |F_ref|) is reported. The instruments' reading of the final state (`sim.measure()`) is reported as
+`temperature`, `temperature_over_lambda`, `pressure_virial`, `pressure_wall` and `psi6` (a figure that is not
+finite, such as the wall pressure before any step, as null, so the report stays valid JSON). A blow-up stops the run; the report then has `nan: true` and a `blowup` entry naming
 the particle and the step. Every complete frame is ended with `session.end_frame()` (where the recording hooks
 in), never a failed one. `stop()` (if given: the CLI's Ctrl-C and SIGTERM) is asked before each frame, and a
 KeyboardInterrupt is caught: either stops the run between frames, and the report then has `interrupted: true`.
@@ -13,6 +15,7 @@ Closing the session is the caller's part.
 
 from __future__ import annotations
 
+import math
 import time
 
 import numpy as np
@@ -66,6 +69,7 @@ def run_headless(session: Session, frames: int, steps_per_frame: int = 10, verif
         interrupted = True
     wall = time.perf_counter() - t0
     e1 = sim.energy()
+    m = sim.measure()
     return {
         "particles": sim.n,
         "frames": sim.frame,
@@ -82,9 +86,18 @@ def run_headless(session: Session, frames: int, steps_per_frame: int = 10, verif
         "collisions": sim.collisions,
         "max_penetration": sim.max_penetration,
         "escaped": sim.escaped(),
+        "temperature": _finite_or_none(m.temperature),
+        "temperature_over_lambda": _finite_or_none(m.temperature_over_lambda),
+        "pressure_virial": _finite_or_none(m.pressure.virial),
+        "pressure_wall": _finite_or_none(m.pressure.wall),
+        "psi6": _finite_or_none(m.psi6),
         "nan": blowup is not None,
         "blowup": blowup,
         "interrupted": interrupted,
         "params": {k: v for k, v in params.to_dict().items()} | {"r0_in_force": params.spacing},
     }
 
+
+
+def _finite_or_none(x: float):
+    return float(x) if math.isfinite(x) else None
