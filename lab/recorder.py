@@ -3,7 +3,7 @@
 Contract.
 - `Recorder(sim, path=..., spawn=..., connect=...)` opens a recording with application id `particle_lab` and
   logs, once and static, the box, the obstacles, the run's parameters and a default blueprint (a 2D view of
-  `world`, time series of the energy terms and of the counters).
+  `world`, time series of the energy terms, the counters and the instruments, bar charts of the distributions).
 - `log_frame(sim, fps=..., particle_steps_per_s=...)` logs the current frame on the timelines `frame` (sequence:
   `sim.frame`) and `sim_time` (seconds), one batch per entity:
   `world/particles` (Points2D: positions, radii, colours by speed or by partition cell, the picked one yellow),
@@ -11,8 +11,15 @@ Contract.
   `world/partition` (Boxes2D of the cells in use, coloured like their particles), `world/collisions` (Points2D at
   the contacts of the frame with `particle` and `obstacle` ids; empty on frames without collisions) with
   `world/collisions/normals` (Arrows2D), `world/drag` (the spring while a particle is dragged, cleared after),
-  and `metrics/...` Scalars: `metrics/energy` (the terms of ENERGY_TERMS, in that order, as one batch),
-  `metrics/counters` (collisions, clamp hits), `metrics/speed/fps`, `metrics/speed/particle_steps_per_s`.
+  and `metrics/...` Scalars: `metrics/energy` (the terms of ENERGY_TERMS, in that order, as one batch; the heat
+  bath's share is inside `ledger` and `total_plus_ledger`, like the other losses), `metrics/counters`
+  (collisions, clamp hits), `metrics/speed/fps`, `metrics/speed/particle_steps_per_s`, and the instruments
+  (`sim.measure()`, once per logged frame): `metrics/temperature` (T, energy units), `metrics/pressure` (virial
+  and wall, one batch named by SeriesLines; the wall figure is NaN before the first step), `metrics/psi6`.
+  Distributions, as BarCharts over their abscissae: `distributions/speed` (the density of the thermal speeds,
+  lab.instrument_plots.speed_plot) every logged frame, and `distributions/g_of_r` (g at r / r0 up to
+  G_OF_R_RANGE r0) every G_OF_R_EVERY-th logged frame, the first included, from at most G_OF_R_PARTICLES
+  particles (a fixed random subset above that: g(r) costs N x min(N, 2000) pair checks).
 - `budget` (a fraction, default None = log every frame): when set, a frame is logged only if the time spent
   logging, this frame included (estimated by the last one), stays under `budget` times the time spent
   simulating, so recording a run costs at most that (plus the first frame, always logged).
@@ -32,14 +39,20 @@ import pyarrow as pa
 import rerun as rr
 import rerun.blueprint as rrb
 
-from sim import Plane2D, Rect
+from sim import Plane2D, Rect, instruments
 
+from .instrument_plots import speed_plot
 from .palette import cell_colors, particle_colors
 
 APP_ID = "particle_lab"
 RECORDINGS = pathlib.Path("recordings")
 BACKGROUND_FACTOR = 2.0
 ENERGY_TERMS = ("kinetic", "potential", "gravity", "spring", "ledger", "total", "total_plus_ledger")
+PRESSURES = ("virial", "wall")
+G_OF_R_EVERY = 10          # logged frames between g(r) logs
+G_OF_R_PARTICLES = 5000    # g(r) from at most this many particles
+G_OF_R_RANGE = 3.0         # in r0
+G_OF_R_BINS = 90
 
 
 def default_recording_path() -> pathlib.Path:
@@ -66,7 +79,14 @@ def blueprint() -> rrb.Blueprint:
                 rrb.TimeSeriesView(origin="metrics/speed/fps", name="fps"),
                 rrb.TimeSeriesView(origin="metrics/speed/particle_steps_per_s", name="particle-steps/s"),
             ),
-            column_shares=[3, 2],
+            rrb.Vertical(
+                rrb.TimeSeriesView(origin="metrics/temperature", name="temperature"),
+                rrb.TimeSeriesView(origin="metrics/pressure", name="pressure (virial, wall)"),
+                rrb.TimeSeriesView(origin="metrics/psi6", name="psi6"),
+                rrb.BarChartView(origin="distributions/speed", name="speed distribution"),
+                rrb.BarChartView(origin="distributions/g_of_r", name="g(r), r in r0"),
+            ),
+            column_shares=[3, 2, 2],
         ),
         collapse_panels=True,
     )
@@ -95,6 +115,9 @@ class Recorder:
         self._sim_seconds = 0.0
         self._last_wall = time.perf_counter()
         self._dragging = False
+        self._g_of_r_subset = None
+        if sim.n > G_OF_R_PARTICLES:  # fixed, random: an even stride would pick a sublattice of a crystal
+            self._g_of_r_subset = np.sort(np.random.default_rng(0).choice(sim.n, G_OF_R_PARTICLES, replace=False))
         self.closed = False
         self.log_static(sim)
 
@@ -119,6 +142,7 @@ class Recorder:
             rec.log("world/boundaries", rr.LineStrips2D(lines, colors=[[120, 120, 120]], radii=0.003), static=True)
         rec.log("metrics/energy", rr.SeriesLines(names=list(ENERGY_TERMS)), static=True)
         rec.log("metrics/counters", rr.SeriesLines(names=["collisions", "clamp_hits"]), static=True)
+        rec.log("metrics/pressure", rr.SeriesLines(names=list(PRESSURES)), static=True)
         text = "\n".join(f"{k} = {v}" for k, v in sim.params.to_dict().items())
         rec.log("params", rr.TextDocument(f"{text}\nr0 in force = {sim.params.spacing}\nparticles = {sim.n}"),
                 static=True)
@@ -158,6 +182,7 @@ class Recorder:
         self._log_collisions(sim, r0)
         self._log_drag(sim)
         self._log_metrics(sim, fps, particle_steps_per_s)
+        self._log_instruments(sim)
         self.logged_frames.append(sim.frame)
         self._last_cost = time.perf_counter() - t0
         self._log_seconds += self._last_cost
@@ -213,6 +238,22 @@ class Recorder:
             rec.log("metrics/speed/fps", rr.Scalars(fps))
         if rate is not None:
             rec.log("metrics/speed/particle_steps_per_s", rr.Scalars(rate))
+
+    def _log_instruments(self, sim):
+        rec = self.rec
+        m = sim.measure()
+        rec.log("metrics/temperature", rr.Scalars(m.temperature))
+        rec.log("metrics/pressure", rr.Scalars([m.pressure.virial, m.pressure.wall]))
+        rec.log("metrics/psi6", rr.Scalars(m.psi6))
+        speeds = speed_plot(sim.vel)
+        rec.log("distributions/speed", rr.BarChart(speeds.density, abscissa=speeds.centres,
+                                                   widths=np.full(len(speeds.centres), speeds.width)))
+        if len(self.logged_frames) % G_OF_R_EVERY == 0:
+            pos = sim.pos if self._g_of_r_subset is None else sim.pos[self._g_of_r_subset]
+            r0 = sim.params.spacing
+            r, g = instruments.radial_distribution(pos, G_OF_R_RANGE * r0, G_OF_R_BINS, area=sim.area)
+            rec.log("distributions/g_of_r", rr.BarChart(g, abscissa=r / r0,
+                                                        widths=np.full(len(r), G_OF_R_RANGE / G_OF_R_BINS)))
 
     # ------------------------------------------------------------------------------------------- teardown
     def close(self):
