@@ -1,5 +1,7 @@
-"""The command line: the headless run's JSON, --verify, one-line errors with exit code 2, bench output."""
+"""The command line: the headless run's JSON, --verify, one-line errors with exit code 2, bench output, the heat
+bath and the scenes, `measure`."""
 
+import csv
 import json
 
 import pytest
@@ -34,6 +36,8 @@ def test_run_verify_reports_the_largest_deviation():
     (["--grid-size", "100000"], "grid_size"), (["--friction", "2"], "friction"), (["--lambda", "-3"], "lambda"),
     (["--integrator", "leapfrog"], "integrator"), (["--grid-size", "abc"], "grid-size"),
     (["--verify", "-2"], "verify"), (["--frames", "-1"], "frames"),
+    (["--thermostat", "-1"], "thermostat_target"), (["--thermostat", "0.1,0"], "thermostat_tau"),
+    (["--thermostat", "warm"], "thermostat_target"), (["--scene", "plasma"], "scene"), (["--seed", "-1"], "seed"),
 ])
 def test_bad_arguments_give_one_line_and_exit_2(args, field):
     frames = [] if "--frames" in args else ["--frames", "3"]
@@ -96,3 +100,66 @@ def test_bench_vs_lammps_runs_both_codes_or_says_what_is_missing():
     assert row["particle_lab_ke"] == pytest.approx(row["lammps_ke"], rel=0.5)
     assert row["particle_lab_pe"] < 0 and row["lammps_pe"] < 0
     assert row["particle_lab_pe"] == pytest.approx(row["lammps_pe"], rel=0.3)
+
+
+# ---------------------------------------------------------------------------------------------------- instruments
+def test_thermostat_brings_the_run_to_its_temperature():
+    # 1000 frames of 10 steps: 1 s = 20 time constants of the bath (the block melts on the way, which takes
+    # latent heat, so it needs more than a few). One instantaneous T of 100 particles fluctuates by
+    # sqrt(2 / N_f) = 10% in the canonical ensemble: 25% is 2.5 of those.
+    r = run_cli("run", "--thermostat", "0.05", "--grid-size", 10, "--no-gravity", "--frames", 1000, "--json")
+    assert r.returncode == 0, r.stderr
+    report = json.loads(r.stdout)
+    assert report["params"]["thermostat_on"] is True and report["params"]["thermostat_target"] == 0.05
+    assert report["temperature"] == pytest.approx(0.05, rel=0.25)
+    assert report["temperature_over_lambda"] == pytest.approx(report["temperature"] / 0.1)
+    assert report["energy_terms_final"]["loss_thermostat"] < 0  # heat went in
+    assert report["psi6"] < 0.8  # no longer the square block's... nor a perfect crystal
+    for key in ("pressure_virial", "pressure_wall"):
+        assert isinstance(report[key], float)
+
+
+def test_thermostat_tau_and_seed_reach_the_params_and_the_summary_line():
+    r = run_cli("run", "--thermostat", "0.02,0.1", "--seed", 7, "--frames", 5, "--grid-size", 4)
+    assert r.returncode == 0, r.stderr
+    line = next(l for l in r.stdout.splitlines() if l.startswith("T "))
+    assert "T/lambda" in line and "pressure virial" in line and "wall" in line and "psi6" in line
+    r = run_cli("run", "--thermostat", "0.02,0.1", "--seed", 7, "--frames", 0, "--grid-size", 4, "--json")
+    report = json.loads(r.stdout)
+    p = report["params"]
+    assert (p["thermostat_target"], p["thermostat_tau"], p["seed"]) == (0.02, 0.1, 7)
+    assert report["pressure_wall"] is None  # no step yet: no wall figure (null, not NaN: valid JSON)
+
+
+def test_scene_gas_with_other_flags():
+    r = run_cli("run", "--scene", "gas", "--grid-size", 10, "--frames", 20, "--friction", "0.9", "--json")
+    assert r.returncode == 0, r.stderr
+    report = json.loads(r.stdout)
+    assert report["particles"] == 100 and report["params"]["friction"] == 0.9
+    assert report["params"]["gravity_on"] is False and report["params"]["r0"] == 0.025
+    assert report["temperature_over_lambda"] == pytest.approx(2.0, rel=0.3)
+    assert report["psi6"] < 0.3
+
+
+def test_measure_writes_g_of_r_and_speeds_and_finds_the_crystal_peaks(tmp_path):
+    out = tmp_path / "m"
+    r = run_cli("measure", "--scene", "solid", "--frames", 50, "--out", out)
+    assert r.returncode == 0, r.stderr
+    peaks_line = next(l for l in r.stdout.splitlines() if l.startswith("g(r) peaks at"))
+    peaks = [float(part.split(" r0")[0]) for part in peaks_line[len("g(r) peaks at "):].split(", ")]
+    assert peaks[0] == pytest.approx(1.0, rel=0.02)  # the nearest neighbours at r0 (r_min is within 0.3%)
+    assert peaks[1] == pytest.approx(3 ** 0.5, rel=0.02)  # the triangular lattice's second shell
+    with open(out / "g_of_r.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) == 150 and float(rows[-1]["r_over_r0"]) == pytest.approx(3.0, abs=0.02)
+    with open(out / "speeds.csv") as f:
+        rows = list(csv.DictReader(f))
+    width = float(rows[0]["v_to"]) - float(rows[0]["v_from"])
+    assert sum(float(row["density"]) for row in rows) * width == pytest.approx(1.0)
+    assert (out / "measure.png").stat().st_size > 10_000
+    assert "psi6 0.9" in r.stdout  # a crystal
+
+
+def test_measure_bad_arguments_exit_2():
+    r = run_cli("measure", "--r-max", "0")
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1 and "r-max" in r.stderr

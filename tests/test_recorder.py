@@ -13,8 +13,8 @@ import pytest
 import rerun as rr
 
 from conftest import ROOT, run_cli
-from lab.recorder import ENERGY_TERMS, Recorder
-from sim import Params, Simulation
+from lab.recorder import ENERGY_TERMS, G_OF_R_EVERY, G_OF_R_RANGE, Recorder
+from sim import Params, Simulation, matter
 from xvfb import image_stats, xvfb_display
 
 RERUN = str(pathlib.Path(sys.executable).with_name("rerun"))
@@ -71,6 +71,39 @@ def test_recording_reads_back_as_the_simulation(tmp_path):
         assert len(logged) == len(ENERGY_TERMS)
         for term, value in zip(ENERGY_TERMS, logged):
             assert value == pytest.approx(getattr(energy, term), rel=1e-12, abs=1e-12)
+
+
+def test_the_instruments_are_recorded(tmp_path):
+    sim = matter.make("liquid", n_side=10)
+    path = tmp_path / "liquid.rrd"
+    truth = {}
+    with Recorder(sim, path=path) as rec:
+        rec.log_frame(sim, force=True)
+        truth[sim.frame] = sim.measure()
+        for _ in range(2 * G_OF_R_EVERY):
+            sim.step(50)
+            rec.log_frame(sim)
+            truth[sim.frame] = sim.measure()
+    verify(path)
+    frames = read_frames(path)
+    for f, m in truth.items():
+        row = frames[f]
+        assert row["/metrics/temperature:Scalars:scalars"] == [pytest.approx(m.temperature, rel=1e-12)]
+        assert row["/metrics/psi6:Scalars:scalars"] == [pytest.approx(m.psi6, rel=1e-12)]
+        virial, wall = row["/metrics/pressure:Scalars:scalars"]
+        assert virial == pytest.approx(m.pressure.virial, rel=1e-12)
+        assert np.isnan(wall) if f == 0 else wall == pytest.approx(m.pressure.wall, rel=1e-12)
+        speeds = row["/distributions/speed:BarChart:values"][0]
+        density = np.array(speeds["buffer"])
+        widths = np.array(row["/distributions/speed:BarChart:widths"])
+        assert speeds["shape"] == [len(density)] and np.sum(density * widths) == pytest.approx(1.0)
+        g_of_r = row["/distributions/g_of_r:BarChart:values"]
+        assert (g_of_r is not None) == (f % G_OF_R_EVERY == 0), f  # every 10th logged frame, the first included
+        if g_of_r is not None:
+            r = np.array(row["/distributions/g_of_r:BarChart:abscissa"][0]["buffer"])
+            g = np.array(g_of_r[0]["buffer"])
+            assert r[-1] < G_OF_R_RANGE and abs(r[np.argmax(g)] - 1.0) < 0.05  # the first shell near r0
+    assert frames[0]["/metrics/pressure:SeriesLines:names"] == ["virial", "wall"]
 
 
 def test_partition_colours_and_picked_particle_are_recorded(tmp_path):
