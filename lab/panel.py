@@ -153,7 +153,7 @@ class Panel:
             dpg.add_text(f"{LABELS[field]:<22}")
             dpg.add_input_text(tag=f"input:{field}", default_value=model.shown_value(field), width=110,
                                on_enter=True, callback=self._on_edit, user_data=field)
-            dpg.add_text("", tag=f"msg:{field}", wrap=300)
+            dpg.add_text("", tag=f"msg:{field}", wrap=200)  # what is left of the column
         with dpg.item_handler_registry(tag=f"handlers:{field}"):
             dpg.add_item_deactivated_after_edit_handler(callback=self._on_deactivated, user_data=field)
         dpg.bind_item_handler_registry(f"input:{field}", f"handlers:{field}")

@@ -97,9 +97,12 @@ def shared_driver(display):
 
 def reset(d, **changes):
     """Test set-up: back to the demo (or the demo with `changes`), running, nothing picked."""
+    from lab.scene_choice import SEED_DEMO
     from sim import Params
     panel = d.panel
     panel.model.release()
+    if panel.model.scene != SEED_DEMO:
+        panel.choose_scene(SEED_DEMO)
     panel.restart(Params(**changes))
     d.frames(3)
     return panel
@@ -278,3 +281,45 @@ def test_record_toggle_saves_a_verifiable_recording(driver):
     r = subprocess.run([rerun, "rrd", "verify", str(path)], capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
     path.unlink()
+
+
+def shown_temperature(panel):
+    """The temperature the read-out shows (the "T ..." line of the statistics)."""
+    line = next(l for l in panel.dpg.get_value("text:stats").splitlines() if l.startswith("T "))
+    return float(line.split()[1])
+
+
+def test_heat_raises_the_shown_temperature_and_the_plots_are_drawn(driver, output_dir):
+    panel = driver.panel
+    panel.choose_scene("liquid")
+    panel.restart(panel.model.sim.params.replace(grid_size=10))
+    assert panel.dpg.get_value("input:scene") == "liquid" and panel.model.sim.n == 100
+    driver.frames(40)
+    before = np.mean([shown_temperature(panel) for _ in range(8) if driver.frames(4) is None])
+    target = panel.model.sim.params.thermostat_target
+    for _ in range(3):
+        driver.click("button:heat")
+    assert panel.model.sim.params.thermostat_target == pytest.approx(target * 1.25 ** 3, rel=1e-12)
+    assert panel.dpg.get_value("input:thermostat_target") == f"{target * 1.25 ** 3:g}"
+    driver.frames(60)
+    after = np.mean([shown_temperature(panel) for _ in range(8) if driver.frames(4) is None])
+    assert after > 1.4 * before
+    for series in ("series:speed_density", "series:rayleigh", "series:pair_potential"):
+        x, y = panel.dpg.get_value(series)[:2]
+        assert len(x) == len(y) >= 30 and max(y) > 0, series
+    assert panel.dpg.get_value("series:r0")[0] == [0.025]
+    driver.click("button:cool")
+    assert panel.model.sim.params.thermostat_target == pytest.approx(target * 1.25 ** 2, rel=1e-12)
+    panel.screenshot(output_dir / "panel-liquid-heated.png")
+
+
+def test_the_gas_scene_and_a_bad_time_constant(driver, output_dir):
+    panel = driver.panel
+    panel.choose_scene("gas")
+    assert panel.model.sim.n == 400 and panel.dpg.get_value("check:thermostat_on") is True
+    driver.frames(40)
+    assert shown_temperature(panel) / 0.1 == pytest.approx(2.0, rel=0.15)
+    driver.type_into("input:thermostat_tau", "-1")
+    assert panel.model.sim.params.thermostat_tau == 0.05 and panel.dpg.get_value("input:thermostat_tau") == "0.05"
+    assert panel.dpg.get_value("msg:thermostat_tau").startswith("thermostat_tau =")
+    panel.screenshot(output_dir / "panel-gas.png")
