@@ -34,7 +34,7 @@ def mean_temperature(model, frames):
 def test_heat_multiplies_the_target_by_1_25_and_the_temperature_follows():
     model = small_scene("liquid")
     target = model.sim.params.thermostat_target
-    assert target == pytest.approx(0.3 * matter.LAMBDA)
+    assert target == pytest.approx(matter.TEMPERATURE["liquid"] * matter.LAMBDA)
     before = mean_temperature(model, 20)  # 2000 steps, 0.2 s = 4 tau of the bath
     for _ in range(3):
         assert model.heat() == (True, "")
