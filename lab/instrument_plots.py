@@ -13,7 +13,7 @@ Contract (no GUI here; `lab.panel` copies these into plots, `lab.cli measure` dr
   freedom of T/2 each, in 2D) can climb to where the line meets the curve. Where the line lies above U = 0 the
   pair can leave the well altogether (a gas); far below it, it rattles near r_min (a solid).
   `y_range` frames the well and the line (the repulsive wall runs off the top).
-The law is built by bisection (`sim.forces.pair_law`), so PotentialPlot caches the last law.
+The curve is built by bisection (`sim.forces.pair_law`) and sampling, so `_curve` keeps the last few (lru_cache).
 """
 
 from __future__ import annotations

@@ -337,9 +337,9 @@ class PanelModel:
         if self.frames_shown % READOUT_EVERY != 0 and self.frames_shown > 1:
             return False
         sim = self.sim
-        e = sim.energy()
-        self.energy_history.append((sim.time, e.total_plus_ledger, e.kinetic, e.potential + e.gravity))
         m = self.measurements = sim.measure()
+        e = m.energy
+        self.energy_history.append((sim.time, e.total_plus_ledger, e.kinetic, e.potential + e.gravity))
         self.speeds = speed_plot(sim.vel)
         bath = f"bath at {sim.params.thermostat_target:.4g}" if sim.params.thermostat_on else "bath off"
         steps = self.steps_this_frame() if not self.paused else 0

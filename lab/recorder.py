@@ -181,8 +181,9 @@ class Recorder:
         self._log_partition(sim, cells)
         self._log_collisions(sim, r0)
         self._log_drag(sim)
-        self._log_metrics(sim, fps, particle_steps_per_s)
-        self._log_instruments(sim)
+        m = sim.measure()  # the instruments and the energy terms from one pass over the pairs
+        self._log_metrics(sim, m.energy, fps, particle_steps_per_s)
+        self._log_instruments(sim, m)
         self.logged_frames.append(sim.frame)
         self._last_cost = time.perf_counter() - t0
         self._log_seconds += self._last_cost
@@ -227,9 +228,8 @@ class Recorder:
             self.rec.log("world/drag", rr.Clear(recursive=False))
             self._dragging = False
 
-    def _log_metrics(self, sim, fps, rate):
+    def _log_metrics(self, sim, energy, fps, rate):
         rec = self.rec
-        energy = sim.energy()
         # One batch per series group: the energy terms are the components of one Scalars, named by SeriesLines.
         rec.log("metrics/energy", rr.Scalars([getattr(energy, term) for term in ENERGY_TERMS]))
         stats = sim.last_step_stats
@@ -239,9 +239,8 @@ class Recorder:
         if rate is not None:
             rec.log("metrics/speed/particle_steps_per_s", rr.Scalars(rate))
 
-    def _log_instruments(self, sim):
+    def _log_instruments(self, sim, m):
         rec = self.rec
-        m = sim.measure()
         rec.log("metrics/temperature", rr.Scalars(m.temperature))
         rec.log("metrics/pressure", rr.Scalars([m.pressure.virial, m.pressure.wall]))
         rec.log("metrics/psi6", rr.Scalars(m.psi6))

@@ -51,12 +51,14 @@ class Motion(NamedTuple):
 
 class Resolution(NamedTuple):
     """What the rule did to one particle: its corrected motion, how many responses, the last obstacle and
-    face normal (-1 and 0 when none)."""
+    face normal (-1 and 0 when none), and the momentum its velocity gained along each responding face's normal,
+    summed over the responses (what the obstacles received: the wall pressure's share)."""
     motion: Motion
     responses: int
     obstacle: int
     nx: float
     ny: float
+    impulse: float
 
 
 class Outcome(NamedTuple):
@@ -73,7 +75,7 @@ class Outcome(NamedTuple):
     obstacle: int      # the last obstacle responded to (-1: none), and its face normal
     nx: float
     ny: float
-    impulse: float     # momentum (unit mass) pushed into the obstacle along that normal: (v_out - v_in) . n
+    impulse: float     # momentum (unit mass) pushed into the obstacles: sum over responses of dv . n
 
 
 class PassResult(NamedTuple):
@@ -111,8 +113,9 @@ class Collider(NamedTuple):
     """What the per-step collision pass reads besides the particle: the step's saved state (old position and
     velocity: the seed's rule responds with the OLD velocity), the force (for the energy a projection moves),
     the friction, the obstacles and their cells on the collision grid, and the event log. Flat (arrays and
-    scalars only): numba's parfor lowering cannot pass a tuple that nests arrays into a prange body. Kernels
-    only read it inside a prange body (a write there into an array held by a tuple is lost: numba 0.61)."""
+    scalars only): numba's parfor lowering cannot pass a tuple that nests arrays into a prange body. Inside a
+    prange body kernels only read it (a write there into an array held by a tuple is lost: numba 0.61); the
+    event log is written by `resolve_particle`, which is not inlined, and so is safe."""
     old_pos: np.ndarray
     old_vel: np.ndarray
     force: np.ndarray
@@ -243,6 +246,7 @@ def resolve_particle(i, old, new, table, bits, all_bits, friction, log):
     last = -1
     lnx = 0.0
     lny = 0.0
+    impulse = 0.0
     for _ in range(MAX_PASSES):
         moved = False
         for m in range(table.shape[0]):
@@ -250,10 +254,12 @@ def resolve_particle(i, old, new, table, bits, all_bits, friction, log):
                 continue
             px, py, nx, ny = _face(table, m, old.x, old.y, x, y)
             x, y = _project(x, y, px, py, nx, ny)
+            vn_before = vx * nx + vy * ny
             if responses == 0:
                 vx, vy = _response(old.vx, old.vy, vx, vy, nx, ny, friction)
             else:  # later responses reflect the velocity the previous one produced
                 vx, vy = _response(vx, vy, vx, vy, nx, ny, friction)
+            impulse += vx * nx + vy * ny - vn_before
             responses += 1
             last = m
             lnx = nx
@@ -264,7 +270,7 @@ def resolve_particle(i, old, new, table, bits, all_bits, friction, log):
             break
         # A projection may land the particle in a shape listed only in a neighbouring cell.
         bits = all_bits
-    return Resolution(Motion(x, y, vx, vy), responses, last, lnx, lny)
+    return Resolution(Motion(x, y, vx, vy), responses, last, lnx, lny, impulse)
 
 
 @njit(cache=True)
@@ -373,9 +379,7 @@ def collide_particle(k, j, new, c):
             last = r.obstacle
             nx = r.nx
             ny = r.ny
-            # What the particle's momentum gained along the face's outward normal, the obstacle received
-            # pushed into it (the wall pressure's momentum transfer).
-            impulse = (m.vx - vx) * nx + (m.vy - vy) * ny
+            impulse = r.impulse
             x = m.x
             y = m.y
             vx = m.vx

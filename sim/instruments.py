@@ -11,8 +11,9 @@ once per frame, not per step. Formulas:
   length of their faces, from the collision pass's impulses over a window of simulated time.
 - Speeds: the distribution of |v_i - v_cm| against the 2D Maxwell-Boltzmann (Rayleigh) law
   p(v) = (v / T) exp(-v^2 / (2 T)), with a Kolmogorov-Smirnov test (`ks_test`) against its CDF.
-- g(r): pair counts in shells of r, normalised by the ideal-gas count N (N - 1) / 2 * 2 pi r dr / A; centres are
-  all particles up to `G_OF_R_CENTRES`, else an even subset of them (the estimate's cost stays bounded).
+- g(r): pair counts in shells of r (each pair counted from both ends), normalised by the ideal-gas count
+  N (N - 1) 2 pi r dr / A over the free area A (a crystal that fills part of the box therefore peaks far above
+  1); centres are all particles up to `G_OF_R_CENTRES`, else an even subset of them (the cost stays bounded).
 - psi6: the local bond-orientational order min(|sum_k exp(6 i theta_jk)| / 6, 1) over the neighbours k within
   `PSI6_SHELL` r0 (between the triangular lattice's first shell at r0 and its second at sqrt(3) r0), averaged
   over the particles. Divided by the lattice's coordination 6 rather than by the neighbour count, so that a
@@ -33,7 +34,9 @@ PSI6_SHELL = 1.5
 G_OF_R_CENTRES = 2000
 
 
-def degrees_of_freedom(n: int) -> int:
+@njit(cache=True)
+def degrees_of_freedom(n):
+    """N_f = 2 N - 2: two per particle, less the centre of mass's two (0 for fewer than two particles)."""
     return max(2 * n - 2, 0)
 
 
@@ -103,7 +106,8 @@ def _pair_counts(pos, centres, r_max, bins):
             dy = pos[i, 1] - pos[j, 1]
             r2 = dx * dx + dy * dy
             if r2 < r_max2:
-                counts[int(math.sqrt(r2) / dr)] += 1
+                # min: sqrt(r2) / dr can round up to `bins` just below r_max (numba checks no bounds)
+                counts[min(int(math.sqrt(r2) / dr), bins - 1)] += 1
     return counts
 
 

@@ -8,7 +8,7 @@ Temperatures are in units of lambda (T / lambda), as the panel shows them:
 - `solid`: a triangular crystal at the law's minimum r_min (`well_minimum`, within 0.3% of r0), at T = 0.02;
 - `liquid`: the same crystal at T = 0.45, which melts into a drop (below the law's critical temperature the
   dilute box holds a liquid drop and its vapour, as in PhET's "States of Matter");
-- `gas`: the particles spread evenly over the box (spacing 1 / n_side, twice r0 and more) at T = 2.
+- `gas`: the particles spread evenly over the box (spacing 1 / n_side: 2 r0 for the default 20 x 20) at T = 2.
 Velocities start from the 2D Maxwell-Boltzmann distribution at the scene's temperature, seeded.
 """
 

@@ -63,6 +63,7 @@ class Measurements(NamedTuple):
     temperature_over_lambda: float
     pressure: Pressure
     psi6: float
+    energy: EnergyTerms   # the energy terms of the same state (sim.energy()), from the same pass
 
 __all__ = ["Simulation", "BlowUp", "FORCE_PATHS"]
 
@@ -109,6 +110,7 @@ class Simulation:
         self._drag = Drag()
         self._thermostat = Thermostat(self.params.seed)
         self._impulses = collections.deque()  # (simulated seconds, wall impulse) of each call, for WALL_WINDOW
+        self._window = (0.0, 0.0)             # their sums
         self.ledger = Ledger()
         self.last_step_stats = StepStats()
         self.time = 0.0
@@ -253,9 +255,13 @@ class Simulation:
         self.last_step_stats = StepStats.from_record(stats)
         self.ledger.book(self.last_step_stats)
         if n > 0:
-            self._impulses.append((n * self.params.dt, self.last_step_stats.wall_impulse))
-            while len(self._impulses) > 1 and sum(d for d, _ in self._impulses) - self._impulses[0][0] >= WALL_WINDOW:
-                self._impulses.popleft()
+            call = (n * self.params.dt, self.last_step_stats.wall_impulse)
+            self._impulses.append(call)
+            duration, impulse = self._window[0] + call[0], self._window[1] + call[1]
+            while len(self._impulses) > 1 and duration - self._impulses[0][0] >= WALL_WINDOW:
+                old = self._impulses.popleft()
+                duration, impulse = duration - old[0], impulse - old[1]
+            self._window = (duration, impulse)
 
     def frame_events(self) -> CollisionEvents:
         """The collisions of the last `step` call: for each particle that collided, its last contact."""
@@ -298,12 +304,18 @@ class Simulation:
         self._book_external(lambda: setattr(self._drag, "picked", None))
 
     # ----------------------------------------------------------------------------------------------- diagnostics
-    def pair_sums(self) -> tuple[float, float]:
-        """(pair energy, pair virial sum r . F) of the current state, by the cell list."""
+    def _cell_order(self):
+        """The current positions sorted into the seed's partition, in the diagnostics' own workspace: (grid,
+        slot-order positions, their cells, cell starts), for the diagnostics' cell-list passes."""
         grid = self._partition()
         ws = self._engine.diagnostics
         gather_cells(self.pos, ws.sort, ws.slots.pos, ws.slots.cell)
-        return F.grid_pair_sums(ws.slots.pos, ws.slots.cell, ws.sort.cell_start, grid, self._law)
+        return grid, ws.slots.pos, ws.slots.cell, ws.sort.cell_start
+
+    def pair_sums(self) -> tuple[float, float]:
+        """(pair energy, pair virial sum r . F) of the current state, by the cell list."""
+        grid, spos, scell, cell_start = self._cell_order()
+        return F.grid_pair_sums(spos, scell, cell_start, grid, self._law)
 
     def pair_sums_reference(self) -> tuple[float, float]:
         """The same by all pairs."""
@@ -315,10 +327,12 @@ class Simulation:
     def pair_energy_reference(self) -> float:
         return self.pair_sums_reference()[0]
 
-    def energy(self) -> EnergyTerms:
+    def energy(self, pair_energy: float | None = None) -> EnergyTerms:
+        """The energy terms (pair_energy: the pair term if the caller already has it for this state)."""
         kinetic = 0.5 * float(np.sum(self.vel * self.vel))
         gravity = self._gravity() * float(self.pos[:, 1].sum())
-        return self.ledger.terms(kinetic, self.pair_energy(), gravity, self._drag.energy(self.pos, self.params))
+        pair = self.pair_energy() if pair_energy is None else pair_energy
+        return self.ledger.terms(kinetic, pair, gravity, self._drag.energy(self.pos, self.params))
 
     def momentum(self) -> np.ndarray:
         return self.vel.sum(axis=0)
@@ -348,32 +362,35 @@ class Simulation:
 
     def wall_pressure(self) -> tuple[float, float]:
         """(momentum the walls received per unit time and unit length, the simulated time it averages over):
-        over the last step calls that cover WALL_WINDOW s (fewer if less has run; one call may cover more);
-        nan before any step."""
-        duration = sum(d for d, _ in self._impulses)
-        if duration <= 0.0:
-            return math.nan, 0.0
-        return sum(j for _, j in self._impulses) / (duration * self.wall_length), duration
+        over the last step calls that cover WALL_WINDOW s (fewer if less has run; one call may cover more).
+        nan before any step, and without the boundary (an open box has no walls to measure with)."""
+        duration, impulse = self._window
+        if duration <= 0.0 or not self.params.boundary_on:
+            return math.nan, duration
+        return impulse / (duration * self.wall_length), duration
+
+    def _pressure(self, t: float, pair_virial: float) -> Pressure:
+        wall, window = self.wall_pressure()
+        return Pressure(I.virial_pressure(t, self.n, pair_virial, self.area),
+                        I.virial_pressure(t, self.n, 0.0, self.area), wall, window)
 
     def pressure(self) -> Pressure:
-        t = self.temperature()
-        _, virial = self.pair_sums()
-        wall, window = self.wall_pressure()
-        return Pressure(I.virial_pressure(t, self.n, virial, self.area), I.virial_pressure(t, self.n, 0.0, self.area),
-                        wall, window)
+        return self._pressure(self.temperature(), self.pair_sums()[1])
 
     def psi6(self) -> float:
         """The mean local hexatic order (sim.instruments)."""
-        grid = self._partition()
-        ws = self._engine.diagnostics
-        gather_cells(self.pos, ws.sort, ws.slots.pos, ws.slots.cell)
-        return I.psi6_cells(ws.slots.pos, ws.slots.cell, ws.sort.cell_start, grid, I.PSI6_SHELL * self.params.spacing)
+        grid, spos, scell, cell_start = self._cell_order()
+        return I.psi6_cells(spos, scell, cell_start, grid, I.PSI6_SHELL * self.params.spacing)
 
     def measure(self) -> Measurements:
-        """Every instrument's reading of the current state (once per frame)."""
+        """Every instrument's reading of the current state, and its energy terms (once per frame: one sort into
+        cells serves the pair sums and psi6)."""
+        grid, spos, scell, cell_start = self._cell_order()
+        pair_energy, pair_virial = F.grid_pair_sums(spos, scell, cell_start, grid, self._law)
+        psi6 = I.psi6_cells(spos, scell, cell_start, grid, I.PSI6_SHELL * self.params.spacing)
         t = self.temperature()
-        return Measurements(t, t / self.params.lambda_ if self.params.lambda_ > 0 else math.inf, self.pressure(),
-                            self.psi6())
+        return Measurements(t, t / self.params.lambda_ if self.params.lambda_ > 0 else math.inf,
+                            self._pressure(t, pair_virial), psi6, self.energy(pair_energy))
 
 
 def _as_state(value, shape, name):

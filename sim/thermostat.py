@@ -32,6 +32,7 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit, prange
 
+from .instruments import degrees_of_freedom
 from .params import Params
 
 EVERY = 10  # steps between applications: GROMACS' default (nsttcouple); tau is many such intervals
@@ -89,7 +90,7 @@ def csvr_alpha(kinetic, n_dof, target, c, r1, chi2):
 def apply_bath(vel, bath, application, stats):
     """Rescale the thermal velocities by the bath (draw row `application`); books the heat put in."""
     n = vel.shape[0]
-    n_dof = 2 * n - 2
+    n_dof = degrees_of_freedom(n)
     if n_dof < 2:
         return
     sx, sy, s2 = _velocity_sums(vel)
@@ -115,7 +116,7 @@ class Thermostat:
         on = params.thermostat_on and n_particles >= 2
         count = (phase + nsteps) // EVERY if on else 0
         draws = np.empty((count, 2))
-        df = 2 * n_particles - 3
+        df = degrees_of_freedom(n_particles) - 1  # S: the chi-squared of the N_f - 1 other degrees of freedom
         for k in range(count):  # one pair at a time, so any prefix of the draws is the same whatever the count
             draws[k, 0] = self.rng.standard_normal()
             draws[k, 1] = self.rng.chisquare(df)

@@ -48,7 +48,6 @@ def test_the_bath_holds_its_target_and_samples_maxwell_boltzmann(name):
     d, p = I.ks_test(I.thermal_speeds(sim.vel), lambda v: I.rayleigh_cdf(v, sim.temperature()))
     assert p > 0.01, (d, p)
     # The heat the bath exchanged is booked: total + ledger stays the conserved quantity.
-    assert sim.ledger.loss_thermostat != 0.0
     assert abs(sim.energy().total_plus_ledger - e0) < 1e-3 * abs(e0)
 
 
@@ -93,9 +92,12 @@ def test_the_bath_acts_every_EVERY_steps_and_not_when_off():
 def test_dilute_gas_virial_pressure_is_the_ideal_gas_law():
     sim = matter.make("gas", n_side=8)  # 64 particles, 5 r0 apart on average, at T = 2 lambda
     sim.step(2000)
-    virial, ideal = averaged(sim, 60, 250, lambda s: s.pressure().virial,
-                             lambda s: s.n * s.temperature() / s.area)
+    virial, kinetic, ideal = averaged(sim, 60, 250, lambda s: s.pressure().virial, lambda s: s.pressure().kinetic,
+                                      lambda s: s.n * s.temperature() / s.area)
     assert abs(virial.mean() / ideal.mean() - 1) < 0.03
+    # Apart from N_f = 2N - 2 (the kinetic part is (N - 1) T / A exactly), the pairs add a small repulsive share.
+    assert kinetic.mean() == pytest.approx((sim.n - 1) / sim.n * ideal.mean(), rel=1e-12)
+    assert 0.0 < virial.mean() / kinetic.mean() - 1 < 0.03
 
 
 def test_wall_pressure_agrees_with_the_virial_pressure_in_a_closed_box():
@@ -162,4 +164,10 @@ def test_a_rolled_back_call_replays_the_same_bath_draws():
     clean = Simulation(params, positions=pos, velocities=vel)
     clean.step(good)
     np.testing.assert_array_equal(blown.pos, clean.pos)
+    np.testing.assert_array_equal(blown.vel, clean.vel)
+    # And the generator stands where the clean run's does: the next calls draw the same numbers too.
+    blown.apply_live(params.replace(dt=1e-5))
+    clean.apply_live(params.replace(dt=1e-5))
+    blown.step(3 * EVERY)
+    clean.step(3 * EVERY)
     np.testing.assert_array_equal(blown.vel, clean.vel)

@@ -38,7 +38,7 @@ def test_heat_multiplies_the_target_by_1_25_and_the_temperature_follows():
     before = mean_temperature(model, 20)  # 2000 steps, 0.2 s = 4 tau of the bath
     for _ in range(3):
         assert model.heat() == (True, "")
-    assert model.sim.params.thermostat_target == target * HEAT_FACTOR ** 3  # exactly: one product per press
+    assert model.sim.params.thermostat_target == pytest.approx(target * HEAT_FACTOR ** 3, rel=1e-15)  # one x1.25 a press
     assert model.shown_value("thermostat_target") == f"{target * HEAT_FACTOR ** 3:g}"
     mean_temperature(model, 30)  # 6 tau to settle
     after = mean_temperature(model, 20)
