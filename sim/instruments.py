@@ -142,9 +142,15 @@ def psi6_cells(spos, scell, cell_start, grid, r_cut):
                 dy = spos[m, 1] - spos[k, 1]
                 r2 = dx * dx + dy * dy
                 if r2 < r_cut2 and m != k:
-                    theta = math.atan2(dy, dx)
-                    re += math.cos(6.0 * theta)
-                    im += math.sin(6.0 * theta)
+                    # exp(6 i theta) = ((dx + i dy)^2)^3 / r^6: no trigonometry (atan2, cos and sin per bond
+                    # were most of this pass)
+                    a = dx * dx - dy * dy
+                    b = 2.0 * dx * dy
+                    a2 = a * a - b * b
+                    b2 = 2.0 * a * b
+                    inv = 1.0 / (r2 * r2 * r2)
+                    re += (a2 * a - b2 * b) * inv
+                    im += (a2 * b + b2 * a) * inv
                     count += 1
         # Divided by 6 (the triangular lattice's coordination), not by the count: a particle with one or two
         # neighbours (a gas) would otherwise score 1.
