@@ -134,7 +134,6 @@ def psi6_cells(spos, scell, cell_start, grid, r_cut):
         cx, cy, row0, row1 = neighbour_rows(scell[k], ncx, ncy)
         re = 0.0
         im = 0.0
-        count = 0
         for ry in range(row0, row1):
             start, stop = row_span(cell_start, ncx, cx, ry)
             for m in range(start, stop):
@@ -151,7 +150,6 @@ def psi6_cells(spos, scell, cell_start, grid, r_cut):
                     inv = 1.0 / (r2 * r2 * r2)
                     re += (a2 * a - b2 * b) * inv
                     im += (a2 * b + b2 * a) * inv
-                    count += 1
         # Divided by 6 (the triangular lattice's coordination), not by the count: a particle with one or two
         # neighbours (a gas) would otherwise score 1.
         total += min(math.sqrt(re * re + im * im) / 6.0, 1.0)

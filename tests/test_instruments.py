@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from sim import BlowUp, Params, Simulation, matter
+from sim import BlowUp, Simulation, matter
 from sim import instruments as I
 from sim.thermostat import EVERY
 
