@@ -9,7 +9,9 @@ scene with theory. Every run is an independent task on dask.distributed: a Local
 by default (one numba thread per worker), an existing cluster with `scheduler`; results do not depend on where a
 task ran (each task builds its own simulation, the physics is deterministic). Outputs in `out`: `sweep.csv`,
 `stability.csv`, `stability.md`, `work_precision.png/.svg` (log-log error against cost, one line per integrator,
-one panel per scene), `stability.png/.svg`, and `chart.rrd` (the same data in Rerun).
+one panel per scene), `stability.png/.svg`, `reversibility.csv` and `reversibility.png/.svg` (how far the
+`reversal_scenes` of sim.scenes.REVERSIBILITY come back after N steps forward and N reversed, against N, per
+integrator), and `chart.rrd` (the same data in Rerun).
 """
 
 from __future__ import annotations
@@ -36,6 +38,10 @@ FULL_DTS = {
     "drop": (8e-4, 4e-4, 2e-4, 1e-4, 5e-5, 2.5e-5),
 }
 REFERENCE_REFINEMENT = 16
+REVERSAL_DT = 1e-4
+QUICK_REVERSAL_STEPS = (10, 30, 100, 300, 1000, 3000, 10000)
+FULL_REVERSAL_STEPS = QUICK_REVERSAL_STEPS + (30000, 100000)
+REVERSAL_FLOOR = 1e-17  # an exact return (distance 0) is drawn here, below any round-off
 
 
 # ---------------------------------------------------------------------------------------------------- tasks
@@ -93,6 +99,13 @@ def sweep_task(scene: str, integrator: str, dt: float, reference, label: str = "
     return row
 
 
+def reversibility_task(scene: str, integrator: str, steps):
+    """How far `scene` comes back after N steps forward and N reversed, for each N (sim.scenes)."""
+    from sim.scenes import REVERSIBILITY, reversal_distances
+    distances = reversal_distances(lambda: REVERSIBILITY[scene](REVERSAL_DT, integrator), steps)
+    return {"scene": scene, "integrator": integrator, "reversal": list(zip(steps, distances))}
+
+
 def stability_task(scene: str, integrator: str):
     from sim.scenes import SCENES, THEORY_LIMIT, largest_stable_dt
     dt, capped = largest_stable_dt(scene, integrator)
@@ -127,7 +140,7 @@ def _client(scheduler):
 
 
 def run_chart(scenes=("spring", "crystal", "drop"), integrators=INTEGRATORS, dts=None, out="chart", quick=False,
-              scheduler=None, progress=print):
+              scheduler=None, progress=print, reversal_scenes=("crystal", "liquid")):
     from distributed import as_completed
     out = pathlib.Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -141,15 +154,24 @@ def run_chart(scenes=("spring", "crystal", "drop"), integrators=INTEGRATORS, dts
                    for s in scenes for i in integrators for dt in dts_of[s]]
         futures += [client.submit(auto_task, s, refs[s], pure=False) for s in scenes]
         stab = [client.submit(stability_task, s, i, pure=False) for s in scenes for i in integrators]
-        total = len(futures) + len(stab)
-        rows, stability = [], []
-        for k, fut in enumerate(as_completed(futures + stab), 1):
+        steps = QUICK_REVERSAL_STEPS if quick else FULL_REVERSAL_STEPS
+        rev = [client.submit(reversibility_task, s, i, steps, pure=False)
+               for s in (reversal_scenes or ()) for i in integrators]
+        total = len(futures) + len(stab) + len(rev)
+        rows, stability, reversal = [], [], []
+        for k, fut in enumerate(as_completed(futures + stab + rev), 1):
             result = fut.result()
-            (stability if "largest_stable_dt" in result else rows).append(result)
+            if "largest_stable_dt" in result:
+                stability.append(result)
+            elif "reversal" in result:
+                reversal.append(result)
+            else:
+                rows.append(result)
             if progress:
-                progress(f"[{k}/{total}] {result['scene']} {result['integrator']}"
-                         + (f" dt={result['dt']:.3g}" if "dt" in result else " stability")
-                         + f"  ({time.perf_counter() - t0:.0f} s)")
+                what = (f" dt={result['dt']:.3g}" if "dt" in result else
+                        " reversibility" if "reversal" in result else " stability")
+                progress(f"[{k}/{total}] {result['scene']} {result['integrator']}{what}"
+                         f"  ({time.perf_counter() - t0:.0f} s)")
     finally:
         client.close()
         if cluster is not None:
@@ -162,6 +184,11 @@ def run_chart(scenes=("spring", "crystal", "drop"), integrators=INTEGRATORS, dts
     (out / "stability.md").write_text(stability_markdown(stability))
     plot_work_precision(rows, scenes, integrators, out)
     plot_stability(stability, scenes, integrators, out)
+    if reversal:
+        reversal.sort(key=lambda r: (r["scene"], INTEGRATORS.index(r["integrator"])))
+        _write_csv(out / "reversibility.csv", [{"scene": r["scene"], "integrator": r["integrator"], "steps": n,
+                                                 "distance_over_r0": d} for r in reversal for n, d in r["reversal"]])
+        plot_reversibility(reversal, out)
     log_to_rerun(rows, stability, out / "chart.rrd")
     return rows, stability
 
@@ -193,6 +220,21 @@ def stability_markdown(stability) -> str:
 COLORS = {"euler": "#d62728", "symplectic_euler": "#ff7f0e", "verlet": "#2ca02c", "rk4": "#1f77b4"}
 
 
+def _grid_and_legend(ax):
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=8)
+
+
+def _save_figure(fig, out, name, title):
+    """`out/name.png` and `.svg` under `title`."""
+    import matplotlib.pyplot as plt
+    fig.suptitle(title, fontsize=11 if len(fig.axes) == 1 else 12)
+    fig.tight_layout()
+    for ext in ("png", "svg"):
+        fig.savefig(out / f"{name}.{ext}", dpi=110)
+    plt.close(fig)
+
+
 def plot_work_precision(rows, scenes, integrators, out):
     import matplotlib
     matplotlib.use("Agg")
@@ -215,13 +257,8 @@ def plot_work_precision(rows, scenes, integrators, out):
         ax.set_title(scene)
         ax.set_xlabel("cost: wall s per simulated s")
         ax.set_ylabel("RMS position error at the horizon")
-        ax.grid(True, which="both", alpha=0.3)
-        ax.legend(fontsize=8)
-    fig.suptitle("Work-precision: error against cost (lower left is better)")
-    fig.tight_layout()
-    for ext in ("png", "svg"):
-        fig.savefig(out / f"work_precision.{ext}", dpi=110)
-    plt.close(fig)
+        _grid_and_legend(ax)
+    _save_figure(fig, out, "work_precision", "Work-precision: error against cost (lower left is better)")
 
 
 def plot_stability(stability, scenes, integrators, out):
@@ -245,12 +282,30 @@ def plot_stability(stability, scenes, integrators, out):
     ax.set_xticks(np.arange(len(scenes)) + width * (len(integrators) - 1) / 2)
     ax.set_xticklabels(scenes)
     ax.set_ylabel("largest stable dt (s)")
-    ax.set_title("Stability map (black bars: theory for the spring)")
     ax.legend(fontsize=8)
-    fig.tight_layout()
-    for ext in ("png", "svg"):
-        fig.savefig(out / f"stability.{ext}", dpi=110)
-    plt.close(fig)
+    _save_figure(fig, out, "stability", "Stability map (black bars: theory for the spring)")
+
+
+def plot_reversibility(reversal, out):
+    """Distance back from the start after N forward and N reversed, against N: one panel per scene."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    scenes = sorted({r["scene"] for r in reversal}, key=lambda s: [r["scene"] for r in reversal].index(s))
+    fig, axes = plt.subplots(1, len(scenes), figsize=(5.4 * len(scenes), 4.4), squeeze=False)
+    for ax, scene in zip(axes[0], scenes):
+        for r in reversal:
+            if r["scene"] == scene:
+                n, d = zip(*r["reversal"])
+                ax.loglog(n, [max(x, REVERSAL_FLOOR) for x in d], "o-", color=COLORS[r["integrator"]],
+                          label=r["integrator"])
+        ax.axhline(1.0, color="grey", lw=0.8, ls="--")
+        ax.set_title(f"{scene} (dt = {REVERSAL_DT:g} s)")
+        ax.set_xlabel("N: steps forward, then as many reversed")
+        ax.set_ylabel("RMS distance from the start / r0")
+        _grid_and_legend(ax)
+    _save_figure(fig, out, "reversibility",
+                 "Reversibility: velocity Verlet retraces its steps until round-off, amplified by chaos, wins")
 
 
 def log_to_rerun(rows, stability, path):
@@ -284,5 +339,5 @@ def main_chart(args) -> int:
                                 progress=lambda m: print(m, file=sys.stderr, flush=True))
     print(stability_markdown(stability))
     print(f"wrote {args.out}/sweep.csv, stability.csv, stability.md, work_precision.png/.svg, stability.png/.svg, "
-          f"chart.rrd")
+          f"reversibility.csv, reversibility.png/.svg, chart.rrd")
     return 0

@@ -95,9 +95,8 @@ def _dt_arg(text):
         raise argparse.ArgumentTypeError(f"invalid time step {text!r}: a number or 'auto'") from None
 
 
-def scene_from_args(args) -> tuple[str, Params]:
-    """(scene name, params): the scene's params (the seed's demo without --scene) with the flags' changes."""
-    from .scene_choice import SEED_DEMO, scene_params
+def param_changes(args) -> dict:
+    """The Params fields the flags set (only those given)."""
     changes = {field: getattr(args, flag) for flag, field in PARAM_FLAGS.items() if getattr(args, flag) is not None}
     if args.no_gravity:
         changes["gravity_on"] = False
@@ -109,6 +108,13 @@ def scene_from_args(args) -> tuple[str, Params]:
         changes.update(args.thermostat, thermostat_on=True)
     if args.seed is not None:
         changes["seed"] = args.seed
+    return changes
+
+
+def scene_from_args(args) -> tuple[str, Params]:
+    """(scene name, params): the scene's params (the seed's demo without --scene) with the flags' changes."""
+    from .scene_choice import SEED_DEMO, scene_params
+    changes = param_changes(args)
     scene = args.scene or SEED_DEMO
     try:
         params = scene_params(scene, n_side=changes.get("grid_size"), seed=changes.get("seed", 0))
@@ -149,6 +155,12 @@ def build_parser():
                      help="log only as many frames as keep logging under this fraction of the run time "
                           "(default: every frame below 5,000 particles, 0.15 above)")
     run.add_argument("--max-arrows", type=int, default=2000, help="force arrows logged per frame (thinned)")
+    run.add_argument("--save", metavar="FILE", help="after the run, save its whole state to FILE (a snapshot)")
+    run.add_argument("--load", metavar="FILE", help="continue the run saved in FILE (parameter flags: live "
+                                                    "fields only, applied on load)")
+    run.add_argument("--from", dest="from_recording", metavar="FILE.rrd",
+                     help="continue a recorded run from its frame --frame K (live parameter flags applied)")
+    run.add_argument("--frame", type=int, metavar="K", help="with --from: the recorded frame to continue from")
     _add_param_args(run)
 
     measure = sub.add_parser("measure", help="run a scene, then write g(r) and the speed distribution (CSV, PNG)")
@@ -234,12 +246,10 @@ def cmd_run(args) -> int:
         _usage_error(f"--verify = {args.verify}: must be an integer >= 0 (0 = off)")
     if args.record_budget is not None and not (0 < args.record_budget <= 1):
         _usage_error(f"--record-budget = {args.record_budget}: must be in (0, 1]")
-    scene, params = scene_from_args(args)
     _note_if_compiling()
     from .headless import run_headless
-    from .scene_choice import build_simulation
     from .session import Session
-    session = Session(build_simulation(scene, params))
+    session = Session(_run_simulation(args))
     if args.record is not None or args.spawn or args.connect is not None:
         budget = args.record_budget
         if budget is None and session.sim.n >= 5000:
@@ -258,6 +268,12 @@ def cmd_run(args) -> int:
     if recorder is not None:
         report["recording"] = str(recorder.path) if recorder.path else None
         report["recorded_frames"] = len(recorder.logged_frames)
+    if args.save:
+        try:
+            report["saved"] = str(session.sim.save(args.save))
+        except OSError as e:
+            sys.stderr.write(f"particle-lab: error: --save {args.save}: {e.strerror or e}\n")
+            return EXIT_USAGE
     if args.json:
         print(json.dumps(report))
     else:
@@ -280,6 +296,47 @@ def cmd_run(args) -> int:
         sys.stderr.write("particle-lab: interrupted; the recording ends at the last complete frame\n")
         return 130
     return 0
+
+
+def _run_simulation(args):
+    """The run's simulation: a new one from the scene and flags, or one continued from a snapshot (--load) or a
+    recording (--from ... --frame K) with the live flags applied (a restart-only flag is refused: a continued
+    run keeps the particles, the pair law and the integrator it had)."""
+    if args.load and args.from_recording:
+        _usage_error("--load and --from: give one of them")
+    if (args.frame is not None) != bool(args.from_recording):
+        _usage_error("--from FILE.rrd and --frame K go together")
+    if not (args.load or args.from_recording):
+        from .scene_choice import build_simulation
+        return build_simulation(*scene_from_args(args))
+    from sim import RESTART_FIELDS, Simulation
+    from sim.snapshot import SnapshotError, read
+    if args.scene:
+        _usage_error("--scene: a continued run keeps its own scene; drop --scene")
+    changes = param_changes(args)
+    if changes.get("dt") == "auto":
+        _usage_error("--dt auto: give a number when continuing a run")
+    restart_only = [f for f in changes if f in RESTART_FIELDS]
+    if restart_only:
+        flags = {field: flag for flag, field in PARAM_FLAGS.items()} | {
+            "boundary_on": "no_boundary", "obstacles_on": "no_obstacles"}
+        flag = flags.get(restart_only[0], restart_only[0])
+        _usage_error(f"--{flag.replace('_', '-')}: applies on restart only; a continued run keeps its own")
+    try:
+        if args.load:
+            sim = Simulation.from_state(read(args.load))
+        else:
+            if args.frame < 0:
+                _usage_error(f"--frame = {args.frame}: must be an integer >= 0")
+            from .resume import read_state
+            sim = Simulation.from_state(read_state(args.from_recording, args.frame))
+        if changes:
+            sim.apply_live(sim.params.replace(**changes))
+    except (SnapshotError, ValueError) as e:
+        _usage_error(str(e).replace("lambda_ =", "lambda ="))
+    except OSError as e:
+        _usage_error(f"{args.load or args.from_recording}: {e.strerror or e}")
+    return sim
 
 
 def _or_nan(value):

@@ -37,6 +37,7 @@ def run_headless(session: Session, frames: int, steps_per_frame: int = 10, verif
     sim = session.sim
     params = sim.params
     e0 = sim.energy()
+    steps0 = sim.steps
     max_err = None
     blowup = None
     interrupted = False
@@ -76,7 +77,7 @@ def run_headless(session: Session, frames: int, steps_per_frame: int = 10, verif
         "steps": sim.steps,
         "sim_time": sim.time,
         "wall_s": wall,
-        "particle_steps_per_s": sim.n * sim.steps / wall if wall > 0 else 0.0,
+        "particle_steps_per_s": sim.n * (sim.steps - steps0) / wall if wall > 0 else 0.0,
         "energy_initial": e0.total,
         "energy_final": e1.total,
         "energy_final_plus_ledger": e1.total_plus_ledger,

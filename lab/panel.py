@@ -4,7 +4,9 @@ Contract. `Panel(params, steps_per_frame, vsync, scene)` builds a window with th
 `lab.renderer.SceneRenderer` into a float32 buffer that a raw texture shows in place) and, under it, a live energy
 plot and the speed histogram with the 2D Maxwell-Boltzmann curve at the measured temperature; on the right the
 controls: an edit box per numeric attribute, the four checkboxes, the integrator, the scene (seed demo, solid,
-liquid, gas), steps per frame (auto or a number), Restart, Pause/Resume and Step, the heat bath (on/off, Heat,
+liquid, gas), steps per frame (auto or a number), Restart, Pause/Resume, Step and Reverse, the rewind slider
+(the last seconds of states: scrubbing pauses and shows one, Resume goes on from it), Save and Load (a snapshot
+file, or a recording at a frame, named in the box beside them), the heat bath (on/off, Heat,
 Cool, its temperature and time constant), a Record toggle (to a file or a spawned Rerun viewer), the statistics
 (temperature, pressures and psi6 among them) and the pair-potential diagram (`lab.instrument_plots`: U(r) with r0,
 the cutoff, the force limit's bands and the temperature line, redrawn as lambda, r0 and the force limit are
@@ -16,7 +18,8 @@ model in canvas pixels.
 loops until the window closes or `frames` frames have been shown, then optionally saves the frame buffer.
 Item tags are stable for tests: `input:<field>`, `msg:<field>`, `check:<field>`, `input:integrator`,
 `input:steps_per_frame`, `input:scene`, `msg:scene`, `button:restart`, `button:pause`, `button:step`,
-`button:heat`, `button:cool`, `check:record`, `radio:record_to`, `text:record`, `text:stats`, `text:status`,
+`button:heat`, `button:cool`, `button:reverse`, `slider:rewind`, `button:save`, `button:load`,
+`input:snapshot`, `input:snapshot_frame`, `text:snapshot`, `check:record`, `radio:record_to`, `text:record`, `text:stats`, `text:status`,
 `canvas`, `plot:energy`, `plot:speeds` (series `series:speed_density`, `series:rayleigh`), `plot:potential`
 (series `series:pair_potential`, `series:r0`, `series:cutoff`, `series:clamp`, `series:temperature_level`).
 """
@@ -131,6 +134,17 @@ class Panel:
             dpg.add_button(label="Restart", tag="button:restart", width=90, callback=lambda: self.restart())
             dpg.add_button(label="Pause", tag="button:pause", width=90, callback=lambda: self.toggle_pause())
             dpg.add_button(label="Step", tag="button:step", width=90, callback=lambda: self.model.request_step())
+            dpg.add_button(label="Reverse", tag="button:reverse", width=90, callback=lambda: self.reverse())
+        with dpg.group(horizontal=True):
+            dpg.add_text(f"{'rewind':<22}")
+            dpg.add_slider_int(tag="slider:rewind", width=240, min_value=0, max_value=0, default_value=0,
+                               format="state %d", callback=lambda s, index: self.scrub(index))
+        with dpg.group(horizontal=True):
+            dpg.add_button(label="Save", tag="button:save", width=60, callback=lambda: self.save())
+            dpg.add_button(label="Load", tag="button:load", width=60, callback=lambda: self.load())
+            dpg.add_input_text(tag="input:snapshot", width=220, hint="snapshot .npz, or .rrd and a frame")
+            dpg.add_input_int(tag="input:snapshot_frame", width=90, default_value=0, step=0)
+        dpg.add_text("", tag="text:snapshot", wrap=480, show=False)
         with dpg.group(horizontal=True):
             self._add_checkbox("thermostat_on", width=110)
             dpg.add_button(label="Heat", tag="button:heat", width=70, callback=lambda: self.heat())
@@ -225,6 +239,28 @@ class Panel:
         self.model.toggle_pause()
         self._show_run_state()
 
+    def reverse(self):
+        self.model.reverse()
+        self._show_run_state()
+
+    def scrub(self, index: int):
+        """The rewind slider: show history state `index` (paused until Resume)."""
+        self.model.scrub(index)
+        self._show_all()
+
+    def save(self):
+        """Save button: to the path in the snapshot box (a timestamped file under snapshots/ if empty)."""
+        ok, _ = self.model.save(self.dpg.get_value("input:snapshot") or None)
+        if ok:
+            self.dpg.set_value("input:snapshot", str(self.model.snapshot_path))
+        self._show_text("text:snapshot", self.model.snapshot_text)
+
+    def load(self):
+        """Load button: the snapshot (or the recording at the frame) named in the snapshot box."""
+        self.model.load(self.dpg.get_value("input:snapshot"), self.dpg.get_value("input:snapshot_frame"))
+        self._show_all()
+        self._show_text("text:snapshot", self.model.snapshot_text)
+
     def set_recording(self, on: bool):
         self.model.set_recording(on)
         self._show_recording()
@@ -291,10 +327,18 @@ class Panel:
         state = (model.paused, model.status)
         if state == self._shown_run_state:
             return
+        self._show_rewind()
         dpg.configure_item("button:pause", label="Resume" if model.paused else "Pause")
         self._show_text("text:status", model.status.text)
         dpg.bind_item_theme("text:status", "theme:error" if model.status.error else "theme:pending")
         self._shown_run_state = state
+
+    def _show_rewind(self):
+        """The slider's range is the states kept; while running it sits at the newest."""
+        dpg, model = self.dpg, self.model
+        last = max(len(model.history) - 1, 0)
+        dpg.configure_item("slider:rewind", max_value=last)
+        dpg.set_value("slider:rewind", last if model.scrub_index is None else model.scrub_index)
 
     def _show_readouts(self):
         dpg, model = self.dpg, self.model
@@ -312,6 +356,7 @@ class Panel:
             dpg.fit_axis_data("axis:speed_x")
             dpg.fit_axis_data("axis:speed_y")
         self._show_potential()
+        self._show_rewind()
 
     def _show_potential(self):
         dpg = self.dpg

@@ -29,6 +29,14 @@ its values into widgets, so all of it runs and is tested without a display.
   `move(col, row)` drags the picked one's spring target there, `release()` lets go.
 - Recording: `set_recording(on)`, to `recordings/<timestamp>.rrd` (`record_to = "file"`) or to a spawned Rerun
   viewer (`record_to = "viewer"`); a recorder that cannot start leaves recording off and `record_text` says why.
+- Time control. `reverse()` negates every velocity (`Simulation.reverse`) and `status` says in one line what to
+  expect with the integrator in force (REVERSE_NOTES: velocity Verlet retraces its steps, Euler does not).
+  Rewind: while running, `advance()` offers each frame to `history` (lab.history: the last seconds of states,
+  at most 200 MB); `scrub(i)` pauses and shows state i (0 the oldest), `resume()` goes on from the state shown
+  and drops the later ones (Pause/Resume does the same while scrubbed). Snapshots: `save(path=None)` writes
+  the run's state (sim.snapshot; default `snapshots/<timestamp>.npz`) with the scene's name, `load(path,
+  frame=None)` continues a saved run, or a recording's frame `frame` (lab.resume) for a `.rrd`; a file that
+  cannot be read changes nothing and `snapshot_text` says why. A loaded run restarts from its own start.
 - Read-outs: `frame_shown()` counts a displayed frame (for `fps` and the steady frame rate `steady_report()`);
   `refresh_readouts()`, every READOUT_EVERY-th frame, samples the energy into `energy_history` (for the plot,
   `energy_series()`), reads the instruments once (`measurements`: `sim.measure()`, the temperature, T/lambda, the
@@ -41,12 +49,17 @@ its values into widgets, so all of it runs and is tested without a display.
 from __future__ import annotations
 
 import collections
+import dataclasses
+import datetime
+import pathlib
 import time
 from typing import NamedTuple
 
 from sim import BlowUp, Params, Simulation
+from sim import snapshot
 
 from .controls import BOOL_FIELDS, NUMERIC_FIELDS, Controls
+from .history import History
 from .instrument_plots import PotentialPlot, SpeedPlot, potential_plot, speed_plot
 from .raster import View
 from .renderer import disc_radius_px
@@ -69,6 +82,18 @@ ENERGY_SERIES = ("conserved", "kinetic", "potential")  # total + ledger, kinetic
 RECORD_TO = ("file", "viewer")
 HEAT_FACTOR = 1.25             # one press of Heat (Cool): the bath's target times (divided by) this
 HEAT_FLOOR_OVER_LAMBDA = 0.01  # Heat starts from at least this T / lambda (half the solid scene's temperature)
+LOADED_RUN = "loaded run"      # the scene of a run loaded from a file that does not name one
+SNAPSHOTS = pathlib.Path("snapshots")
+REVERSE_NOTES = {
+    "verlet": "Reversed: velocity Verlet is time-symmetric, so without friction, bath or damping it retraces its "
+              "steps (until round-off, amplified by chaos, wins).",
+    "euler": "Reversed: Euler is not time-symmetric (each step uses the slope at its start, not the end), so it "
+             "does not retrace its steps.",
+    "symplectic_euler": "Reversed: symplectic Euler is not time-symmetric (its reverse is the other variant of "
+                        "the method), so it retraces its steps only roughly.",
+    "rk4": "Reversed: RK4 is not time-symmetric, but its error per step is so small that it retraces its steps "
+           "closely for a while.",
+}
 
 
 class Message(NamedTuple):
@@ -105,6 +130,9 @@ class PanelModel:
         self._steady_start = None  # (time, frames shown) once the warm-up is over
         self._step_cost = 1e-6 * max(self.sim.n, 1) / 5.0  # seconds per step, refined as it runs
         self.steps_per_s = 0.0  # stepping rate of the last frame, stepping time only
+        self.history = History()
+        self.scrub_index: int | None = None  # the history state shown while scrubbing
+        self.snapshot_text = ""
 
     @property
     def sim(self) -> Simulation:
@@ -149,12 +177,23 @@ class PanelModel:
         return True, ""
 
     def _start(self, scene: str, params: Params):
+        if scene == LOADED_RUN:
+            sim = self.sim
+            sim.restart(params)
+        else:
+            # A new simulation every time: a state of matter starts from positions of its own (see scene_choice).
+            sim = build_simulation(scene, params)
+        self._adopt(sim, scene)
+
+    def _adopt(self, sim: Simulation, scene: str):
+        """Make `sim` the running simulation (a new session: a recording goes on, into a new file)."""
         recording = self.recording
         if recording:
             self.set_recording(False)
-        # A new simulation every time: a state of matter starts from positions of its own (see scene_choice).
-        self.session = Session(build_simulation(scene, params))
-        self._controls = Controls(self.session.sim)  # the pending edits are in `params` now
+        self.session = Session(sim)
+        self._controls = Controls(self.session.sim)  # the pending edits are in its params now
+        self.history.clear()
+        self.scrub_index = None
         self.scene = scene
         self.paused = False
         self.status = Message()
@@ -186,8 +225,80 @@ class PanelModel:
             ok, msg = self.edit("thermostat_on", True)
         return ok, msg
 
+    # ------------------------------------------------------------------------------------------- time control
+    def reverse(self):
+        """Negate every velocity; `status` says what to expect (REVERSE_NOTES)."""
+        self.resume_if_scrubbing()
+        self.sim.reverse()
+        self.status = Message(REVERSE_NOTES[self.sim.params.integrator])
+
+    def scrub(self, index: int) -> bool:
+        """Pause and show history state `index` (0 the oldest; clipped to the states kept)."""
+        if len(self.history) == 0:
+            return False
+        index = max(0, min(int(index), len(self.history) - 1))
+        self.sim.restore(self.history.at(index))
+        self._controls = Controls(self.sim)  # the params of that moment
+        self.scrub_index = index
+        kept = [sample for sample in self.energy_history if sample[0] <= self.sim.time]  # the plot goes back too
+        self.energy_history = collections.deque(kept, maxlen=ENERGY_HISTORY)
+        self.paused = True
+        self.status = Message(f"Rewound {self.history.age(index):.1f} s: Resume goes on from here (the "
+                              f"{len(self.history) - 1 - index} later states are dropped)")
+        return True
+
+    def resume_if_scrubbing(self):
+        if self.scrub_index is not None:
+            self.history.truncate_after(self.scrub_index)
+            self.scrub_index = None
+            self.status = Message()
+
+    def resume(self):
+        """Go on from the state shown (after a scrub, the later states are dropped)."""
+        self.resume_if_scrubbing()
+        self.paused = False
+
+    def save(self, path=None) -> tuple[bool, str]:
+        """Write the run's state to `path` (default snapshots/<timestamp>.npz); returns (ok, message)."""
+        path = pathlib.Path(path) if path else SNAPSHOTS / datetime.datetime.now().strftime("%Y%m%d-%H%M%S.npz")
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            state = dataclasses.replace(self.sim.capture(), extra={"scene": self.scene})
+            snapshot.write(path, state)
+        except OSError as exc:
+            self.snapshot_text = f"cannot save {path}: {exc.strerror or exc}"
+            return False, self.snapshot_text
+        self.snapshot_path = path
+        self.snapshot_text = f"saved {path} (frame {self.sim.frame})"
+        return True, self.snapshot_text
+
+    def load(self, path, frame: int | None = None) -> tuple[bool, str]:
+        """Continue the run saved in `path`, or a recording's frame `frame`; returns (ok, message)."""
+        path = pathlib.Path(str(path).strip())
+        try:
+            if path.suffix == ".rrd":
+                from .resume import read_state
+                if frame is None:
+                    raise ValueError("a recording needs the frame to continue from")
+                state = read_state(path, int(frame))
+            else:
+                state = snapshot.read(path)
+            sim = Simulation.from_state(state)
+        except (ValueError, OSError) as exc:
+            self.snapshot_text = f"cannot load: {exc}"
+            return False, self.snapshot_text
+        scene = state.extra.get("scene")
+        self._adopt(sim, scene if scene in SCENE_CHOICES else LOADED_RUN)
+        self.paused = True
+        self.status = Message(f"Loaded frame {sim.frame} (t = {sim.time:.6g} s) of {path}: Resume to go on")
+        self.snapshot_text = f"loaded {path}"
+        return True, self.snapshot_text
+
     # ------------------------------------------------------------------------------------------- run control
     def toggle_pause(self):
+        if self.scrub_index is not None:
+            self.resume()
+            return
         self.paused = not self.paused
 
     def request_step(self):
@@ -232,6 +343,7 @@ class PanelModel:
         """One frame's stepping (none while paused, one after `request_step`); returns the steps taken."""
         if self.paused and not self._step_requested:
             return 0
+        self.resume_if_scrubbing()
         steps = 1 if self.paused else self.steps_this_frame()
         self._step_requested = False
         t0 = time.perf_counter()
@@ -246,6 +358,7 @@ class PanelModel:
         self._step_cost = 0.8 * self._step_cost + 0.2 * elapsed / steps
         self.steps_per_s = steps / max(elapsed, 1e-9)
         self.session.end_frame()
+        self.history.offer(self.sim)
         return steps
 
     # ------------------------------------------------------------------------------------------- picking

@@ -20,6 +20,9 @@ Contract.
   lab.instrument_plots.speed_plot) every logged frame, and `distributions/g_of_r` (g at r / r0 up to
   G_OF_R_RANGE r0) every G_OF_R_EVERY-th logged frame, the first included, from at most G_OF_R_PARTICLES
   particles (a fixed random subset above that: g(r) costs N x min(N, 2000) pair checks).
+- With `full_state` (the default) every logged frame also carries the run's whole state in full precision
+  (lab.resume: `state/particles`, `state/run`, `state/list`, `state/initial`), so `particle-lab run --from
+  FILE --frame K` continues the run from any logged frame bit for bit.
 - `budget` (a fraction, default None = log every frame): when set, a frame is logged only if the time spent
   logging, this frame included (estimated by the last one), stays under `budget` times the time spent
   simulating, so recording a run costs at most that (plus the first frame, always logged).
@@ -41,6 +44,7 @@ import rerun.blueprint as rrb
 
 from sim import Plane2D, Rect, instruments
 
+from . import resume
 from .instrument_plots import speed_plot
 from .palette import cell_colors, particle_colors
 
@@ -94,7 +98,7 @@ def blueprint() -> rrb.Blueprint:
 
 class Recorder:
     def __init__(self, sim, path=None, spawn: bool = False, connect: str | None = None, max_arrows: int = 2000,
-                 budget: float | None = None, recording_id: str | None = None):
+                 budget: float | None = None, recording_id: str | None = None, full_state: bool = True):
         self.rec = rr.RecordingStream(APP_ID, recording_id=recording_id or str(uuid.uuid4()))
         self.path = None
         if path is not None:
@@ -118,6 +122,8 @@ class Recorder:
         self._g_of_r_subset = None
         if sim.n > G_OF_R_PARTICLES:  # fixed, random: an even stride would pick a sublattice of a crystal
             self._g_of_r_subset = np.sort(np.random.default_rng(0).choice(sim.n, G_OF_R_PARTICLES, replace=False))
+        self.full_state = full_state
+        self._list_rebuilds = None  # the list's rebuild count at the last logged state (lab.resume)
         self.closed = False
         self.log_static(sim)
 
@@ -144,6 +150,8 @@ class Recorder:
         rec.log("metrics/counters", rr.SeriesLines(names=["collisions", "clamp_hits"]), static=True)
         rec.log("metrics/pressure", rr.SeriesLines(names=list(PRESSURES)), static=True)
         text = "\n".join(f"{k} = {v}" for k, v in sim.params.to_dict().items())
+        if self.full_state:
+            resume.log_initial(rec, sim)
         rec.log("params", rr.TextDocument(f"{text}\nr0 in force = {sim.params.spacing}\nparticles = {sim.n}"),
                 static=True)
 
@@ -184,6 +192,8 @@ class Recorder:
         m = sim.measure()  # the instruments and the energy terms from one pass over the pairs
         self._log_metrics(sim, m.energy, fps, particle_steps_per_s)
         self._log_instruments(sim, m)
+        if self.full_state:
+            self._list_rebuilds = resume.log_state(rec, sim, self._list_rebuilds)
         self.logged_frames.append(sim.frame)
         self._last_cost = time.perf_counter() - t0
         self._log_seconds += self._last_cost

@@ -16,11 +16,18 @@ Contract.
   that found it too small. `refresh_forces(p)` evaluates the forces at the current state. The diagnostics
   (energy, cells for display) use a workspace of their own (`diagnostics`), so they never disturb the
   neighbour list's order between steps.
+- `capture()` is the engine's part of a snapshot (`EngineState`): the state, the force and the spring's damping
+  term it carries into the next step, and on the neighbour-list path the slot order and where the slots were at
+  the list's build. `restore(saved, p)` puts it back into an engine of the same size and path so that the next
+  call computes the same bits as the captured engine's next call would (the list rebuilt entry for entry from
+  its build positions, the force not recomputed). Same bits also need the same thread count: the list's thread
+  blocks and side buffers set the order of the force sums.
 """
 
 from __future__ import annotations
 
 import contextlib
+from typing import NamedTuple
 
 import numba
 import numpy as np
@@ -33,8 +40,11 @@ from .force_paths import compute_forces
 from .integrators import copy_pair, reference_step
 from .ledger import blew_up, book_damping, book_step, new_call_stats
 from .thermostat import Bath, apply_bath, bath_applies
-from .neighbors import with_capacity
+from .neighbors import gather, restore_list, with_capacity
 from .workspace import StepParams, new_state, new_workspace
+
+# The neighbour list's status fields a snapshot keeps (sim.neighbors.NL_STATUS).
+LIST_FIELDS = ("valid", "rebuilds", "need", "slots_current")
 
 # Below this many particles one thread is faster: waking a second thread costs more than it saves (measured on
 # the LAMMPS comparison's scene, 2 cores: 1 thread 1.18x faster at 144 particles, 2 threads 1.03x at 196 and
@@ -50,6 +60,17 @@ SKIN = 0.3  # neighbour-list skin, in units of r0: the list holds pairs within (
 LIST_ROOM = 14
 LIST_GROWTH = 1.25
 NO_BATH = Bath(False, 0.0, 1.0, 0, np.empty((0, 2)))
+
+
+class EngineState(NamedTuple):
+    """The engine's part of a snapshot (see module): copies, in particle order but `order` and `ref_pos`."""
+    pos: np.ndarray
+    vel: np.ndarray
+    force: np.ndarray
+    damping: np.ndarray               # (2, 2)
+    order: np.ndarray | None = None   # (N,) slot -> particle (neighbour-list path only)
+    ref_pos: np.ndarray | None = None  # (N, 2) slot k at the list's build
+    list_status: tuple = ()           # LIST_FIELDS' values, and the list's capacity
 
 
 @njit(cache=True)
@@ -155,6 +176,46 @@ class Engine:
         self._grow_list_if_needed()
         self._ended_with = None if blew_up(stats) else p
         return stats
+
+    def capture(self) -> EngineState:
+        s = self.state
+        saved = EngineState(s.pos.copy(), s.vel.copy(), s.force.copy(), s.damping.copy())
+        if self.path != ForcePath.NEIGHBOR_LIST:
+            return saved
+        nl = self.ws.nlist
+        st = nl.status[0]
+        status = tuple(int(st[f]) for f in LIST_FIELDS) + (int(nl.flat.shape[0]),)
+        return saved._replace(order=self.ws.sort.order.copy(), ref_pos=nl.ref_pos.copy(), list_status=status)
+
+    def restore(self, saved: EngineState, p: StepParams):
+        """Back to `saved` (see module); `p`: the physics the captured engine's next call would have run."""
+        s = self.state
+        for mine, theirs in ((s.pos, saved.pos), (s.vel, saved.vel), (s.force, saved.force),
+                             (s.damping, saved.damping)):
+            if mine.shape != np.shape(theirs):
+                raise ValueError(f"saved state has shape {np.shape(theirs)}, the engine {mine.shape}")
+            mine[...] = theirs
+        if self.path == ForcePath.NEIGHBOR_LIST and saved.order is not None:
+            *flags, capacity = saved.list_status
+            if capacity != self.ws.nlist.flat.shape[0]:
+                self.ws = self.ws._replace(nlist=with_capacity(self.ws.nlist, capacity))
+            self.ws.sort.order[...] = saved.order
+            self.ws.nlist.ref_pos[...] = saved.ref_pos
+            status = dict(zip(LIST_FIELDS, flags))
+            with threads_for(self.n):
+                # A list that was invalid is rebuilt by the next call from the slot order: nothing to rebuild now.
+                exact = restore_list(self.ws, p) if status["valid"] else True
+                st = self.ws.nlist.status[0]
+                st["rebuilds"] = status["rebuilds"]
+                st["need"] = status["need"]
+                st["slots_current"] = bool(status["slots_current"]) and exact
+                if st["slots_current"]:
+                    slots = self.ws.slots
+                    gather(s.pos, self.ws.sort.order, slots.pos)
+                    gather(s.vel, self.ws.sort.order, slots.vel)
+                    gather(s.force, self.ws.sort.order, slots.force)
+        copy_pair(s.pos, s.vel, self.ws.backup.pos, self.ws.backup.vel)
+        self._ended_with = p
 
     def restore_backup(self):
         """Back to the state the current call started from (after a bad step), with the list invalidated: the

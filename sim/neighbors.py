@@ -340,3 +340,27 @@ def listed_pair_forces(ws, law):
         return half_list_forces(slots.pos, ws.nlist, law, slots.force)
     grid = Grid(0, 0, st.ncx, st.ncy, 0.0)  # the fallback reads only the list grid's shape
     return grid_pair_forces(slots.pos, slots.cell, ws.sort.cell_start, grid, law, slots.force)
+
+
+@njit(cache=True)
+def restore_list(ws, p):
+    """Rebuild the list exactly as it was, from `ws.sort.order` and `ws.nlist.ref_pos` (slot order) as a valid
+    list left them: the slots are then in cell order, so the stable sort keeps them where they are and the rows
+    come out the same, entry for entry (what a snapshot needs to continue bit for bit). Returns False (list
+    left invalid) if the slots are not in cell order, i.e. what was given was not a valid list's."""
+    slots = ws.slots
+    sort = ws.sort
+    n = slots.pos.shape[0]
+    for k in range(n):
+        slots.pos[k, 0] = ws.nlist.ref_pos[k, 0]
+        slots.pos[k, 1] = ws.nlist.ref_pos[k, 1]
+    grid = _list_grid(slots.pos, ws, p)
+    perm = slots.cell
+    build_cells(slots.pos, grid, CellSort(sort.cell_of, sort.cell_start, perm))
+    for k in range(n):
+        if perm[k] != k:
+            ws.nlist.status[0].valid = False
+            return False
+    _slot_cells(slots.pos, grid, slots.cell)
+    _build(ws, grid, p)
+    return ws.nlist.status[0].valid

@@ -11,6 +11,12 @@ simulated time every run goes to, and `exact(t)` (where there is one) the closed
   energy drift.
 - `drop`: the seed's demo (gravity, boundary, obstacles), to a fixed time that includes collisions.
 
+`reversal_distances(make, steps)` is the reversibility test (`Simulation.reverse`): for each N in `steps`, run N
+steps forward from the scene's start, negate the velocities, run N steps more, and measure how far the state
+came back from the start (RMS over the particles, in units of r0). `REVERSIBILITY` names its scenes: the
+`crystal` above, and `liquid`, sim.matter's 400-particle drop with the heat bath off (elastic walls), whose
+chaos amplifies round-off much faster.
+
 `stable(scene, integrator, dt)` is the blow-up criterion of the stability map: over `STABILITY_STEPS` steps (or
 to the horizon, whichever is longer) the run must stay finite and in reach (the simulation's blow-up guard: no
 NaN, no particle flung out), no particle may escape the box where the boundary is on, and the energy must not
@@ -81,6 +87,34 @@ SCENES = {
     "crystal": Scene("crystal", _crystal, horizon=0.1, description="free 10x10 LJ crystal with thermal noise"),
     "drop": Scene("drop", _drop, horizon=1.2, description="the seed demo: gravity, boundary, obstacles"),
 }
+
+def _liquid_without_bath(dt: float, integrator: str) -> Simulation:
+    from .matter import scene
+    params, pos, vel = scene("liquid")
+    return Simulation(params.replace(thermostat_on=False, dt=dt, integrator=integrator), positions=pos,
+                      velocities=vel)
+
+
+REVERSIBILITY = {"crystal": _crystal, "liquid": _liquid_without_bath}
+
+
+def reversal_distances(make: Callable[[], Simulation], steps) -> list[float]:
+    """See the module docstring: the RMS distance / r0 back from the start after N forward and N reversed, for
+    each N of `steps` (ascending); one forward run, captured at each N, serves them all."""
+    sim = make()
+    start = sim.pos.copy()
+    r0 = sim.params.spacing
+    out = []
+    done = 0
+    for n in steps:
+        run_to(sim, n - done)
+        done = n
+        back = Simulation.from_state(sim.capture())
+        back.reverse()
+        run_to(back, n)
+        out.append(float(np.sqrt(np.mean(np.sum((back.pos - start) ** 2, axis=1)))) / r0)
+    return out
+
 
 THEORY_LIMIT = {  # largest stable omega * dt for the undamped oscillator
     "euler": 0.0, "symplectic_euler": 2.0, "verlet": 2.0, "rk4": 2.0 * math.sqrt(2.0),

@@ -16,6 +16,9 @@ Contract.
   conserves; for velocity Verlet it stays constant up to the integration error.
 - `.frame_events()` are the last call's collisions (`CollisionEvents`), `.grid` and `.cell_of()` the seed's
   partition (cells of 2 r0) for display.
+- `.capture()` / `.restore(state)` / `Simulation.from_state(state)` take the whole state of the run
+  (sim.snapshot.RunState) and put it back so the run continues bit for bit; `.save(path)` / `Simulation.load(path)`
+  do the same through a small versioned file. `.reverse()` negates every velocity (time runs backwards).
 - Blow-up guard (sim.guard): if a step leaves a particle non-finite, flung out or moving faster than a box width
   per step, `step` raises `BlowUp` naming the particle and the step; the state is rolled back to the last step
   where every particle was finite.
@@ -25,6 +28,7 @@ from __future__ import annotations
 
 import collections
 import math
+import pathlib
 from typing import NamedTuple
 
 import numpy as np
@@ -42,6 +46,8 @@ from .params import LIVE_FIELDS, RESTART_FIELDS, Params
 from .partition import Grid, obstacle_grid, sort_into_cells
 from .scene import initial_block, scene_obstacles
 from .shapes import Plane2D, Rect, pack_shapes
+from . import snapshot
+from .snapshot import RunState, SnapshotError
 from .thermostat import Thermostat
 from .workspace import StepParams
 
@@ -99,6 +105,10 @@ class Simulation:
             vel = np.zeros_like(pos)
         else:
             pos, vel = (a.copy() for a in self._initial)
+        self._start(pos, vel)
+
+    def _start(self, pos, vel):
+        """A fresh engine, drag, bath and ledger at (pos, vel) with the params in force: time, frame, steps 0."""
         named = scene_obstacles(self.params)
         self.obstacle_names = [name for name, _ in named]
         self.obstacles = [shape for _, shape in named]
@@ -116,6 +126,67 @@ class Simulation:
         self.time = 0.0
         self.frame = 0
         self.steps = 0
+
+    # ----------------------------------------------------------------------------------------------- snapshots
+    def capture(self) -> RunState:
+        """The whole state of the run (sim.snapshot): restoring it and stepping gives the same bits as stepping
+        on from here."""
+        return RunState(self._engine.capture(), self.params.to_dict(), self.requested_force_path, self.time,
+                        self.frame, self.steps, self._drag.picked, tuple(self._drag.target), vars(self.ledger).copy(),
+                        self._thermostat.rng.bit_generator.state, np.array(self._impulses, np.float64).reshape(-1, 2),
+                        self.last_step_stats._asdict(), self._initial)
+
+    def restore(self, state: RunState):
+        """Continue from `state` (a `capture()` of this or another run, or a snapshot file's); raises ValueError
+        (naming the field) for params that are not valid, SnapshotError for parts that do not fit."""
+        params = Params(**state.params)
+        if state.force_path not in FORCE_PATHS:
+            raise SnapshotError(f"snapshot: force_path = {state.force_path!r}: must be one of "
+                                f"{', '.join(FORCE_PATHS)}")
+        self.requested_force_path = state.force_path
+        self.params = params
+        self._initial = None if state.initial is None else tuple(a.copy() for a in state.initial)
+        e = state.engine
+        self._start(e.pos.copy(), e.vel.copy())
+        if (e.order is not None) != (self._engine.path == ForcePath.NEIGHBOR_LIST):
+            raise SnapshotError(f"snapshot: its force path does not match {self.force_path} for {self.n} particles")
+        if state.picked is not None and not 0 <= state.picked < self.n:
+            raise SnapshotError(f"snapshot: picked = {state.picked}: must be a particle index in [0, {self.n})")
+        self._drag.picked = state.picked
+        self._drag.target = tuple(state.target)
+        for name, value in state.ledger.items():
+            if not hasattr(self.ledger, name):
+                raise SnapshotError(f"snapshot: unknown ledger field {name!r}")
+            setattr(self.ledger, name, type(getattr(self.ledger, name))(value))
+        self._thermostat.rng.bit_generator.state = state.rng
+        self._impulses = collections.deque((float(d), float(i)) for d, i in state.impulses)
+        self._window = (float(sum(d for d, _ in self._impulses)), float(sum(i for _, i in self._impulses)))
+        self.last_step_stats = StepStats(**state.last_step)
+        self.time, self.frame, self.steps = state.time, state.frame, state.steps
+        self._engine.restore(e, self.step_params())
+
+    @classmethod
+    def from_state(cls, state: RunState) -> "Simulation":
+        sim = cls.__new__(cls)
+        sim.restore(state)
+        return sim
+
+    def save(self, path) -> "pathlib.Path":
+        """Write the run's state to `path` (sim.snapshot: a versioned .npz; complete or not there at all)."""
+        return snapshot.write(path, self.capture())
+
+    @classmethod
+    def load(cls, path) -> "Simulation":
+        """The run saved in `path`, ready to continue; SnapshotError names the file and what is wrong with it."""
+        return cls.from_state(snapshot.read(path))
+
+    def reverse(self):
+        """Run time backwards from here: every velocity negated. Velocity Verlet is time-symmetric, so without
+        dissipation (friction 1 or no contacts, no heat bath, no spring damping) the run then retraces its
+        steps back to where it came from, up to round-off that chaos amplifies; Euler's steps are not symmetric
+        (each takes the slope at its start), so reversed it wanders off. The drag target has no motion of its
+        own (it is where the user holds it), so there is nothing of it to negate."""
+        self.vel = -self.vel
 
     def step_params(self) -> StepParams:
         """The physics of the next call, from the params in force and the drag."""

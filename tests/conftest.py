@@ -23,6 +23,16 @@ def rng():
     return np.random.default_rng(12345)
 
 
+class FakeClock:
+    """A clock that moves only when a test says so (`now`, seconds)."""
+
+    def __init__(self, now=100.0):
+        self.now = now
+
+    def __call__(self):
+        return self.now
+
+
 def run_cli(*args, timeout=300, env=None):
     """Run `python -m lab ARGS` and return the CompletedProcess (text mode)."""
     return subprocess.run([sys.executable, "-m", "lab", *map(str, args)], capture_output=True, text=True,

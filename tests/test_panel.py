@@ -323,3 +323,47 @@ def test_the_gas_scene_and_a_bad_time_constant(driver, output_dir):
     assert panel.model.sim.params.thermostat_tau == 0.05 and panel.dpg.get_value("input:thermostat_tau") == "0.05"
     assert panel.dpg.get_value("msg:thermostat_tau").startswith("thermostat_tau =")
     panel.screenshot(output_dir / "panel-gas.png")
+
+
+def block_row(shot, panel):
+    """The mean canvas row of the particles' (blue) pixels: smaller is higher up."""
+    canvas = canvas_pixels(shot, panel)
+    rows, _ = np.nonzero((canvas[..., 2] > 150) & (canvas[..., 0] < 120))
+    return rows.mean()
+
+
+def test_rewind_reverse_save_and_load_from_real_clicks(driver, output_dir, tmp_path):
+    panel = driver.panel
+    model = panel.model
+    driver.frames(90)  # the block falls for a while; the history keeps its states
+    assert len(model.history) >= 20
+    latest = model.sim.frame
+    row_now = block_row(panel.screenshot(output_dir / "panel-before-rewind.png"), panel)
+    (x0, y0), (x1, y1) = panel.dpg.get_item_rect_min("slider:rewind"), panel.dpg.get_item_rect_max("slider:rewind")
+    xdo("mousemove", int(driver.origin[0] + x0 + 4), int(driver.origin[1] + (y0 + y1) / 2))
+    driver.frames(2)
+    xdo("click", 1)
+    driver.frames(4)
+    assert model.scrub_index is not None and model.paused and model.sim.frame < latest - 20
+    scrubbed = model.sim.frame
+    row_then = block_row(panel.screenshot(output_dir / "panel-rewound.png"), panel)
+    assert row_then < row_now - 5  # the picture moved back: the block is higher up, where it was
+    assert "Rewound" in panel.dpg.get_value("text:status")
+    driver.click("button:pause")  # Resume: on from the scrubbed state
+    driver.frames(10)
+    assert not model.paused and scrubbed < model.sim.frame < latest
+    falling = model.sim.vel[:, 1].mean()
+    driver.click("button:reverse")
+    assert "velocity Verlet is time-symmetric" in panel.dpg.get_value("text:status")
+    assert falling < 0 < model.sim.vel[:, 1].mean()  # it was falling; reversed, it rises
+    path = tmp_path / "panel.npz"
+    driver.type_into("input:snapshot", str(path))
+    driver.click("button:save")
+    assert path.is_file() and "saved" in panel.dpg.get_value("text:snapshot")
+    from sim import Simulation
+    saved = Simulation.load(path)
+    driver.frames(20)
+    assert model.sim.frame > saved.frame
+    driver.click("button:load")
+    assert model.sim.frame == saved.frame and model.paused and np.array_equal(model.sim.pos, saved.pos)
+    assert "loaded" in panel.dpg.get_value("text:snapshot")

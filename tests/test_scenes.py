@@ -110,7 +110,8 @@ def test_chart_quick_writes_every_row(tmp_path):
                        capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stderr[-3000:]
     for name in ("sweep.csv", "stability.csv", "stability.md", "work_precision.png", "work_precision.svg",
-                 "stability.png", "stability.svg", "chart.rrd"):
+                 "stability.png", "stability.svg", "reversibility.csv", "reversibility.png", "reversibility.svg",
+                 "chart.rrd"):
         assert (out / name).stat().st_size > 0, name
     rows = list(csv.DictReader(open(out / "sweep.csv")))
     from lab.chart import QUICK_DTS
@@ -121,4 +122,10 @@ def test_chart_quick_writes_every_row(tmp_path):
     assert sum(r["mode"] == "auto" for r in rows) == 3
     stab = list(csv.DictReader(open(out / "stability.csv")))
     assert len(stab) == 12
+    reversal = list(csv.DictReader(open(out / "reversibility.csv")))
+    from lab.chart import QUICK_REVERSAL_STEPS
+    assert len(reversal) == 2 * 4 * len(QUICK_REVERSAL_STEPS)  # crystal and liquid, four integrators
+    at_1000 = {(r["scene"], r["integrator"]): float(r["distance_over_r0"]) for r in reversal if r["steps"] == "1000"}
+    for scene in ("crystal", "liquid"):
+        assert at_1000[(scene, "verlet")] < 1e-12 < at_1000[(scene, "euler")]
     assert "[" in r.stderr or "/" in r.stderr  # progress was shown

@@ -3,16 +3,10 @@ recording that follows them (never a failed frame)."""
 
 import pytest
 
+from conftest import FakeClock
+
 from lab.session import Session
 from sim import BlowUp, Params, Simulation
-
-
-class FakeClock:
-    def __init__(self):
-        self.now = 100.0
-
-    def __call__(self):
-        return self.now
 
 
 def test_frames_are_timed_from_the_previous_one():
