@@ -184,10 +184,11 @@ HEADER = ("particles  obst  p-steps/s     ns/p-step    steps  compile_s  rss_MB 
 
 def bench_recording(n_particles: int, frames: int, steps_per_frame: int = 10, budget: float | None = None,
                     tmpdir=None) -> dict:
-    """Wall time of the same headless run without and with a recording to a file, in one process; the
-    overhead is (with - without) / without. Both runs go through a `lab.session.Session`, as `particle-lab run`
-    does; the recording's first frame (the state before the timed frames) is logged before the clock starts and
-    is not counted in `logged_frames`. `budget` as in Recorder (None: every frame is logged)."""
+    """Wall time of the same headless run without a recording, with one without the run's full state (lab.resume)
+    and with one carrying it (the default), in one process; each overhead is (with - without) / without. Every
+    run goes through a `lab.session.Session`, as `particle-lab run` does; a recording's first frame (the state
+    before the timed frames) is logged before the clock starts and is not counted in `logged_frames`. `budget`
+    as in Recorder (None: every frame is logged)."""
     import pathlib
     import tempfile
 
@@ -196,23 +197,27 @@ def bench_recording(n_particles: int, frames: int, steps_per_frame: int = 10, bu
     params = Params(grid_size=grid_size, obstacles_on=False)
     warm = Simulation(params)
     warm.step(2)
-    timings = {}
+    timings, sizes, logged = {}, {}, {}
     with tempfile.TemporaryDirectory(dir=tmpdir) as tmp:
-        path = pathlib.Path(tmp) / "bench.rrd"
-        for mode in ("off", "on"):
+        for mode in ("off", "no_state", "on"):
+            path = pathlib.Path(tmp) / f"bench-{mode}.rrd"
             sim = Simulation(params)
             sim.step(1)
             session = Session(sim)
-            if mode == "on":
-                session.start_recording(path=path, budget=budget)
+            if mode != "off":
+                session.start_recording(path=path, budget=budget, full_state=mode == "on")
             t0 = time.perf_counter()
             for _ in range(frames):
                 session.advance_frame(steps_per_frame)
             recorder = session.stop_recording()
             timings[mode] = time.perf_counter() - t0
-        size = path.stat().st_size
-        logged = len(recorder.logged_frames) - 1
+            if recorder is not None:
+                sizes[mode] = path.stat().st_size
+                logged[mode] = len(recorder.logged_frames) - 1
     return {"particles": sim.n, "frames": frames, "steps_per_frame": steps_per_frame, "budget": budget,
-            "wall_off_s": timings["off"], "wall_on_s": timings["on"],
-            "overhead": timings["on"] / timings["off"] - 1.0, "logged_frames": logged,
-            "rrd_bytes": size, "rrd_bytes_per_logged_frame": size / max(logged, 1)}
+            "wall_off_s": timings["off"], "wall_on_s": timings["on"], "wall_no_state_s": timings["no_state"],
+            "overhead": timings["on"] / timings["off"] - 1.0,
+            "overhead_no_state": timings["no_state"] / timings["off"] - 1.0,
+            "logged_frames": logged["on"], "logged_frames_no_state": logged["no_state"],
+            "rrd_bytes": sizes["on"], "rrd_bytes_per_logged_frame": sizes["on"] / max(logged["on"], 1),
+            "rrd_bytes_per_logged_frame_no_state": sizes["no_state"] / max(logged["no_state"], 1)}

@@ -1,7 +1,7 @@
 """One run of the lab: a simulation, the recording that follows it (if any), and the hook that ends each frame.
 
 Contract. `Session(sim)` owns `sim` and at most one `Recorder` at a time. `start_recording(path=..., spawn=...,
-connect=..., max_arrows=..., budget=...)` opens a Recorder on this simulation (the arguments are Recorder's) and
+connect=..., max_arrows=..., budget=..., full_state=...)` opens a Recorder on this simulation (the arguments are Recorder's) and
 logs the current state as the recording's first frame; if the recorder cannot start, the exception propagates
 and the session stays without one. `advance_frame(steps)` steps the simulation and ends the frame;
 `end_frame()` ends a frame that the caller stepped itself (in pieces, as `run --verify` does). Ending a frame
@@ -36,12 +36,13 @@ class Session:
         return self.recorder is not None
 
     def start_recording(self, path=None, spawn: bool = False, connect: str | None = None, max_arrows: int = 2000,
-                        budget: float | None = None):
+                        budget: float | None = None, full_state: bool = True):
         """Open a Recorder (see lab.recorder) and log the current state as its first frame; return it."""
         if self.recorder is not None:
             raise RuntimeError("already recording; stop_recording() first")
         from .recorder import Recorder  # Rerun loads only when a recording is asked for
-        recorder = Recorder(self.sim, path=path, spawn=spawn, connect=connect, max_arrows=max_arrows, budget=budget)
+        recorder = Recorder(self.sim, path=path, spawn=spawn, connect=connect, max_arrows=max_arrows, budget=budget,
+                            full_state=full_state)
         try:
             recorder.log_frame(self.sim, force=True)
         except BaseException:
