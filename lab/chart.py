@@ -1,17 +1,24 @@
-"""`particle-lab chart`: speed against accuracy (work-precision), the stability map, and where `auto` dt lands.
+"""`particle-lab chart`: speed against accuracy (work-precision), the stability map, orders, reversibility.
 
 Contract. `run_chart(scenes, integrators, dts, out, quick, scheduler)` runs every scene x integrator x dt to the
-scene's horizon and records cost (wall seconds per simulated second, particle-steps/s) and accuracy (RMS position
-error at the horizon against the closed form where there is one, else against the same scene with RK4 at a time
-step 16 times smaller than the smallest swept; and the relative energy drift of the ledger-corrected total). It
-also bisects the largest stable dt of every scene x integrator (`sim.scenes.stable`) and compares the `spring`
-scene with theory. Every run is an independent task on dask.distributed: a LocalCluster of this machine's cores
-by default (one numba thread per worker), an existing cluster with `scheduler`; results do not depend on where a
-task ran (each task builds its own simulation, the physics is deterministic). Outputs in `out`: `sweep.csv`,
-`stability.csv`, `stability.md`, `work_precision.png/.svg` (log-log error against cost, one line per integrator,
-one panel per scene), `stability.png/.svg`, `reversibility.csv` and `reversibility.png/.svg` (how far the
-`reversal_scenes` of sim.scenes.REVERSIBILITY come back after N steps forward and N reversed, against N, per
-integrator), and `chart.rrd` (the same data in Rerun).
+scene's horizon, exactly (dt is rounded to divide the horizon, and the row reports the dt used: sim.scenes
+.horizon_steps), and records accuracy (sim.scenes.accuracy_run: the error at the horizon against the closed form
+for the spring, in phase space, else the RMS position error against the same scene with RK4 at a time step 16
+times smaller than the finest run; the energy error at the horizon and the largest over the run, and the energy
+the collisions put in, all over the energy in play) and cost (`cost_task`: seconds per step from interleaved,
+repeated, equally chunked timings, so doubling dt halves the cost per simulated second; also particle-steps/s).
+The `auto` time step's verlet row is one more row per scene (`mode` "auto"). It measures the order of
+convergence of every integrator on the smooth scenes over sim.scenes.ORDER_DTS, bisects the largest stable dt of
+every scene x integrator (`sim.scenes.stable`) and compares the `spring` scene with theory, and runs the
+reversibility test (sim.scenes.reversal_distances). Every run is an independent task on dask.distributed: a
+LocalCluster of this machine's cores by default (one numba thread per worker), an existing cluster with
+`scheduler`; results do not depend on where a task ran (each task builds its own simulation, the physics is
+deterministic), the costs do. Outputs in `out`: `sweep.csv`, `stability.csv`, `orders.csv`, `stability.md` (the
+stability table, the orders table and the cost(dt) / cost(2 dt) range), `work_precision.png/.svg` (per scene:
+error against cost, and the largest energy error against cost; one line per integrator, a star for auto),
+`stability.png/.svg`, `reversibility.csv` and `reversibility.png/.svg` (how far the `reversal_scenes` of
+sim.scenes.REVERSIBILITY come back after N steps forward and N reversed, against N, per integrator), and
+`chart.rrd` (the sweep in Rerun).
 """
 
 from __future__ import annotations
@@ -38,6 +45,11 @@ FULL_DTS = {
     "drop": (8e-4, 4e-4, 2e-4, 1e-4, 5e-5, 2.5e-5),
 }
 REFERENCE_REFINEMENT = 16
+COST_STEPS = 4000   # steps per timing (see step_cost)...
+COST_CALL = 500     # ...in calls of this many...
+COST_BLOCK_S = 0.03  # ...and at least this long
+COST_REPEATS = 5
+COST_SECONDS = 0.3
 REVERSAL_DT = 1e-4
 QUICK_REVERSAL_STEPS = (10, 30, 100, 300, 1000, 3000, 10000)
 FULL_REVERSAL_STEPS = QUICK_REVERSAL_STEPS + (30000, 100000)
@@ -47,56 +59,95 @@ REVERSAL_FLOOR = 1e-17  # an exact return (distance 0) is drawn here, below any 
 # ---------------------------------------------------------------------------------------------------- tasks
 def reference_task(scene: str, dt_min: float):
     """Positions at the horizon of the fine RK4 reference (closed form for spring)."""
-    from sim.scenes import SCENES, run_to, steps_for
+    from sim.scenes import SCENES, horizon_steps, run_to
     sc = SCENES[scene]
     if sc.exact is not None:
         return sc.exact(sc.horizon)
-    dt = dt_min / REFERENCE_REFINEMENT
+    steps, dt = horizon_steps(sc.horizon, dt_min / REFERENCE_REFINEMENT)
     sim = sc.make(dt, "rk4")
-    run_to(sim, steps_for(sc.horizon, dt))
+    run_to(sim, steps)
     return sim.pos.copy()
 
 
-def sweep_task(scene: str, integrator: str, dt: float, reference, label: str = "fixed"):
+def _time_steps(scene: str, integrator: str, dt: float, runs: dict) -> tuple[float, int]:
+    """(wall seconds, steps) of calls of COST_CALL steps, at least COST_STEPS of them and COST_BLOCK_S of wall time
+    (a tiny scene's steps take nanoseconds: a block that short would time the machine's jitter), from the run
+    kept in `runs` for this dt (a
+    fresh one from the scene's start when there is none, or after a blow-up; a blown-up call is not counted: its
+    guard replays the good steps, which would time the guard, not the steps)."""
     from sim import BlowUp
-    from sim.scenes import SCENES, run_to, steps_for
-    sc = SCENES[scene]
-    steps = steps_for(sc.horizon, dt)
-    sc.make(dt, integrator).step(1)  # compile / load the cache outside the timing
-    # Short runs are repeated until 0.2 s of wall time have passed; the fastest repeat is the cost (the least
-    # disturbed by the rest of the machine).
-    wall = math.inf
-    spent = 0.0
-    while spent < 0.2:
-        sim = sc.make(dt, integrator)
-        start = sim.energy()
-        e0 = start.total_plus_ledger
-        # The drift's scale: the energy in play (for the spring scene total + ledger starts at exactly 0, the
-        # spring's energy having been booked as put in from outside).
-        scale = max(abs(e0), abs(start.total))
+    from sim.scenes import SCENES
+    done, wall = 0, 0.0
+    while done < COST_STEPS or wall < COST_BLOCK_S:
+        if dt not in runs:
+            runs[dt] = SCENES[scene].make(dt, integrator)
+            runs[dt].step(1)  # the first call (cache load, first force evaluation) outside the timing
+        sim = runs[dt]
         t0 = time.perf_counter()
-        blowup = ""
         try:
-            run_to(sim, steps)
-        except BlowUp as exc:
-            blowup = str(exc)
-        run_wall = time.perf_counter() - t0
-        wall = min(wall, run_wall)
-        spent += run_wall
-        if blowup:
-            break
-    row = {"scene": scene, "integrator": integrator, "dt": dt, "mode": label, "steps": sim.steps,
-           "sim_time": sim.time, "wall_s": wall, "wall_per_sim_s": wall / max(sim.time, 1e-300),
-           "particle_steps_per_s": sim.n * sim.steps / max(wall, 1e-12), "particles": sim.n, "blowup": blowup}
-    if blowup:
-        row.update(error=math.inf, energy_drift=math.inf)
-    else:
-        diff = sim.pos - np.asarray(reference)
-        row["error"] = float(np.sqrt(np.mean(np.sum(diff * diff, axis=1))))
-        row["energy_drift"] = abs(sim.energy().total_plus_ledger - e0) / scale
+            sim.step(COST_CALL)
+        except BlowUp:
+            del runs[dt]
+            if done == 0 and sim.steps < COST_CALL:
+                return math.inf, 1  # it blows up within one call of its start: no cost to speak of
+            continue
+        wall += time.perf_counter() - t0
+        done += COST_CALL
+    return wall, done
+
+
+def cost_task(scene: str, integrator: str, dts):
+    """Wall seconds per step for each dt of one scene x integrator: the least of interleaved timings (a round
+    times every dt once, so a busy spell of a shared machine hits them alike), until COST_REPEATS rounds and
+    COST_SECONDS per dt have been spent. Every dt is timed over the same calls of COST_CALL steps, so the
+    per-call overhead is shared alike and doubling dt halves the cost per simulated second (the chart's caption
+    says so)."""
+    best = {dt: math.inf for dt in dts}
+    spent = {dt: 0.0 for dt in dts}
+    runs = {}
+    rounds = 0
+    while rounds < COST_REPEATS or min(spent.values()) < COST_SECONDS:
+        for dt in dts:
+            if math.isinf(best[dt]) and rounds > 0:
+                continue  # blew up at once last round too
+            wall, steps = _time_steps(scene, integrator, dt, runs)
+            best[dt] = min(best[dt], wall / steps)
+            spent[dt] += wall if math.isfinite(wall) else COST_SECONDS
+        rounds += 1
+    return {"scene": scene, "integrator": integrator, "cost": best}
+
+
+def sweep_task(scene: str, integrator: str, dt: float, reference, label: str = "fixed"):
+    """One accuracy row (the cost is added from `cost_task`)."""
+    from sim.scenes import SCENES, accuracy_run
+    acc = accuracy_run(scene, integrator, dt, reference)
+    row = {"scene": scene, "integrator": integrator, "dt": acc.dt, "dt_requested": dt, "mode": label,
+           "steps": acc.steps, "sim_time": acc.sim_time, "particles": SCENES[scene].make(acc.dt, integrator).n,
+           "error": acc.error, "energy_drift": acc.energy_drift, "energy_error_max": acc.energy_error_max,
+           "collision_gain": acc.collision_gain, "blowup": acc.blowup}
     row["host"] = os.uname().nodename
     row["pid"] = os.getpid()
     return row
+
+
+def add_costs(rows, costs):
+    """Into each row: cost per step, per simulated second, and particle-steps/s, from `cost_task` results."""
+    by_key = {(c["scene"], c["integrator"]): c["cost"] for c in costs}
+    for r in rows:
+        per_step = by_key[(r["scene"], r["integrator"])][r["dt"]]
+        r.update(cost_per_step_s=per_step, wall_per_sim_s=per_step / r["dt"],
+                 particle_steps_per_s=r["particles"] / per_step)
+
+
+def order_task(scene: str, integrator: str, reference):
+    """The measured order of convergence over sim.scenes.ORDER_DTS (no cost: accuracy only)."""
+    from sim.scenes import ORDER_DTS, THEORY_ORDER, accuracy_run, convergence_order
+    dts = ORDER_DTS[scene][integrator]
+    runs = [accuracy_run(scene, integrator, dt, reference) for dt in dts]
+    return {"scene": scene, "integrator": integrator, "order": convergence_order([r.dt for r in runs],
+                                                                               [r.error for r in runs]),
+            "theory_order": THEORY_ORDER[integrator], "order_dts": " ".join(f"{r.dt:.3g}" for r in runs),
+            "order_errors": " ".join(f"{r.error:.3g}" for r in runs)}
 
 
 def reversibility_task(scene: str, integrator: str, steps):
@@ -119,16 +170,15 @@ def stability_task(scene: str, integrator: str):
     return row
 
 
-def auto_task(scene: str, reference):
-    """Where the auto time step lands: the verlet run at `auto_dt` of the scene's params."""
-    from sim.scenes import SCENES
+def auto_dt_of(scene: str) -> float:
+    """The auto time step of the scene's params, rounded to end at the horizon (sim.scenes.horizon_steps)."""
+    from sim.scenes import SCENES, horizon_steps
     from sim.timestep import auto_dt
     sim = SCENES[scene].make(1e-4, "verlet")
-    dt = auto_dt(sim.params, spring_on=sim.picked is not None, n_particles=sim.n)
-    return sweep_task(scene, "verlet", dt, reference, label="auto")
+    return horizon_steps(SCENES[scene].horizon, auto_dt(sim.params, spring_on=sim.picked is not None,
+                                                        n_particles=sim.n))[1]
 
 
-# ---------------------------------------------------------------------------------------------------- driver
 def _client(scheduler):
     from distributed import Client, LocalCluster
     if scheduler:
@@ -149,39 +199,58 @@ def run_chart(scenes=("spring", "crystal", "drop"), integrators=INTEGRATORS, dts
     client, cluster = _client(scheduler)
     t0 = time.perf_counter()
     try:
-        refs = {s: client.submit(reference_task, s, min(dts_of[s]), pure=False) for s in scenes}
+        from sim.scenes import ORDER_DTS
+        finest = {s: min(dts_of[s] + tuple(d for i in integrators for d in ORDER_DTS.get(s, {}).get(i, ())))
+                  for s in scenes}
+        from sim.scenes import horizon_steps, SCENES
+        dts_of = {s: tuple(horizon_steps(SCENES[s].horizon, dt)[1] for dt in dts_of[s]) for s in scenes}
+        autos = {s: auto_dt_of(s) for s in scenes}
+        refs = {s: client.submit(reference_task, s, finest[s], pure=False) for s in scenes}
         futures = [client.submit(sweep_task, s, i, dt, refs[s], pure=False)
                    for s in scenes for i in integrators for dt in dts_of[s]]
-        futures += [client.submit(auto_task, s, refs[s], pure=False) for s in scenes]
+        futures += [client.submit(sweep_task, s, "verlet", autos[s], refs[s], "auto", pure=False) for s in scenes]
+        futures += [client.submit(cost_task, s, i, dts_of[s] + ((autos[s],) if i == "verlet" else ()), pure=False)
+                    for s in scenes for i in integrators]
+        futures += [client.submit(order_task, s, i, refs[s], pure=False)
+                    for s in scenes if s in ORDER_DTS for i in integrators]
         stab = [client.submit(stability_task, s, i, pure=False) for s in scenes for i in integrators]
         steps = QUICK_REVERSAL_STEPS if quick else FULL_REVERSAL_STEPS
         rev = [client.submit(reversibility_task, s, i, steps, pure=False)
                for s in (reversal_scenes or ()) for i in integrators]
         total = len(futures) + len(stab) + len(rev)
-        rows, stability, reversal = [], [], []
+        rows, stability, reversal, orders, costs = [], [], [], [], []
         for k, fut in enumerate(as_completed(futures + stab + rev), 1):
             result = fut.result()
             if "largest_stable_dt" in result:
                 stability.append(result)
+            elif "order" in result:
+                orders.append(result)
+            elif "cost" in result:
+                costs.append(result)
             elif "reversal" in result:
                 reversal.append(result)
             else:
                 rows.append(result)
             if progress:
-                what = (f" dt={result['dt']:.3g}" if "dt" in result else
-                        " reversibility" if "reversal" in result else " stability")
+                what = (f" dt={result['dt']:.3g}" if "dt" in result else " reversibility" if "reversal" in result
+                        else " order" if "order" in result else " cost" if "cost" in result else " stability")
                 progress(f"[{k}/{total}] {result['scene']} {result['integrator']}{what}"
                          f"  ({time.perf_counter() - t0:.0f} s)")
     finally:
         client.close()
         if cluster is not None:
             cluster.close()
+    add_costs(rows, costs)
     key = lambda r: (r["scene"], r["integrator"], r.get("mode", ""), r.get("dt", 0))
     rows.sort(key=key)
     stability.sort(key=lambda r: (r["scene"], INTEGRATORS.index(r["integrator"])))
     _write_csv(out / "sweep.csv", rows)
+    orders.sort(key=lambda r: (r["scene"], INTEGRATORS.index(r["integrator"])))
     _write_csv(out / "stability.csv", stability)
-    (out / "stability.md").write_text(stability_markdown(stability))
+    if orders:
+        _write_csv(out / "orders.csv", orders)
+    (out / "stability.md").write_text(stability_markdown(stability) + "\n" + orders_markdown(orders)
+                                      + "\n" + cost_markdown(rows))
     plot_work_precision(rows, scenes, integrators, out)
     plot_stability(stability, scenes, integrators, out)
     if reversal:
@@ -217,6 +286,41 @@ def stability_markdown(stability) -> str:
     return "\n".join(lines) + "\n"
 
 
+def orders_markdown(orders) -> str:
+    lines = ["| scene | integrator | measured order | theory | time steps |", "|---|---|---|---|---|"]
+    for r in orders:
+        lines.append(f"| {r['scene']} | {r['integrator']} | {r['order']:.3f} | {r['theory_order']} | "
+                     f"{r['order_dts']} |")
+    return "\n".join(lines) + "\n"
+
+
+def cost_ratios(rows) -> list[dict]:
+    """For each scene x fixed integrator, cost(dt) / cost(2 dt) of neighbouring rows (2 when doubling dt halves
+    the cost), for the rows that reached the horizon."""
+    out = []
+    groups = {}
+    for r in rows:
+        if r["mode"] == "fixed" and not r["blowup"] and math.isfinite(r["wall_per_sim_s"]):
+            groups.setdefault((r["scene"], r["integrator"]), {})[r["dt"]] = r["wall_per_sim_s"]
+    for (scene, integ), by_dt in sorted(groups.items()):
+        for dt in sorted(by_dt):
+            twice = next((d for d in by_dt if math.isclose(d, 2 * dt, rel_tol=1e-9)), None)
+            if twice is not None:
+                out.append({"scene": scene, "integrator": integ, "dt": dt, "ratio": by_dt[dt] / by_dt[twice]})
+    return out
+
+
+def cost_markdown(rows) -> str:
+    ratios = cost_ratios(rows)
+    if not ratios:
+        return ""
+    worst = max(ratios, key=lambda r: abs(r["ratio"] - 2.0))
+    lines = [f"cost(dt) / cost(2 dt) over {len(ratios)} pairs of fixed rows: {min(r['ratio'] for r in ratios):.3f} to "
+             f"{max(r['ratio'] for r in ratios):.3f} (2 = halving; furthest from it: {worst['scene']} "
+             f"{worst['integrator']} at dt = {worst['dt']:.3g})"]
+    return "\n".join(lines) + "\n"
+
+
 COLORS = {"euler": "#d62728", "symplectic_euler": "#ff7f0e", "verlet": "#2ca02c", "rk4": "#1f77b4"}
 
 
@@ -235,30 +339,39 @@ def _save_figure(fig, out, name, title):
     plt.close(fig)
 
 
+PANELS = (("error", "error at the horizon (spring: phase space; else RMS position)"),
+          ("energy_error_max", "largest energy error over the run / energy in play"))
+
+
 def plot_work_precision(rows, scenes, integrators, out):
+    """Two panels per scene, both against cost: the error at the horizon, and the largest ledger-corrected energy
+    error over the run (bounded for the symplectic methods, growing for Euler)."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    fig, axes = plt.subplots(1, len(scenes), figsize=(5.2 * len(scenes), 4.4), squeeze=False)
-    for ax, scene in zip(axes[0], scenes):
-        for integ in integrators:
-            pts = [(r["wall_per_sim_s"], r["error"]) for r in rows
-                   if r["scene"] == scene and r["integrator"] == integ and r["mode"] == "fixed"
-                   and math.isfinite(r["error"]) and r["error"] > 0]
-            if pts:
-                x, y = zip(*sorted(pts))
-                ax.loglog(x, y, "o-", color=COLORS[integ], label=integ)
-        for r in rows:
-            if r["scene"] == scene and r["mode"] == "auto" and math.isfinite(r["error"]) and r["error"] > 0:
-                ax.loglog([r["wall_per_sim_s"]], [r["error"]], "*", ms=16, color="black",
-                          label=f"auto dt = {r['dt']:.2g} (verlet)")
-        from matplotlib.ticker import NullFormatter
-        ax.xaxis.set_minor_formatter(NullFormatter())
-        ax.set_title(scene)
-        ax.set_xlabel("cost: wall s per simulated s")
-        ax.set_ylabel("RMS position error at the horizon")
-        _grid_and_legend(ax)
-    _save_figure(fig, out, "work_precision", "Work-precision: error against cost (lower left is better)")
+    from matplotlib.ticker import NullFormatter
+    fig, axes = plt.subplots(len(PANELS), len(scenes), figsize=(5.2 * len(scenes), 4.0 * len(PANELS)),
+                             squeeze=False)
+    for row_axes, (key, label) in zip(axes, PANELS):
+        for ax, scene in zip(row_axes, scenes):
+            for integ in integrators:
+                pts = [(r["wall_per_sim_s"], r[key]) for r in rows
+                       if r["scene"] == scene and r["integrator"] == integ and r["mode"] == "fixed"
+                       and math.isfinite(r[key]) and r[key] > 0 and math.isfinite(r["wall_per_sim_s"])]
+                if pts:
+                    x, y = zip(*sorted(pts))
+                    ax.loglog(x, y, "o-", color=COLORS[integ], label=integ)
+            for r in rows:
+                if r["scene"] == scene and r["mode"] == "auto" and math.isfinite(r[key]) and r[key] > 0:
+                    ax.loglog([r["wall_per_sim_s"]], [r[key]], "*", ms=16, color="black",
+                              label=f"auto dt = {r['dt']:.2g} (verlet)")
+            ax.xaxis.set_minor_formatter(NullFormatter())
+            ax.set_title(scene)
+            ax.set_xlabel(f"cost: wall s per simulated s (least of {COST_REPEATS}+ timings of {COST_STEPS} steps)")
+            ax.set_ylabel(label, fontsize=8)
+            _grid_and_legend(ax)
+    _save_figure(fig, out, "work_precision", "Work-precision: error against cost (lower left is better); the cost "
+                 "is per step from calibrated repeated runs, so doubling dt halves it")
 
 
 def plot_stability(stability, scenes, integrators, out):
@@ -336,8 +449,9 @@ def main_chart(args) -> int:
     scenes = tuple(args.scene) if args.scene else ("spring", "crystal", "drop")
     integrators = tuple(args.integrators) if args.integrators else INTEGRATORS
     rows, stability = run_chart(scenes, integrators, args.dts, args.out, args.quick, args.scheduler,
-                                progress=lambda m: print(m, file=sys.stderr, flush=True))
-    print(stability_markdown(stability))
+                                progress=lambda m: print(m, file=sys.stderr, flush=True),
+                                reversal_scenes=() if args.no_reversibility else ("crystal", "liquid"))
+    print((pathlib.Path(args.out) / "stability.md").read_text())
     print(f"wrote {args.out}/sweep.csv, stability.csv, stability.md, work_precision.png/.svg, stability.png/.svg, "
           f"reversibility.csv, reversibility.png/.svg, chart.rrd")
     return 0

@@ -8,7 +8,8 @@
 
 Contract: bad arguments or parameter values print ONE line naming the field and its allowed range to stderr and
 exit with code 2. A blow-up in `run` prints what happened and exits with code 3 (the JSON, if asked for, is still
-printed, with `nan: true`).
+printed, with `nan: true`). The accuracy watchdog's warnings (sim.watchdog) are printed to stderr, one line each,
+and are in the JSON; with `--strict` they make `run` exit with code 4.
 
 Scenes and the heat bath (panel, `run` and `measure`): `--scene solid|liquid|gas` starts that state of matter
 (`sim.matter`; default the seed's demo) and the other parameter flags then change its params (`--grid-size` its
@@ -28,6 +29,7 @@ from sim import INTEGRATORS, Params, matter
 
 EXIT_USAGE = 2
 EXIT_BLOWUP = 3
+EXIT_INACCURATE = 4  # run --strict: the accuracy watchdog raised a warning
 
 
 class _OneLineParser(argparse.ArgumentParser):
@@ -146,6 +148,9 @@ def build_parser():
     run.add_argument("--verify", type=int, default=0, metavar="K",
                      help="cross-check grid forces against brute force every K-th step")
     run.add_argument("--json", action="store_true", help="print one JSON object")
+    run.add_argument("--strict", action="store_true",
+                     help=f"exit with code {EXIT_INACCURATE} if the accuracy watchdog warns (energy error or "
+                          f"energy put in by collisions past its threshold: sim.watchdog)")
     run.add_argument("--record", nargs="?", const="", metavar="FILE.rrd",
                      help="write a Rerun recording (default path: recordings/<timestamp>.rrd)")
     run.add_argument("--spawn", action="store_true", help="stream to a newly spawned Rerun viewer")
@@ -180,7 +185,10 @@ def build_parser():
     chart.add_argument("--dts", nargs="+", type=float, help="time steps (default: per scene)")
     chart.add_argument("--out", default="chart", help="output folder (default ./chart)")
     chart.add_argument("--quick", action="store_true", help="a smaller sweep (under 2 minutes on 2 cores)")
-    chart.add_argument("--scheduler", default=None, help="address of a running dask scheduler")
+    chart.add_argument("--scheduler", default=None,
+                       help="address of a running dask scheduler (e.g. tcp://127.0.0.1:8786; default: a local "
+                            "cluster of this machine's cores)")
+    chart.add_argument("--no-reversibility", action="store_true", help="leave out the reversibility runs")
 
     replay = sub.add_parser("replay", help="open a recording in the Rerun viewer")
     replay.error = parser.error
@@ -203,6 +211,9 @@ def build_parser():
 
 
 def main(argv=None) -> int:
+    # Rerun's Rust side logs its warnings to stderr (a file it cannot read, say); the lab reports those in its
+    # own one line, so only Rerun's errors are let through (RUST_LOG set by the user wins).
+    os.environ.setdefault("RUST_LOG", "error")
     parser = build_parser()
     args = parser.parse_args(argv)
     if args.command == "run":
@@ -284,14 +295,20 @@ def cmd_run(args) -> int:
               f"(+ ledger {report['energy_final_plus_ledger']:.6g}); clamp hits {report['clamp_hits']}, "
               f"collisions {report['collisions']}, max penetration {report['max_penetration']:.3g}, "
               f"escaped {report['escaped']}")
-        print(f"T {report['temperature']:.4g} (T/lambda {_or_nan(report['temperature_over_lambda']):.4g}), "
-              f"pressure virial {report['pressure_virial']:.4g}, wall {_or_nan(report['pressure_wall']):.4g}, "
-              f"psi6 {report['psi6']:.3f}")
+        print(f"T {_or_nan(report['temperature']):.4g} (T/lambda {_or_nan(report['temperature_over_lambda']):.4g}), "
+              f"pressure virial {_or_nan(report['pressure_virial']):.4g}, wall {_or_nan(report['pressure_wall']):.4g}, "
+              f"psi6 {_or_nan(report['psi6']):.3f}")
         if report["max_verify_error"] is not None:
             print(f"grid vs brute force: largest relative deviation {report['max_verify_error']:.3g}")
+        print(f"accuracy: energy error {report['energy_error']:.3g}, energy put in by collisions "
+              f"{report['collision_gain']:.3g} (of the energy in play)")
+    for line in report["warnings"]:
+        sys.stderr.write(f"particle-lab: warning: {line}\n")
     if report["blowup"]:
         sys.stderr.write(f"particle-lab: {report['blowup']['message']}\n")
         return EXIT_BLOWUP
+    if args.strict and report["warnings"]:
+        return EXIT_INACCURATE
     if report["interrupted"]:
         sys.stderr.write("particle-lab: interrupted; the recording ends at the last complete frame\n")
         return 130

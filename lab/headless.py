@@ -6,7 +6,9 @@ dict (see `particle-lab run --help`). With `verify_every` K > 0, the grid forces
 brute-force reference after every K-th step and the largest relative deviation (max |F_grid - F_ref| /
 max |F_ref|) is reported. The instruments' reading of the final state (`sim.measure()`) is reported as
 `temperature`, `temperature_over_lambda`, `pressure_virial`, `pressure_wall` and `psi6` (a figure that is not
-finite, such as the wall pressure before any step, as null, so the report stays valid JSON). A blow-up stops the run; the report then has `nan: true` and a `blowup` entry naming
+finite, such as the wall pressure before any step, as null, so the report stays valid JSON). The accuracy watchdog
+(sim.watchdog) checks the energy every CHECK_EVERY frames and at the end: `energy_error`, `collision_gain` and
+`warnings` (one line each) are in the report. A blow-up stops the run; the report then has `nan: true` and a `blowup` entry naming
 the particle and the step. Every complete frame is ended with `session.end_frame()` (where the recording hooks
 in), never a failed one. `stop()` (if given: the CLI's Ctrl-C and SIGTERM) is asked before each frame, and a
 KeyboardInterrupt is caught: either stops the run between frames, and the report then has `interrupted: true`.
@@ -21,8 +23,12 @@ import time
 import numpy as np
 
 from sim import BlowUp, Simulation
+from sim.watchdog import Watchdog
 
 from .session import Session
+
+
+CHECK_EVERY = 10  # frames between the watchdog's checks (each costs an energy evaluation: a pass over the pairs)
 
 
 def force_deviation(sim: Simulation) -> float:
@@ -37,6 +43,8 @@ def run_headless(session: Session, frames: int, steps_per_frame: int = 10, verif
     sim = session.sim
     params = sim.params
     e0 = sim.energy()
+    watchdog = Watchdog()
+    watchdog.check(sim, e0)
     steps0 = sim.steps
     max_err = None
     blowup = None
@@ -44,7 +52,9 @@ def run_headless(session: Session, frames: int, steps_per_frame: int = 10, verif
     t0 = time.perf_counter()
     done_since_verify = 0
     try:
-        for _ in range(frames):
+        for frame in range(frames):
+            if frame % CHECK_EVERY == CHECK_EVERY - 1:
+                watchdog.check(sim)
             if stop is not None and stop():
                 interrupted = True
                 break
@@ -70,6 +80,7 @@ def run_headless(session: Session, frames: int, steps_per_frame: int = 10, verif
         interrupted = True
     wall = time.perf_counter() - t0
     e1 = sim.energy()
+    watchdog.check(sim, e1)
     m = sim.measure()
     return {
         "particles": sim.n,
@@ -92,6 +103,9 @@ def run_headless(session: Session, frames: int, steps_per_frame: int = 10, verif
         "pressure_virial": _finite_or_none(m.pressure.virial),
         "pressure_wall": _finite_or_none(m.pressure.wall),
         "psi6": _finite_or_none(m.psi6),
+        "energy_error": watchdog.energy_error,
+        "collision_gain": watchdog.collision_gain,
+        "warnings": watchdog.warnings,
         "nan": blowup is not None,
         "blowup": blowup,
         "interrupted": interrupted,

@@ -1,7 +1,8 @@
 """Rewind: the last seconds of a run as a ring buffer of whole states, with a stated bound on its memory.
 
 Contract. `History(seconds=SECONDS, max_bytes=MAX_BYTES)` keeps states (`sim.snapshot.RunState`, from
-`Simulation.capture()`) spread over the last `seconds` of wall time: `offer(sim)` captures one when the previous
+`Simulation.capture()`) spread over the last `seconds` of running time (wall time between offers, a gap longer
+than MAX_GAP, such as a pause, counted as MAX_GAP: the states before a pause are still there after it): `offer(sim)` captures one when the previous
 is at least `seconds / capacity` old, and drops the oldest when full or older than `seconds`. The capacity is as many states as fit in
 `max_bytes` (at most MAX_STATES): a state costs about 72 bytes a particle on the neighbour-list path (positions,
 velocities, forces, the slot order and build positions), so 100 particles keep MAX_STATES states (2 MB) and a
@@ -19,6 +20,7 @@ import time
 SECONDS = 5.0
 MAX_BYTES = 200_000_000
 MAX_STATES = 300  # 60 a second over SECONDS: a state per frame at 60 fps for small scenes
+MAX_GAP = 0.25    # s: the most that one gap between offers adds to the running time
 
 
 class History:
@@ -29,6 +31,8 @@ class History:
         self._states: collections.deque = collections.deque()
         self._times: collections.deque = collections.deque()
         self.state_bytes = 0
+        self._running = 0.0     # running time: what states' ages are measured in
+        self._last_wall = None  # the wall time of the last offer
         self.capacity = MAX_STATES
         self.why_off = ""
 
@@ -47,10 +51,18 @@ class History:
 
     def offer(self, sim, now: float | None = None) -> bool:
         """Capture `sim` if a state is due (see module); returns whether it did."""
-        now = self._clock() if now is None else now
+        wall = self._clock() if now is None else now
+        interval = self.seconds / max(self.capacity, 1)
+        resumed = self._last_wall is None and bool(self._times)  # the first offer after a resume: taken
+        if self._last_wall is not None:
+            self._running += min(max(wall - self._last_wall, 0.0), MAX_GAP)
+        elif resumed:
+            self._running += interval  # one interval after the state resumed from
+        self._last_wall = wall
+        now = self._running
         if self.capacity == 0:
             return False
-        if self._times and now - self._times[-1] < self.seconds / self.capacity:
+        if self._times and not resumed and now - self._times[-1] < interval:
             return False
         state = sim.capture()
         if state.nbytes != self.state_bytes:
@@ -69,15 +81,20 @@ class History:
     def at(self, index: int):
         return self._states[index]
 
-    def age(self, index: int, now: float | None = None) -> float:
-        """Wall seconds since state `index` was taken."""
-        return (self._clock() if now is None else now) - self._times[index]
+    def age(self, index: int) -> float:
+        """Running seconds from state `index` to the newest."""
+        return self._times[-1] - self._times[index]
 
     def truncate_after(self, index: int):
+        """Drop the states after `index`; running time goes on from state `index`'s."""
         while len(self._states) > index + 1:
             self._states.pop()
             self._times.pop()
+        if self._times:
+            self._running = self._times[-1]
+        self._last_wall = None
 
     def clear(self):
         self._states.clear()
         self._times.clear()
+        self._last_wall = None

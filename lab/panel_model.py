@@ -33,10 +33,13 @@ its values into widgets, so all of it runs and is tested without a display.
   expect with the integrator in force (REVERSE_NOTES: velocity Verlet retraces its steps, Euler does not).
   Rewind: while running, `advance()` offers each frame to `history` (lab.history: the last seconds of states,
   at most 200 MB); `scrub(i)` pauses and shows state i (0 the oldest), `resume()` goes on from the state shown
-  and drops the later ones (Pause/Resume does the same while scrubbed). Snapshots: `save(path=None)` writes
-  the run's state (sim.snapshot; default `snapshots/<timestamp>.npz`) with the scene's name, `load(path,
-  frame=None)` continues a saved run, or a recording's frame `frame` (lab.resume) for a `.rrd`; a file that
+  and drops the later ones (Pause/Resume does the same while scrubbed); a recording ends at a scrub (its frames
+  only go forward) and Resume starts a new one from the state shown; pending edits are dropped. Snapshots:
+  `save(path=None)` writes the run's state (sim.snapshot; default `snapshots/<timestamp>.npz`) with the scene's
+  name, `load(path, frame=None)` continues a saved run, or a recording's frame `frame` (lab.resume) for a `.rrd`; a file that
   cannot be read changes nothing and `snapshot_text` says why. A loaded run restarts from its own start.
+- Accuracy: every read-out feeds `watchdog` (sim.watchdog); a warning it raises becomes the `status` line (and
+  pauses the run with `pause_on_warning`); the read-out shows its energy error and the collisions' energy gain.
 - Read-outs: `frame_shown()` counts a displayed frame (for `fps` and the steady frame rate `steady_report()`);
   `refresh_readouts()`, every READOUT_EVERY-th frame, samples the energy into `energy_history` (for the plot,
   `energy_series()`), reads the instruments once (`measurements`: `sim.measure()`, the temperature, T/lambda, the
@@ -57,6 +60,7 @@ from typing import NamedTuple
 
 from sim import BlowUp, Params, Simulation
 from sim import snapshot
+from sim.watchdog import Watchdog
 
 from .controls import BOOL_FIELDS, NUMERIC_FIELDS, Controls
 from .history import History
@@ -131,7 +135,10 @@ class PanelModel:
         self._step_cost = 1e-6 * max(self.sim.n, 1) / 5.0  # seconds per step, refined as it runs
         self.steps_per_s = 0.0  # stepping rate of the last frame, stepping time only
         self.history = History()
+        self.watchdog = Watchdog()
+        self.pause_on_warning = False  # a warning is always shown; with this it also pauses the run
         self.scrub_index: int | None = None  # the history state shown while scrubbing
+        self._record_on_resume = False       # recording was on when the scrub began
         self.snapshot_text = ""
 
     @property
@@ -191,8 +198,9 @@ class PanelModel:
         if recording:
             self.set_recording(False)
         self.session = Session(sim)
-        self._controls = Controls(self.session.sim)  # the pending edits are in its params now
+        self._controls = Controls(self.session.sim)  # a fresh start: nothing pending
         self.history.clear()
+        self.watchdog = Watchdog()
         self.scrub_index = None
         self.scene = scene
         self.paused = False
@@ -237,8 +245,15 @@ class PanelModel:
         if len(self.history) == 0:
             return False
         index = max(0, min(int(index), len(self.history) - 1))
+        if self.recording:
+            # A recording's frames only go forward: it ends here, and Resume starts a new one from the state shown.
+            self.set_recording(False)
+            self._record_on_resume = True
         self.sim.restore(self.history.at(index))
-        self._controls = Controls(self.sim)  # the params of that moment
+        self._controls = Controls(self.sim)  # the params of that moment: pending edits are dropped
+        for field in EDIT_FIELDS:
+            self.messages[field] = Message()
+        self.watchdog = Watchdog()  # its numbers were the later states'; it starts again from here
         self.scrub_index = index
         kept = [sample for sample in self.energy_history if sample[0] <= self.sim.time]  # the plot goes back too
         self.energy_history = collections.deque(kept, maxlen=ENERGY_HISTORY)
@@ -252,6 +267,9 @@ class PanelModel:
             self.history.truncate_after(self.scrub_index)
             self.scrub_index = None
             self.status = Message()
+            if self._record_on_resume:
+                self._record_on_resume = False
+                self.set_recording(True)
 
     def resume(self):
         """Go on from the state shown (after a scrub, the later states are dropped)."""
@@ -452,6 +470,9 @@ class PanelModel:
         sim = self.sim
         m = self.measurements = sim.measure()
         e = m.energy
+        for line in self.watchdog.check(sim, e):
+            self.status = Message(f"Warning: {line}" + (" (paused)" if self.pause_on_warning else ""))
+            self.paused = self.paused or self.pause_on_warning
         self.energy_history.append((sim.time, e.total_plus_ledger, e.kinetic, e.potential + e.gravity))
         self.speeds = speed_plot(sim.vel)
         bath = f"bath at {sim.params.thermostat_target:.4g}" if sim.params.thermostat_on else "bath off"
@@ -466,6 +487,7 @@ class PanelModel:
             f"collisions {sim.collisions:,d}",
             f"T {m.temperature:.4g}  T/lambda {m.temperature_over_lambda:.4g}  ({bath})  psi6 {m.psi6:.3f}",
             f"pressure: virial {p.virial:.4g}   wall {p.wall:.4g} (over the last {p.window:.3g} s)",
+            f"energy error {self.watchdog.energy_error:.2g}   collision gain {self.watchdog.collision_gain:.2g}   "
             f"picked {sim.picked if sim.picked is not None else '-'}" + ("   PAUSED" if self.paused else ""),
         ]
         return True

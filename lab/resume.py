@@ -59,30 +59,16 @@ def log_state(rec, sim, previous_rebuilds: int | None) -> int:
     return rebuilds
 
 
-def _column(name):
-    entity, component = name
+def _column(entity, component):
     return f"/state/{entity}:{component}"
 
 
-def _read(path, frame: int | None):
-    """Rows of the state entities at `frame` (latest-at), or the frames with a logged state (frame None)."""
-    with rr.server.Server(host="127.0.0.1", datasets={"run": [str(path)]}) as server:
-        client = server.client()  # client and dataset must stay alive while the query runs
-        dataset = client.get_dataset("run")
-        if frame is None:
-            table = dataset.filter_contents(["/state/run"]).reader(index="frame").to_arrow_table()
-            return [row["frame"] for row in table.select(["frame", "/state/run:meta"]).to_pylist()
-                    if row["/state/run:meta"] is not None]
-        reader = dataset.filter_contents(["/state/**"]).reader(index="frame", fill_latest_at=True,
-                                                              using_index_values=np.array([frame], np.int64))
-        rows = reader.to_arrow_table().to_pylist()
-        static = dataset.filter_contents(["/state/initial"]).reader(index=None).to_arrow_table().to_pylist()
-    return rows, static
-
-
-def logged_frames(path) -> list[int]:
-    """The frames of the recording at `path` that carry a full state."""
-    return sorted(_read(_checked(path), None))
+def _values(table, column, dtype):
+    """The list in `column` of the table's first row, as a numpy array (no Python floats in between)."""
+    cell = table.column(column)[0]
+    if not cell.is_valid:
+        raise KeyError(column)
+    return cell.values.to_numpy(zero_copy_only=False).astype(dtype, copy=False)
 
 
 def _checked(path) -> pathlib.Path:
@@ -92,33 +78,73 @@ def _checked(path) -> pathlib.Path:
     return path
 
 
+def _serve(path):
+    """Rerun's catalog server over the one recording (a file it cannot read is our message: the CLI sets
+    RUST_LOG=error so the server's own warning does not add a line)."""
+    return rr.server.Server(host="127.0.0.1", datasets={"run": [str(path)]})
+
+
+def _logged(dataset) -> list[int]:
+    selection = dataset.filter_contents(["/state/run"])
+    table = selection.reader(index="frame").to_arrow_table()
+    meta = _column("run", "meta")
+    if meta not in table.column_names:
+        return []
+    return sorted(f for f, m in zip(table.column("frame").to_pylist(), table.column(meta).to_pylist()) if m)
+
+
+def _opened(path, action):
+    """`action(dataset)` with the recording served; a file Rerun cannot read is a SnapshotError naming it."""
+    try:
+        with _serve(path) as server:
+            client = server.client()  # client and dataset must stay alive while the query runs
+            return action(client.get_dataset("run"))
+    except SnapshotError:
+        raise
+    except Exception as exc:  # the catalog's errors are of its own kinds (DataFusion, FFI, runtime)
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise SnapshotError(f"{path}: not a readable recording ({first})") from None
+
+
+def logged_frames(path) -> list[int]:
+    """The frames of the recording at `path` that carry a full state."""
+    path = _checked(path)
+    return _opened(path, _logged)
+
+
 def read_state(path, frame: int) -> RunState:
     """See the module docstring."""
     path = _checked(path)
+
+    def query(dataset):
+        frames = _logged(dataset)
+        if not frames:
+            raise SnapshotError(f"{path}: the recording holds no run state (recorded before particle-lab logged "
+                                f"it, or without it)")
+        if frame not in frames:
+            before = [f for f in frames if f < frame]
+            after = [f for f in frames if f > frame]
+            near = ", ".join(str(f) for f in ([before[-1]] if before else []) + ([after[0]] if after else []))
+            raise MissingFrame(f"{path}: frame {frame} was not logged (the recording skipped it, or the run "
+                               f"ended before it); nearest logged: {near}")
+        row = dataset.filter_contents(["/state/**"]).reader(
+            index="frame", fill_latest_at=True, using_index_values=np.array([frame], np.int64)).to_arrow_table()
+        static = dataset.filter_contents(["/state/initial"]).reader(index=None).to_arrow_table()
+        return row, static
+
+    row, static = _opened(path, query)
     try:
-        frames = logged_frames(path)
-    except (ValueError, OSError, RuntimeError) as e:
-        raise SnapshotError(f"{path}: not a readable recording ({str(e).splitlines()[0] if str(e) else e})") from None
-    if not frames:
-        raise SnapshotError(f"{path}: the recording holds no run state (recorded before particle-lab logged it, "
-                            f"or with it off)")
-    if frame not in frames:
-        before = [f for f in frames if f < frame]
-        after = [f for f in frames if f > frame]
-        near = ", ".join(f"{f}" for f in ([before[-1]] if before else []) + ([after[0]] if after else []))
-        raise MissingFrame(f"{path}: frame {frame} was not logged (the recording skipped it, or the run "
-                           f"ended before it); nearest logged: {near}")
-    rows, static = _read(path, frame)
-    row = rows[0]
-    meta = json.loads(row[_column(("run", "meta"))][0])
-    arrays = {name: np.array(row[_column(("particles", name))], np.float64).reshape(-1, 2) for name in LARGE}
-    for name, value in meta.pop("small").items():
-        arrays[name] = np.array(value, np.float64).reshape(-1, 2)
-    if meta["list_status"]:
-        arrays["order"] = np.array(row[_column(("list", "order"))], np.int64)
-        arrays["ref_pos"] = np.array(row[_column(("list", "ref_pos"))], np.float64).reshape(-1, 2)
-    if static:
-        for name in INITIAL:
-            arrays[name] = np.array(static[0][_column(("initial", name))], np.float64).reshape(-1, 2)
+        meta = json.loads(row.column(_column("run", "meta"))[0].values[0].as_py())
+        arrays = {name: _values(row, _column("particles", name), np.float64).reshape(-1, 2) for name in LARGE}
+        for name, value in meta.pop("small").items():
+            arrays[name] = np.array(value, np.float64).reshape(-1, 2)
+        if meta["list_status"]:
+            arrays["order"] = _values(row, _column("list", "order"), np.int64)
+            arrays["ref_pos"] = _values(row, _column("list", "ref_pos"), np.float64).reshape(-1, 2)
+        if static.num_rows:
+            for name in INITIAL:
+                arrays[name] = _values(static, _column("initial", name), np.float64).reshape(-1, 2)
+    except (KeyError, TypeError, ValueError, IndexError) as exc:
+        raise SnapshotError(f"{path}: frame {frame}: incomplete state in the recording ({exc})") from None
     meta.setdefault("extra", {})["resumed_from"] = f"{path}#frame={frame}"
     return from_parts(arrays, meta, f"{path} (frame {frame})")

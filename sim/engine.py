@@ -71,6 +71,7 @@ class EngineState(NamedTuple):
     order: np.ndarray | None = None   # (N,) slot -> particle (neighbour-list path only)
     ref_pos: np.ndarray | None = None  # (N, 2) slot k at the list's build
     list_status: tuple = ()           # LIST_FIELDS' values, and the list's capacity
+    force_current: bool = False       # the force is the one the next call would start from (see `capture`)
 
 
 @njit(cache=True)
@@ -177,15 +178,22 @@ class Engine:
         self._ended_with = None if blew_up(stats) else p
         return stats
 
-    def capture(self) -> EngineState:
+    def capture(self, p: StepParams) -> EngineState:
+        """The engine's part of a snapshot; `p`: the physics of the next call. When the state or the physics
+        changed since the last call (a new run, a live edit, picking, a write into pos or vel) the next call
+        recomputes the force first, and so will the restored engine's (`force_current` False)."""
         s = self.state
-        saved = EngineState(s.pos.copy(), s.vel.copy(), s.force.copy(), s.damping.copy())
+        saved = EngineState(s.pos.copy(), s.vel.copy(), s.force.copy(), s.damping.copy(),
+                            force_current=not self.state_changed(p))
         if self.path != ForcePath.NEIGHBOR_LIST:
             return saved
         nl = self.ws.nlist
         st = nl.status[0]
         status = tuple(int(st[f]) for f in LIST_FIELDS) + (int(nl.flat.shape[0]),)
-        return saved._replace(order=self.ws.sort.order.copy(), ref_pos=nl.ref_pos.copy(), list_status=status)
+        # A list that is neither valid nor held in slots is rebuilt from particle order by the next call, which
+        # ignores the slot order (never built: all zeros): any permutation stands for it.
+        order = self.ws.sort.order.copy() if (st["valid"] or st["slots_current"]) else np.arange(self.n)
+        return saved._replace(order=order, ref_pos=nl.ref_pos.copy(), list_status=status)
 
     def restore(self, saved: EngineState, p: StepParams):
         """Back to `saved` (see module); `p`: the physics the captured engine's next call would have run."""
@@ -215,7 +223,7 @@ class Engine:
                     gather(s.vel, self.ws.sort.order, slots.vel)
                     gather(s.force, self.ws.sort.order, slots.force)
         copy_pair(s.pos, s.vel, self.ws.backup.pos, self.ws.backup.vel)
-        self._ended_with = p
+        self._ended_with = p if saved.force_current else None
 
     def restore_backup(self):
         """Back to the state the current call started from (after a bad step), with the list invalidated: the

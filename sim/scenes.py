@@ -1,7 +1,17 @@
 """Named scenes for speed-against-accuracy studies, each with an accuracy measure that means something.
 
 Contract. `SCENES[name]` is a `Scene`: `make(dt, integrator)` returns a ready Simulation, `horizon` is the
-simulated time every run goes to, and `exact(t)` (where there is one) the closed-form positions. Scenes:
+simulated time every run goes to, and `exact(t)` / `exact_vel(t)` (where there is one) the closed-form positions
+and velocities. `horizon_steps(horizon, dt)` is (steps, the time step that makes them end exactly at the horizon):
+every run of the chart ends at its horizon, or the error would measure a time offset, not the integrator.
+`accuracy_run(scene, integrator, dt, reference)` runs one scene to its horizon and returns an `Accuracy`: the
+error (for the spring the phase-space distance |(x, v / omega) - exact| in length units, which, unlike the
+position alone, does not pass through zero where the error's phase and amplitude parts cancel; else the RMS
+position error against `reference`), and the energy error, final and largest over the run, with the energy the
+collisions put in (sim.watchdog: normalised by the energy in play, never zero). `convergence_order(dts,
+errors)` is the least-squares slope of log(error) against log(dt); `ORDER_DTS` are, per scene and integrator,
+time steps in the method's asymptotic range (explicit Euler's growing amplitude on the oscillator needs them
+100 times smaller) where the error is still far above rounding. Scenes:
 
 - `spring`: one particle on the drag spring (stiffness k, no damping, rest length 0), no gravity, no walls. A
   harmonic oscillator of angular frequency omega = sqrt(k): x(t) = x0 cos(omega t). Stability theory for a step
@@ -30,12 +40,13 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Callable
+from typing import Callable, NamedTuple
 
 import numpy as np
 
 from .params import Params
 from .simulation import BlowUp, Simulation
+from .watchdog import Watchdog
 
 STABILITY_STEPS = 4000
 ENERGY_GROWTH = 2.0
@@ -52,6 +63,7 @@ class Scene:
     horizon: float
     exact: Callable[[float], np.ndarray] | None = None
     omega: float | None = None
+    exact_vel: Callable[[float], np.ndarray] | None = None
     description: str = ""
 
 
@@ -69,6 +81,11 @@ def _spring_exact(t: float) -> np.ndarray:
     return np.array([[SPRING_CENTRE[0] + SPRING_X0 * math.cos(w * t), SPRING_CENTRE[1]]])
 
 
+def _spring_exact_vel(t: float) -> np.ndarray:
+    w = math.sqrt(SPRING_K)
+    return np.array([[-SPRING_X0 * w * math.sin(w * t), 0.0]])
+
+
 def _crystal(dt: float, integrator: str) -> Simulation:
     p = Params(grid_size=10, gravity_on=False, boundary_on=False, obstacles_on=False, dt=min(dt, 0.01),
                integrator=integrator)
@@ -83,7 +100,7 @@ def _drop(dt: float, integrator: str) -> Simulation:
 
 SCENES = {
     "spring": Scene("spring", _spring, horizon=0.1, exact=_spring_exact, omega=math.sqrt(SPRING_K),
-                    description="one particle on the drag spring: a harmonic oscillator"),
+                    exact_vel=_spring_exact_vel, description="one particle on the drag spring: a harmonic oscillator"),
     "crystal": Scene("crystal", _crystal, horizon=0.1, description="free 10x10 LJ crystal with thermal noise"),
     "drop": Scene("drop", _drop, horizon=1.2, description="the seed demo: gravity, boundary, obstacles"),
 }
@@ -123,6 +140,66 @@ THEORY_LIMIT = {  # largest stable omega * dt for the undamped oscillator
 
 def steps_for(horizon: float, dt: float) -> int:
     return max(1, int(round(horizon / dt)))
+
+
+def horizon_steps(horizon: float, dt: float) -> tuple[int, float]:
+    """(steps, dt') with steps * dt' = horizon: dt rounded to the nearest step that divides the horizon."""
+    steps = steps_for(horizon, dt)
+    return steps, horizon / steps
+
+
+ORDER_DTS = {
+    "spring": {"euler": (1e-5, 5e-6, 2.5e-6, 1.25e-6), "symplectic_euler": (1e-4, 5e-5, 2.5e-5, 1.25e-5),
+               "verlet": (4e-4, 2e-4, 1e-4, 5e-5), "rk4": (1e-3, 5e-4, 2.5e-4, 1.25e-4)},
+    "crystal": {"euler": (1e-4, 5e-5, 2.5e-5, 1.25e-5), "symplectic_euler": (1e-4, 5e-5, 2.5e-5, 1.25e-5),
+                "verlet": (4e-4, 2e-4, 1e-4, 5e-5), "rk4": (8e-4, 4e-4, 2e-4, 1e-4)},
+}
+THEORY_ORDER = {"euler": 1, "symplectic_euler": 1, "verlet": 2, "rk4": 4}
+SAMPLES = 50  # energy checks over a run, for the largest energy error
+
+
+class Accuracy(NamedTuple):
+    steps: int
+    dt: float               # the time step used: the horizon divided by `steps`
+    sim_time: float
+    error: float            # inf after a blow-up
+    energy_drift: float     # |(total + ledger) at the horizon - at the start| / energy in play
+    energy_error_max: float  # the largest such over the run
+    collision_gain: float   # the largest energy the collisions put in, over the energy in play
+    blowup: str
+
+
+def accuracy_run(scene: str, integrator: str, dt: float, reference=None) -> Accuracy:
+    """See the module docstring."""
+    sc = SCENES[scene]
+    steps, dt = horizon_steps(sc.horizon, dt)
+    sim = sc.make(dt, integrator)
+    dog = Watchdog()
+    dog.check(sim)
+    chunk = max(1, steps // SAMPLES)
+    blowup = ""
+    try:
+        while sim.steps < steps:
+            sim.step(min(chunk, steps - sim.steps))
+            dog.check(sim)
+    except BlowUp as exc:
+        blowup = str(exc)
+    if blowup:
+        return Accuracy(sim.steps, dt, sim.time, math.inf, math.inf, math.inf, dog.collision_gain, blowup)
+    if sc.exact is not None:
+        dx = sim.pos - sc.exact(sim.time)
+        dv = (sim.vel - sc.exact_vel(sim.time)) / sc.omega
+        error = float(np.sqrt(np.mean(np.sum(dx * dx + dv * dv, axis=1))))
+    else:
+        diff = sim.pos - np.asarray(reference)
+        error = float(np.sqrt(np.mean(np.sum(diff * diff, axis=1))))
+    drift = abs(sim.energy().total_plus_ledger - dog.start[0]) / dog.scale
+    return Accuracy(sim.steps, dt, sim.time, error, drift, dog.energy_error, dog.collision_gain, "")
+
+
+def convergence_order(dts, errors) -> float:
+    """Least-squares slope of log(error) against log(dt)."""
+    return float(np.polyfit(np.log(np.asarray(dts, float)), np.log(np.asarray(errors, float)), 1)[0])
 
 
 def run_to(sim: Simulation, steps: int, chunk: int = 2000):

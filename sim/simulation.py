@@ -131,14 +131,28 @@ class Simulation:
     def capture(self) -> RunState:
         """The whole state of the run (sim.snapshot): restoring it and stepping gives the same bits as stepping
         on from here."""
-        return RunState(self._engine.capture(), self.params.to_dict(), self.requested_force_path, self.time,
-                        self.frame, self.steps, self._drag.picked, tuple(self._drag.target), vars(self.ledger).copy(),
-                        self._thermostat.rng.bit_generator.state, np.array(self._impulses, np.float64).reshape(-1, 2),
-                        self.last_step_stats._asdict(), self._initial)
+        return RunState(self._engine.capture(self.step_params()), self.params.to_dict(), self.requested_force_path,
+                        self.time, self.frame, self.steps, self._drag.picked, tuple(self._drag.target),
+                        vars(self.ledger).copy(), self._thermostat.rng.bit_generator.state,
+                        np.array(self._impulses, np.float64).reshape(-1, 2), self.last_step_stats._asdict(),
+                        self._window, self._initial)
 
     def restore(self, state: RunState):
-        """Continue from `state` (a `capture()` of this or another run, or a snapshot file's); raises ValueError
-        (naming the field) for params that are not valid, SnapshotError for parts that do not fit."""
+        """Continue from `state` (a `capture()` of this or another run, or a snapshot file's). Nothing changes
+        unless all of it fits: bad params raise ValueError naming the field, other parts that do not fit
+        SnapshotError."""
+        fresh = Simulation.__new__(Simulation)
+        try:
+            fresh._restore(state)
+        except SnapshotError:
+            raise
+        except (TypeError, KeyError, ValueError) as exc:
+            if isinstance(exc, ValueError) and str(exc).split(" ")[0] in Params.__dataclass_fields__:
+                raise  # a Params field's own message: "name = value: must be ..."
+            raise SnapshotError(f"snapshot: {exc}") from None
+        self.__dict__.update(fresh.__dict__)
+
+    def _restore(self, state: RunState):
         params = Params(**state.params)
         if state.force_path not in FORCE_PATHS:
             raise SnapshotError(f"snapshot: force_path = {state.force_path!r}: must be one of "
@@ -160,7 +174,7 @@ class Simulation:
             setattr(self.ledger, name, type(getattr(self.ledger, name))(value))
         self._thermostat.rng.bit_generator.state = state.rng
         self._impulses = collections.deque((float(d), float(i)) for d, i in state.impulses)
-        self._window = (float(sum(d for d, _ in self._impulses)), float(sum(i for _, i in self._impulses)))
+        self._window = tuple(state.window)
         self.last_step_stats = StepStats(**state.last_step)
         self.time, self.frame, self.steps = state.time, state.frame, state.steps
         self._engine.restore(e, self.step_params())
@@ -177,8 +191,13 @@ class Simulation:
 
     @classmethod
     def load(cls, path) -> "Simulation":
-        """The run saved in `path`, ready to continue; SnapshotError names the file and what is wrong with it."""
-        return cls.from_state(snapshot.read(path))
+        """The run saved in `path`, ready to continue; SnapshotError (or ValueError for a bad parameter) names the
+        file and what is wrong with it."""
+        state = snapshot.read(path)
+        try:
+            return cls.from_state(state)
+        except ValueError as exc:
+            raise type(exc)(f"{path}: {str(exc).removeprefix('snapshot: ')}") from None
 
     def reverse(self):
         """Run time backwards from here: every velocity negated. Velocity Verlet is time-symmetric, so without

@@ -5,9 +5,11 @@ Contract.
   the engine's part (`sim.engine.EngineState`: positions, velocities, the force and spring damping carried into
   the next step, the neighbour list's slot order and build positions) and the run's: params, the requested force
   path, time, frame, steps, the picked particle and the drag target, the ledger, the heat bath's generator state,
-  the wall-pressure window, the last call's statistics and, for a run started from given positions, those
-  positions (what `restart` goes back to). Restoring one and stepping M gives the same bits as stepping M from
-  where it was captured (on a machine with the same numba thread count).
+  the wall-pressure window (its calls and their running sums, as summed), the last call's statistics and, for a
+  run started from given positions, those positions (what `restart` goes back to); and whether the force is
+  current (`EngineState.force_current`: after a live edit, a pick or a write into the state the next call
+  recomputes it, and the restored run's does too). Restoring one and stepping M gives the same bits as stepping
+  M from where it was captured (on a machine with the same numba thread count).
 - `to_parts(state)` splits it into named numpy arrays and a JSON-able dict, `from_parts(arrays, meta, source)`
   joins them again and checks them; the file and the recording (lab.recorder) both store these parts.
 - `write(path, state)` writes an `.npz` archive (uncompressed: a million particles save in well under a second)
@@ -51,6 +53,7 @@ class RunState:
     rng: dict                         # numpy bit generator state of the heat bath
     impulses: np.ndarray              # (k, 2): (simulated seconds, wall impulse) of the calls in the wall window
     last_step: dict                   # StepStats of the last call, by field
+    window: tuple[float, float] = (0.0, 0.0)  # the running sums over `impulses` (kept as summed: same bits)
     initial: tuple[np.ndarray, np.ndarray] | None = None  # given initial positions and velocities
     extra: dict = field(default_factory=dict)              # what a writer adds (e.g. the recording it came from)
 
@@ -78,7 +81,8 @@ def to_parts(state: RunState) -> tuple[dict, dict]:
     meta = dict(format=FORMAT, version=VERSION, n=state.n, params=state.params, force_path=state.force_path,
                 time=state.time, frame=state.frame, steps=state.steps, picked=state.picked,
                 target=list(state.target), ledger=state.ledger, rng=state.rng, last_step=state.last_step,
-                list_status=list(state.engine.list_status), extra=state.extra)
+                list_status=list(state.engine.list_status), force_current=bool(state.engine.force_current),
+                window=list(state.window), extra=state.extra)
     return arrays, meta
 
 
@@ -108,14 +112,23 @@ def from_parts(arrays: dict, meta: dict, source: str = "snapshot") -> RunState:
     if "order" in arrays and sorted(np.asarray(arrays["order"]).tolist()) != list(range(n)):
         raise SnapshotError(f"{source}: order is not a permutation of the {n} particles")
     f64 = lambda name: np.array(arrays[name], np.float64)
+    impulses = f64("impulses")
+    if impulses.size % 2:
+        raise SnapshotError(f"{source}: impulses has {impulses.size} values, expected pairs")
+    impulses = impulses.reshape(-1, 2)
+    window = meta.get("window", (float(impulses[:, 0].sum()), float(impulses[:, 1].sum())))
+    if len(window) != 2:
+        raise SnapshotError(f"{source}: window must be two numbers, got {window!r}")
+    window = (float(window[0]), float(window[1]))
     engine = EngineState(f64("pos"), f64("vel"), f64("force"), f64("damping"),
                          np.array(arrays["order"], np.int64) if "order" in arrays else None,
-                         f64("ref_pos") if "ref_pos" in arrays else None, tuple(int(v) for v in meta["list_status"]))
+                         f64("ref_pos") if "ref_pos" in arrays else None, tuple(int(v) for v in meta["list_status"]),
+                         bool(meta.get("force_current", False)))
     initial = (f64("initial_pos"), f64("initial_vel")) if "initial_pos" in arrays else None
     return RunState(engine, dict(meta["params"]), str(meta["force_path"]), float(meta["time"]), int(meta["frame"]),
                     int(meta["steps"]), None if meta["picked"] is None else int(meta["picked"]),
                     (float(meta["target"][0]), float(meta["target"][1])), dict(meta["ledger"]), meta["rng"],
-                    f64("impulses").reshape(-1, 2), dict(meta["last_step"]), initial, dict(meta.get("extra", {})))
+                    impulses, dict(meta["last_step"]), window, initial, dict(meta.get("extra", {})))
 
 
 def write(path, state: RunState) -> pathlib.Path:

@@ -2,6 +2,7 @@
 limits, the auto time step, and the chart command."""
 
 import csv
+import pathlib
 import subprocess
 import sys
 
@@ -129,3 +130,92 @@ def test_chart_quick_writes_every_row(tmp_path):
     for scene in ("crystal", "liquid"):
         assert at_1000[(scene, "verlet")] < 1e-12 < at_1000[(scene, "euler")]
     assert "[" in r.stderr or "/" in r.stderr  # progress was shown
+
+
+# ---------------------------------------------------------------------------------------------- numbers to trust
+from sim.scenes import ORDER_DTS, THEORY_ORDER, accuracy_run, convergence_order, horizon_steps  # noqa: E402
+
+
+@pytest.mark.parametrize("scene", list(SCENES))
+def test_every_run_ends_exactly_at_the_horizon(scene):
+    sc = SCENES[scene]
+    acc = accuracy_run(scene, "verlet", 1.7003e-4, reference=np.zeros((sc.make(1e-4, "verlet").n, 2)))
+    assert acc.sim_time == pytest.approx(sc.horizon, rel=1e-12) and acc.steps * acc.dt == pytest.approx(sc.horizon)
+    assert acc.dt != 1.7003e-4 and acc.dt == pytest.approx(1.7003e-4, rel=0.01)  # the dt used is reported
+    assert horizon_steps(0.1, 2e-4) == (500, 0.1 / 500)
+
+
+@pytest.mark.parametrize("integrator", list(THEORY_ORDER))
+def test_the_springs_measured_order_is_within_0_15_of_theory(integrator):
+    dts = ORDER_DTS["spring"][integrator]
+    errors = [accuracy_run("spring", integrator, dt).error for dt in dts]
+    assert convergence_order(dts, errors) == pytest.approx(THEORY_ORDER[integrator], abs=0.15)
+
+
+def test_the_auto_step_lands_on_the_verlet_curve():
+    # Its error is no larger than that of the fixed verlet row with the next larger dt of the quick sweep.
+    from lab.chart import QUICK_DTS, auto_dt_of, reference_task
+    for scene in SCENES:
+        dt = auto_dt_of(scene)
+        larger = min(d for d in QUICK_DTS[scene] if d > dt)
+        ref = reference_task(scene, min(QUICK_DTS[scene]))
+        auto = accuracy_run(scene, "verlet", dt, ref).error
+        assert auto <= accuracy_run(scene, "verlet", larger, ref).error, scene
+
+
+def test_symplectic_energy_error_stays_bounded_and_eulers_grows():
+    # The largest energy error over one horizon and over ten: bounded for verlet, growing for explicit Euler.
+    # Checked every 1 ms, 20 times a period: a coarser look (say every half period) aliases the oscillating error.
+    from sim.watchdog import Watchdog
+    growth = {}
+    for integrator in ("verlet", "euler"):
+        sim = SPRING.make(2e-5, integrator)
+        dog = Watchdog()
+        dog.check(sim)
+        worst = []
+        for horizons in range(10):
+            for _ in range(100):
+                sim.step(50)
+                dog.check(sim)
+            worst.append(dog.energy_error)
+        growth[integrator] = worst[-1] / worst[0]
+    assert growth["verlet"] < 1.5 and growth["euler"] > 5
+
+
+@pytest.mark.slow  # two charts of the spring scene: about a minute on two cores
+def test_the_chart_on_a_real_cluster_gives_the_local_clusters_rows(tmp_path):
+    import os
+    import socket
+    import time
+    dask = str(pathlib.Path(sys.executable).with_name("dask"))
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    address = f"tcp://127.0.0.1:{port}"
+    env = dict(os.environ, NUMBA_NUM_THREADS="1")
+    procs = [subprocess.Popen([dask, "scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard"],
+                              cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)]
+    try:
+        time.sleep(2)
+        procs += [subprocess.Popen([dask, "worker", address, "--nthreads", "1", "--host", "127.0.0.1",
+                                    "--no-dashboard"], cwd=ROOT, env=env, stdout=subprocess.DEVNULL,
+                                   stderr=subprocess.DEVNULL) for _ in range(2)]
+        common = ("chart", "--quick", "--scene", "spring", "--no-reversibility")
+        cluster = subprocess.run([sys.executable, "-m", "lab", *common, "--scheduler", address, "--out",
+                                  str(tmp_path / "cluster")], cwd=ROOT, capture_output=True, text=True, timeout=600)
+        assert cluster.returncode == 0, cluster.stderr[-3000:]
+    finally:
+        for p in procs:
+            p.terminate()
+        for p in procs:
+            p.wait(timeout=30)
+    local = subprocess.run([sys.executable, "-m", "lab", *common, "--out", str(tmp_path / "local")], cwd=ROOT,
+                           capture_output=True, text=True, timeout=600)
+    assert local.returncode == 0, local.stderr[-3000:]
+    physics = ("scene", "integrator", "mode", "dt", "steps", "error", "energy_drift", "energy_error_max")
+
+    def rows(name):
+        return sorted(tuple(r[k] for k in physics) for r in csv.DictReader(open(tmp_path / name / "sweep.csv")))
+
+    assert rows("cluster") == rows("local") and len(rows("local")) == 4 * 5 + 1
+    assert open(tmp_path / "cluster" / "orders.csv").read() == open(tmp_path / "local" / "orders.csv").read()

@@ -88,10 +88,42 @@ def test_reversal_distances_grow_with_chaos():
 
 
 # ---------------------------------------------------------------------------------------------------- snapshots
+def picked_unstepped():
+    sim = Simulation(Params(grid_size=20))
+    sim.step(300)
+    sim.pick(0.5, 0.7)  # captured before the next call: the force must be recomputed with the spring
+    return sim
+
+
+def live_edited():
+    sim = Simulation(Params(grid_size=20))
+    sim.step(300)
+    sim.apply_live(sim.params.replace(gravity=3.0))
+    return sim
+
+
+def reversed_on_the_spring():
+    sim = dragged()
+    sim.step(300)
+    sim.reverse()
+    return sim
+
+
+# Captured where the next call would recompute the force first (a new run, a live edit, a pick, a reverse).
+UNSTEPPED = {
+    "new_20x20": lambda: Simulation(Params(grid_size=20)),
+    "new_3x3_brute": lambda: Simulation(Params()),
+    "picked": picked_unstepped,
+    "live_edit": live_edited,
+    "reversed_spring": reversed_on_the_spring,
+}
+
+
 @pytest.mark.parametrize("name", list(MAKERS))
 def test_a_snapshot_continues_bit_for_bit(name, tmp_path):
     a = MAKERS[name]()
-    a.step(737)  # mid-way between heat-bath applications and neighbour-list builds
+    for _ in range(5):
+        a.step(147)  # several calls (the wall window keeps them), between bath applications and list builds
     path = a.save(tmp_path / "run.npz")
     b = Simulation.load(path)
     c = Simulation.from_state(a.capture())
@@ -102,7 +134,28 @@ def test_a_snapshot_continues_bit_for_bit(name, tmp_path):
         assert np.array_equal(sim.pos, a.pos) and np.array_equal(sim.vel, a.vel)
         assert sim.energy() == a.energy()
         assert (sim.time, sim.frame, sim.steps) == (a.time, a.frame, a.steps)
-        assert sim.wall_pressure() == a.wall_pressure() or np.isnan(a.wall_pressure()[0])
+        assert sim.wall_pressure() == a.wall_pressure() or not a.params.boundary_on
+
+
+@pytest.mark.parametrize("name", list(UNSTEPPED))
+def test_a_snapshot_taken_before_the_next_force_evaluation_continues_bit_for_bit(name, tmp_path):
+    a = UNSTEPPED[name]()
+    b = Simulation.load(a.save(tmp_path / "run.npz"))
+    for sim in (a, b):
+        sim.step(50)
+        sim.step(50)
+    assert np.array_equal(a.pos, b.pos) and np.array_equal(a.vel, b.vel)
+
+
+def test_a_snapshot_that_does_not_fit_leaves_the_run_alone(tmp_path):
+    sim = Simulation(Params(grid_size=10))
+    sim.step(20)
+    before = sim.capture()
+    bad = dataclasses.replace(Simulation(Params(grid_size=12)).capture(), picked=10_000)
+    with pytest.raises(SnapshotError, match="picked"):
+        sim.restore(bad)
+    assert sim.n == 100 and sim.frame == before.frame and np.array_equal(sim.pos, before.engine.pos)
+    sim.step(1)  # and it still runs
 
 
 def test_every_field_survives_the_file(tmp_path):
@@ -186,9 +239,10 @@ def read_positions(path, frame):
     return np.array(rows[frame]["/state/particles:pos"], np.float64).reshape(-1, 2)
 
 
-def test_a_run_resumed_from_a_recorded_frame_ends_where_the_recording_does(tmp_path):
+@pytest.mark.parametrize("k", [0, 12])  # frame 0: the state before the first step (its force not computed yet)
+def test_a_run_resumed_from_a_recorded_frame_ends_where_the_recording_does(tmp_path, k):
     first, second = tmp_path / "first.rrd", tmp_path / "second.rrd"
-    k, m = 12, 18
+    m = 30 - k
     r = run_cli("run", "--frames", k + m, "--grid-size", 20, "--record", first)
     assert r.returncode == 0, r.stderr
     r = run_cli("run", "--from", first, "--frame", k, "--frames", m, "--record", second, "--json")
@@ -198,6 +252,27 @@ def test_a_run_resumed_from_a_recorded_frame_ends_where_the_recording_does(tmp_p
     resumed = read_positions(second, k + m)
     assert recorded.shape == (400, 2) and np.array_equal(resumed, recorded)
     assert not np.array_equal(read_positions(first, k), recorded)  # it moved in between
+
+
+def test_a_recording_without_state_or_not_a_recording_is_one_line(tmp_path):
+    sim = Simulation(Params())
+    plain = tmp_path / "plain.rrd"
+    with Recorder(sim, path=plain, full_state=False) as rec:
+        rec.log_frame(sim, force=True)
+        sim.step(10)
+        rec.log_frame(sim)
+    junk = tmp_path / "junk.rrd"
+    junk.write_text("not a recording")
+    whole = tmp_path / "whole.rrd"
+    assert run_cli("run", "--frames", 20, "--grid-size", 10, "--record", whole).returncode == 0
+    cut = tmp_path / "cut.rrd"
+    cut.write_bytes(whole.read_bytes()[:2000])
+    for path, why in ((plain, "holds no run state"), (junk, "not a readable recording"),
+                      (cut, "not a readable recording")):
+        with pytest.raises(SnapshotError, match=why):
+            read_state(path, 1)
+        r = run_cli("run", "--from", path, "--frame", 1, "--frames", 1)
+        assert r.returncode == 2 and why in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
 
 
 def test_resume_carries_the_bath_and_the_given_start(tmp_path):
@@ -248,22 +323,29 @@ def test_history_keeps_the_last_seconds_and_drops_what_came_after_a_resume():
     frame = h.at(100).frame
     h.truncate_after(100)
     assert len(h) == 101 and h.at(-1).frame == frame
+    clock.now += 60.0  # a long pause, then running again: the states before it are still there
+    sim.step(5)
+    h.offer(sim)
+    assert len(h) == 102 and h.at(100).frame == frame
 
 
 @pytest.mark.parametrize("n_side", [10, 1000])
 def test_the_ring_buffer_stays_under_its_bound(n_side):
     clock = FakeClock(0.0)
-    h = History(seconds=10.0, clock=clock)
+    big = n_side > 100
+    h = History(seconds=0.5 if big else 10.0, clock=clock)
     sim = Simulation(Params(grid_size=n_side, gravity_on=False))
-    for _ in range(8 if n_side > 100 else 400):
+    for _ in range(8 if big else 400):
         sim.step(1)
-        clock.now += 5.0 if n_side > 100 else 0.05  # at least seconds / capacity: every offer is taken
+        clock.now += 0.25 if big else 0.05  # seconds / capacity (2 or 300 states): every offer is taken
         h.offer(sim)
         assert h.nbytes <= MAX_BYTES
     print(f"{sim.n} particles: {len(h)} states, {h.nbytes / 1e6:.1f} MB ({h.state_bytes} bytes a state)")
     # Measured: 100 particles keep 200 states (10 s at 20 a second) in 2.4 MB, 13.6 kB a state (the wall-pressure
     # window's 500 calls of one step are half of it); a million keep 2 in 144 MB (72 MB a state).
     assert h.capacity == (2 if n_side > 100 else 300) and len(h) == (2 if n_side > 100 else 200)
+    if n_side > 100:
+        assert h.nbytes > MAX_BYTES / 2  # the bound is what holds it back here
 
 
 def test_scrub_shows_an_earlier_state_and_resume_goes_on_from_it():
@@ -286,6 +368,24 @@ def test_scrub_shows_an_earlier_state_and_resume_goes_on_from_it():
     assert len(model.history) == 5 and np.array_equal(model.sim.pos, expected.pos)  # 4 kept, 1 new
 
 
+def test_a_scrub_ends_the_recording_and_resume_starts_a_new_one(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # recordings/<timestamp>.rrd lands here
+    model = PanelModel(Params(grid_size=4), steps_per_frame=10)
+    clock = FakeClock(0.0)
+    model.history = History(clock=clock)
+    assert model.set_recording(True)
+    first = model.recording_path
+    for _ in range(20):
+        clock.now += 1 / 60
+        model.advance()
+    model.scrub(5)
+    assert not model.recording
+    model.resume()
+    assert model.recording and model.recording_path != first
+    model.close()
+    assert first.stat().st_size > 0
+
+
 def test_panel_reverse_save_and_load(tmp_path):
     model = PanelModel(Params(grid_size=5), steps_per_frame=10)
     for _ in range(10):
@@ -301,5 +401,11 @@ def test_panel_reverse_save_and_load(tmp_path):
     ok, msg = model.load(tmp_path / "p.npz")
     assert ok and model.paused and model.sim.frame == saved.frame
     assert np.array_equal(model.sim.pos, saved.engine.pos)
+    alone = Simulation.load(tmp_path / "p.npz")
+    model.resume()
+    model.advance()
+    alone.step(10)
+    assert np.array_equal(model.sim.pos, alone.pos)  # the loaded run goes on as the file's own
+    frame = model.sim.frame
     ok, msg = model.load(tmp_path / "missing.npz")
-    assert not ok and "cannot load" in msg and model.sim.frame == saved.frame  # nothing changed
+    assert not ok and "cannot load" in msg and model.sim.frame == frame  # nothing changed
