@@ -5,26 +5,29 @@ Contract.
   logs, once and static, the box, the obstacles, the run's parameters and a default blueprint (a 2D view of
   `world`, time series of the energy terms, the counters and the instruments, bar charts of the distributions).
 - `log_frame(sim, fps=..., particle_steps_per_s=...)` logs the current frame on the timelines `frame` (sequence:
-  `sim.frame`) and `sim_time` (seconds), one batch per entity:
-  `world/particles` (Points2D: positions, radii, colours by speed or by partition cell, the picked one yellow),
-  `world/forces` (Arrows2D of the net force, scaled by r0^2/lambda and thinned to at most `max_arrows`),
-  `world/partition` (Boxes2D of the cells in use, coloured like their particles), `world/collisions` (Points2D at
-  the contacts of the frame with `particle` and `obstacle` ids; empty on frames without collisions) with
+  `sim.frame`) and `sim_time` (seconds), one batch per entity, and only what changed where that is cheaper:
+  `world/particles` (Points2D: positions and colours by speed or by partition cell, the picked one yellow, every
+  frame; radii when the picked particle changes), `world/forces` (Arrows2D of the net force, scaled by
+  r0^2/lambda and thinned to at most `max_arrows`), `world/partition` (LineStrips2D of the run's partition grid,
+  cells of 2 r0, logged when the run re-chooses the grid), `world/collisions` (Points2D at the contacts of the
+  frame with `particle` and `obstacle` ids, an empty batch once after the last contact) with
   `world/collisions/normals` (Arrows2D), `world/drag` (the spring while a particle is dragged, cleared after),
-  and `metrics/...` Scalars: `metrics/energy` (the terms of ENERGY_TERMS, in that order, as one batch; the heat
-  bath's share is inside `ledger` and `total_plus_ledger`, like the other losses), `metrics/counters`
-  (collisions, clamp hits), `metrics/speed/fps`, `metrics/speed/particle_steps_per_s`, and the instruments
-  (`sim.measure()`, once per logged frame): `metrics/temperature` (T, energy units), `metrics/pressure` (virial
-  and wall, one batch named by SeriesLines; the wall figure is NaN before the first step), `metrics/psi6`.
-  Distributions, as BarCharts over their abscissae: `distributions/speed` (the density of the thermal speeds,
-  lab.instrument_plots.speed_plot) every logged frame, and `distributions/g_of_r` (g at r / r0 up to
-  G_OF_R_RANGE r0) every G_OF_R_EVERY-th logged frame, the first included, from at most G_OF_R_PARTICLES
-  particles (a fixed random subset above that: g(r) costs N x min(N, 2000) pair checks).
-- With `full_state` (the default) every logged frame also carries the run's whole state in full precision
-  (lab.resume: `state/particles`, `state/run`, `state/list`, `state/initial`), so `particle-lab run --from
-  FILE --frame K` continues the run from any logged frame bit for bit.
+  and `metrics/...` Scalars, buffered and sent as columns (`send_columns`) every FLUSH_EVERY logged frames and on
+  close: `metrics/energy` (the terms of ENERGY_TERMS, in that order; the heat bath's share is inside `ledger` and
+  `total_plus_ledger`, like the other losses), `metrics/counters` (collisions, clamp hits), `metrics/speed/fps`,
+  `metrics/speed/particle_steps_per_s`, `metrics/temperature` (T, energy units), `metrics/pressure` (virial and
+  wall, named by SeriesLines; the wall figure is NaN before the first step), from `sim.measure()` (the pair
+  sums over the neighbour list: no sort). Every INSTRUMENTS_EVERY-th logged frame, the first included:
+  `metrics/psi6`, and as BarCharts over their abscissae `distributions/speed` (the density of the thermal
+  speeds, lab.instrument_plots.speed_plot) and `distributions/g_of_r` (g at r / r0 up to G_OF_R_RANGE r0, from
+  at most G_OF_R_PARTICLES particles: a fixed random subset above that, g(r) costing N x min(N, 2000) pair
+  checks).
+- With `full_state` (the default) the recording carries the run's whole state in full precision at keyframes
+  and its step count at every logged frame (lab.resume: `state/steps`, `state/particles`, `state/run`,
+  `state/list`, `state/initial`), so `particle-lab run --from FILE --frame K` continues the run from any logged
+  frame bit for bit.
 - `budget` (a fraction, default None = log every frame): when set, a frame is logged only if the time spent
-  logging, this frame included (estimated by the last one), stays under `budget` times the time spent
+  logging, this frame included (estimated by the mean so far), stays under `budget` times the time spent
   simulating, so recording a run costs at most that (plus the first frame, always logged).
 - `close()` flushes and closes; the recorder is a context manager, and `close()` is also what the CLI's
   SIGINT/SIGTERM handling calls, so a recording always ends at a complete frame and passes `rerun rrd verify`.
@@ -45,6 +48,7 @@ import rerun.blueprint as rrb
 from sim import Plane2D, Rect, instruments
 
 from . import resume
+from .columns import FrameColumns
 from .instrument_plots import speed_plot
 from .palette import cell_colors, particle_colors
 
@@ -53,8 +57,12 @@ RECORDINGS = pathlib.Path("recordings")
 BACKGROUND_FACTOR = 2.0
 ENERGY_TERMS = ("kinetic", "potential", "gravity", "spring", "ledger", "total", "total_plus_ledger")
 PRESSURES = ("virial", "wall")
-G_OF_R_EVERY = 10          # logged frames between g(r) logs
-G_OF_R_PARTICLES = 5000    # g(r) from at most this many particles
+INSTRUMENTS_EVERY = 30     # logged frames between psi6, speed distribution and g(r) logs (each costs a sort
+                           # into cells and an N x 2,000 pair count: 8 ms at 10k particles)
+G_OF_R_EVERY = INSTRUMENTS_EVERY
+FLUSH_EVERY = 10           # logged frames that go out together (send_columns), and on close...
+FLUSH_BYTES = 64 << 20     # ...or sooner, when the buffers hold this much
+G_OF_R_PARTICLES = 2000    # g(r) from at most this many particles
 G_OF_R_RANGE = 3.0         # in r0
 G_OF_R_BINS = 90
 
@@ -115,7 +123,6 @@ class Recorder:
         self.budget = budget
         self.logged_frames: list[int] = []
         self._log_seconds = 0.0
-        self._last_cost = 0.0
         self._sim_seconds = 0.0
         self._last_wall = time.perf_counter()
         self._dragging = False
@@ -123,7 +130,13 @@ class Recorder:
         if sim.n > G_OF_R_PARTICLES:  # fixed, random: an even stride would pick a sublattice of a crystal
             self._g_of_r_subset = np.sort(np.random.default_rng(0).choice(sim.n, G_OF_R_PARTICLES, replace=False))
         self.full_state = full_state
-        self._list_rebuilds = None  # the list's rebuild count at the last logged state (lab.resume)
+        self._radii_for = None       # (picked, r0) the radii were last logged for
+        self._had_collisions = True  # so the first frame logs its (possibly empty) contacts
+        self._partition_grid = None  # the partition grid last logged
+        self._columns = FrameColumns(self.rec)  # the frames' batches, sent as columns (lab.columns)
+        self._state_log = resume.StateLog(self.rec, self._columns)  # keyframes of the full state (lab.resume)
+        self._sim = None  # the simulation last logged (its last frame is made a keyframe on close)
+
         self.closed = False
         self.log_static(sim)
 
@@ -157,7 +170,7 @@ class Recorder:
 
     # ------------------------------------------------------------------------------------------- frames
     def should_log(self) -> bool:
-        """With a budget: log a frame only if, counting what it will cost (the last logged frame's cost),
+        """With a budget: log a frame only if, counting what it will cost (the mean logged frame's cost),
         logging stays within `budget` of the simulation's time so far."""
         now = time.perf_counter()
         self._sim_seconds += now - self._last_wall
@@ -167,7 +180,9 @@ class Recorder:
         # Rerun encodes and writes on background threads, which compete with the simulation for the cores and
         # do not show in the time measured here (measured at 10k particles on two cores: up to as much again
         # as the time measured; `particle-lab bench --recording`); keep that in reserve.
-        return self._log_seconds + self._last_cost <= self.budget / BACKGROUND_FACTOR * self._sim_seconds
+        # A frame's cost: the mean so far (the frames that send the buffered columns cost more than the others).
+        mean_cost = self._log_seconds / len(self.logged_frames)
+        return self._log_seconds + mean_cost <= self.budget / BACKGROUND_FACTOR * self._sim_seconds
 
     def log_frame(self, sim, fps: float | None = None, particle_steps_per_s: float | None = None,
                   force: bool = False):
@@ -179,24 +194,35 @@ class Recorder:
         rec.set_time("frame", sequence=sim.frame)
         rec.set_time("sim_time", duration=sim.time)
         r0 = p.spacing
-        cells = sim.cell_of()
+        cells = sim.cell_of() if p.show_partition else None  # a sort into cells: only when the colours need it
         colors = particle_colors(sim, p.show_partition, speed_scale=max(1.0, np.sqrt(2 * p.gravity)), cells=cells)
-        radii = np.full(sim.n, 0.4 * r0, np.float32)
-        if sim.picked is not None:
-            radii[sim.picked] = 0.7 * r0
-        rec.log("world/particles", rr.Points2D(sim.pos, radii=radii, colors=colors))
+        cols = self._columns
+        frame, now = sim.frame, sim.time
+        # Packed as Rerun's 0xRRGGBBAA: its own conversion of (N, 4) bytes costs 2 ms per 1,000 particles.
+        cols.add("world/particles", rr.Points2D.columns, frame, now, positions=sim.pos.astype(np.float32),
+                 colors=colors.view(">u4").reshape(-1).astype(np.uint32))
+        if (sim.picked, r0) != self._radii_for:  # radii change only with the picked particle: logged then
+            radii = np.full(sim.n, 0.4 * r0, np.float32)
+            if sim.picked is not None:
+                radii[sim.picked] = 0.7 * r0
+            rec.log("world/particles", rr.Points2D.from_fields(radii=radii))
+            self._radii_for = (sim.picked, r0)
         self._log_forces(sim, r0)
-        self._log_partition(sim, cells)
+        self._log_partition(sim)
         self._log_collisions(sim, r0)
         self._log_drag(sim)
-        m = sim.measure()  # the instruments and the energy terms from one pass over the pairs
-        self._log_metrics(sim, m.energy, fps, particle_steps_per_s)
-        self._log_instruments(sim, m)
+        full = len(self.logged_frames) % INSTRUMENTS_EVERY == 0
+        m = sim.measure(psi6=full)  # the energy terms and the instruments: the pair sums over the list, no sort
+        self._buffer_scalars(sim, m, fps, particle_steps_per_s, full)
+        if full:
+            self._log_distributions(sim)
         if self.full_state:
-            self._list_rebuilds = resume.log_state(rec, sim, self._list_rebuilds)
+            self._state_log.log(sim)
+            self._sim = sim
         self.logged_frames.append(sim.frame)
-        self._last_cost = time.perf_counter() - t0
-        self._log_seconds += self._last_cost
+        if cols.frames >= FLUSH_EVERY or cols.nbytes >= FLUSH_BYTES:
+            cols.flush()
+        self._log_seconds += time.perf_counter() - t0
         self._last_wall = time.perf_counter()
         return True
 
@@ -208,26 +234,38 @@ class Recorder:
         # Clip long arrows at 2 r0 so one clamped pair does not hide the rest.
         length = np.linalg.norm(vectors, axis=1, keepdims=True)
         vectors = np.where(length > 2 * r0, vectors * (2 * r0 / np.maximum(length, 1e-300)), vectors)
-        self.rec.log("world/forces", rr.Arrows2D(origins=sim.pos[idx], vectors=vectors, radii=0.05 * r0,
-                                                 colors=[[200, 200, 255, 160]]))
+        self._columns.add("world/forces", rr.Arrows2D.columns, sim.frame, sim.time,
+                          origins=sim.pos[idx].astype(np.float32), vectors=vectors.astype(np.float32))
 
-    def _log_partition(self, sim, cells):
-        ix0, iy0, ncx, ncy, h = sim.grid
-        used = np.unique(cells)
-        cy, cx = np.divmod(used, ncx)
-        mins = np.stack([(ix0 + cx) * h, (iy0 + cy) * h], axis=1)
-        colors = cell_colors(used, ncx)
-        colors[:, 3] = 60
-        self.rec.log("world/partition", rr.Boxes2D(mins=mins, sizes=np.full((len(used), 2), h), colors=colors,
-                                                   radii=0.0005, draw_order=0.5))
+    def _log_partition(self, sim):
+        """The partition's grid lines, when the grid changes (the run re-chooses it at list rebuilds)."""
+        grid = sim.collision_grid
+        if grid == self._partition_grid or grid.ncx <= 0:
+            return
+        ix0, iy0, ncx, ncy, h = grid
+        x0, y0, x1, y1 = ix0 * h, iy0 * h, (ix0 + ncx) * h, (iy0 + ncy) * h
+        lines = [[[x0 + k * h, y0], [x0 + k * h, y1]] for k in range(ncx + 1)]
+        lines += [[[x0, y0 + k * h], [x1, y0 + k * h]] for k in range(ncy + 1)]
+        self.rec.log("world/partition", rr.LineStrips2D(lines, colors=[[110, 110, 140, 90]], radii=0.0005,
+                                                        draw_order=0.5))
+        self._partition_grid = grid
 
     def _log_collisions(self, sim, r0):
         ev = sim.frame_events()
-        self.rec.log("world/collisions", rr.Points2D(ev.contact, radii=0.3 * r0, colors=[[255, 80, 80]]),
-                     rr.AnyValues(particle=pa.array(ev.particle, pa.int64()),
-                                  obstacle=pa.array(ev.obstacle, pa.int64())))
-        self.rec.log("world/collisions/normals", rr.Arrows2D(origins=ev.contact, vectors=ev.normal * r0,
-                                                            colors=[[255, 120, 120]]))
+        if len(ev.particle) == 0 and not self._had_collisions:
+            return  # nothing new, and the view already shows none (latest-at keeps the empty batch)
+        self._had_collisions = len(ev.particle) > 0
+        if not self._had_collisions:  # the empty batch that ends the last contacts' display (a column of none
+            self.rec.log("world/collisions", rr.Points2D(np.empty((0, 2))),  # is not a batch)
+                         rr.AnyValues(particle=pa.array([], pa.int64()), obstacle=pa.array([], pa.int64())))
+            self.rec.log("world/collisions/normals", rr.Arrows2D(origins=np.empty((0, 2)), vectors=np.empty((0, 2))))
+            return
+        cols, frame, now = self._columns, sim.frame, sim.time
+        cols.add("world/collisions", rr.Points2D.columns, frame, now, positions=ev.contact.astype(np.float32))
+        cols.add("world/collisions", rr.AnyValues.columns, frame, now, key="world/collisions:ids",
+                 particle=ev.particle.astype(np.int64), obstacle=ev.obstacle.astype(np.int64))
+        cols.add("world/collisions/normals", rr.Arrows2D.columns, frame, now,
+                 origins=ev.contact.astype(np.float32), vectors=(ev.normal * r0).astype(np.float32))
 
     def _log_drag(self, sim):
         if sim.picked is not None:
@@ -238,37 +276,41 @@ class Recorder:
             self.rec.log("world/drag", rr.Clear(recursive=False))
             self._dragging = False
 
-    def _log_metrics(self, sim, energy, fps, rate):
-        rec = self.rec
-        # One batch per series group: the energy terms are the components of one Scalars, named by SeriesLines.
-        rec.log("metrics/energy", rr.Scalars([getattr(energy, term) for term in ENERGY_TERMS]))
+    def _buffer_scalars(self, sim, m, fps, rate, full):
+        """This frame's scalars into the column buffers (lab.columns)."""
         stats = sim.last_step_stats
-        rec.log("metrics/counters", rr.Scalars([stats.collisions, stats.clamp_hits]))
-        if fps is not None:
-            rec.log("metrics/speed/fps", rr.Scalars(fps))
-        if rate is not None:
-            rec.log("metrics/speed/particle_steps_per_s", rr.Scalars(rate))
+        e = m.energy
+        values = {"metrics/energy": [getattr(e, term) for term in ENERGY_TERMS],
+                  "metrics/counters": [stats.collisions, stats.clamp_hits],
+                  "metrics/temperature": [m.temperature],
+                  "metrics/pressure": [m.pressure.virial, m.pressure.wall],
+                  "metrics/speed/fps": None if fps is None else [fps],
+                  "metrics/speed/particle_steps_per_s": None if rate is None else [rate],
+                  "metrics/psi6": [m.psi6] if full else None}
+        for entity, v in values.items():
+            if v is not None:
+                self._columns.add(entity, rr.Scalars.columns, sim.frame, sim.time, scalars=np.asarray(v, np.float64))
 
-    def _log_instruments(self, sim, m):
+    def _log_distributions(self, sim):
+        """The speed distribution and g(r) (every INSTRUMENTS_EVERY-th logged frame, the first included)."""
         rec = self.rec
-        rec.log("metrics/temperature", rr.Scalars(m.temperature))
-        rec.log("metrics/pressure", rr.Scalars([m.pressure.virial, m.pressure.wall]))
-        rec.log("metrics/psi6", rr.Scalars(m.psi6))
         speeds = speed_plot(sim.vel)
         rec.log("distributions/speed", rr.BarChart(speeds.density, abscissa=speeds.centres,
                                                    widths=np.full(len(speeds.centres), speeds.width)))
-        if len(self.logged_frames) % G_OF_R_EVERY == 0:
-            pos = sim.pos if self._g_of_r_subset is None else sim.pos[self._g_of_r_subset]
-            r0 = sim.params.spacing
-            r, g = instruments.radial_distribution(pos, G_OF_R_RANGE * r0, G_OF_R_BINS, area=sim.area)
-            rec.log("distributions/g_of_r", rr.BarChart(g, abscissa=r / r0,
-                                                        widths=np.full(len(r), G_OF_R_RANGE / G_OF_R_BINS)))
+        pos = sim.pos if self._g_of_r_subset is None else sim.pos[self._g_of_r_subset]
+        r0 = sim.params.spacing
+        r, g = instruments.radial_distribution(pos, G_OF_R_RANGE * r0, G_OF_R_BINS, area=sim.area)
+        rec.log("distributions/g_of_r", rr.BarChart(g, abscissa=r / r0,
+                                                    widths=np.full(len(r), G_OF_R_RANGE / G_OF_R_BINS)))
 
     # ------------------------------------------------------------------------------------------- teardown
     def close(self):
         if self.closed:
             return
         self.closed = True
+        if self.full_state and self._sim is not None:
+            self._state_log.close(self._sim)
+        self._columns.flush()
         self.rec.flush()
         self.rec.disconnect()
 

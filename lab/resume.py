@@ -1,18 +1,26 @@
-"""A run's full state inside a recording: logged with the frames, read back with Rerun's own reader to continue.
+"""A run's full state inside a recording: keyframes and step counts, read back with Rerun's own reader to continue.
 
 Contract.
-- `log_state(rec, sim, previous_rebuilds)` logs, at the current frame, the whole state of `sim` (its
-  `capture()`, sim.snapshot) in full precision: `state/particles` (AnyValues `pos`, `vel`, `force`: float64,
-  flattened x0 y0 x1 y1 ...), `state/run` (AnyValues `meta`: the snapshot's JSON, with the small arrays in it),
-  and `state/list` (the neighbour list's slot order and build positions) only when the list was rebuilt since
-  the last logged state (`previous_rebuilds`, None for the first), since it changes far less often than the
-  frames. Given positions a run started from (what restart goes back to) are logged once, static, as
-  `state/initial`. Returns the list's rebuild count, for the next call.
-- `read_state(path, frame)` reads that state back through Rerun's catalog server and its DataFusion reader
-  (latest-at, so the list in force at `frame` comes with it) and returns a `RunState` that continues the run bit
-  for bit (`Simulation.from_state`). A frame that was not logged (a budgeted recording skips frames) raises
-  `MissingFrame` naming the nearest logged frames; a recording without state, or not a recording, raises
-  `SnapshotError` (a ValueError) naming the file.
+- `StateLog(rec, columns)` follows one recording. `log(sim)` logs, at the current frame, `state/steps` (AnyValues
+  `steps`: the run's step count) and, at a keyframe, the whole state of `sim` (its `capture()`, sim.snapshot) in
+  full precision: `state/particles` (AnyValues `pos`, `vel`, `force`: float64, flattened x0 y0 x1 y1 ...),
+  `state/run` (AnyValues `meta`: the snapshot's JSON, with the small arrays in it), and `state/list` (the
+  neighbour list's slot order and build positions) when the list was rebuilt since the last keyframe. A frame is
+  a keyframe every KEY_EVERY logged frames, the first included, and whenever something other than stepping
+  changed the run since the last logged frame: its params, the picked particle or the drag target, or a step
+  call that began with a changed state (`Simulation.changes`: a write, a pick, a drag, a reverse). Between two
+  keyframes the run is therefore nothing but its steps: the frames in between are the keyframe's state stepped
+  on, which the physics does bit for bit (a full state at every frame was 5.7 times the bytes of the rest of a
+  10k-particle frame). `close(sim)` makes the last logged frame a keyframe, so a recording ends on a full
+  state. Given positions a run started from (what restart goes back to) are logged once,
+  static, as `state/initial` (`log_initial`).
+- `read_state(path, frame)` reads the keyframe at or before `frame` back through Rerun's catalog server and its
+  DataFusion reader (latest-at, so the list in force comes with it), steps it on through the logged frames up to
+  `frame` (one call per logged frame, as the run made them) and returns a `RunState` that continues the run bit
+  for bit. A frame that was not logged (a budgeted recording skips frames) raises `MissingFrame` naming the
+  nearest logged frames; a recording without state, or not a recording, raises `SnapshotError` (a ValueError)
+  naming the file. (A budgeted recording that skipped frames is stepped on in one call per logged frame, not per
+  frame: the positions come out the same, the wall-pressure window and the ledger's last bits may not.)
 """
 
 from __future__ import annotations
@@ -47,16 +55,52 @@ def log_initial(rec, sim):
                                               initial_vel=_flat(state.initial[1])), static=True)
 
 
-def log_state(rec, sim, previous_rebuilds: int | None) -> int:
-    """See the module docstring."""
-    arrays, meta = to_parts(sim.capture())
-    meta["small"] = {name: arrays[name].tolist() for name in ("damping", "impulses")}
-    rec.log("state/particles", rr.AnyValues(**{name: _flat(arrays[name]) for name in LARGE}))
-    rec.log("state/run", rr.AnyValues(meta=pa.array([json.dumps(meta)], pa.string())))
-    rebuilds = meta["list_status"][1] if meta["list_status"] else 0
-    if "order" in arrays and rebuilds != previous_rebuilds:
-        rec.log("state/list", rr.AnyValues(order=_flat(arrays["order"], np.int64), ref_pos=_flat(arrays["ref_pos"])))
-    return rebuilds
+KEY_EVERY = 10  # logged frames between keyframes (more often where the run changed otherwise than by stepping)
+
+
+class StateLog:
+    def __init__(self, rec, columns):
+        self.rec = rec
+        self.columns = columns
+        self._since_key = None   # logged frames since the last keyframe (None: none yet)
+        self._last = None        # (params, picked, target, changes) at the last logged frame
+        self._rebuilds = None    # the list's rebuild count at the last keyframe
+        self._last_logged = None  # (frame, steps) of the last logged frame
+
+    def log(self, sim) -> bool:
+        """See the module docstring; returns whether the frame was a keyframe."""
+        now = (sim.params, sim.picked, sim.target, sim.changes)
+        key = self._since_key is None or self._since_key + 1 >= KEY_EVERY or now != self._last
+        self._last = now
+        self._last_logged = (sim.frame, sim.steps)
+        self.columns.add("state/steps", rr.AnyValues.columns, sim.frame, sim.time,
+                         steps=np.array([sim.steps], np.int64))
+        if not key:
+            self._since_key += 1
+            return False
+        self._keyframe(sim)
+        return True
+
+    def close(self, sim):
+        """At the end of the recording: the last logged frame becomes a keyframe too (if `sim` is still there:
+        a run continued from a recording's end then needs no stepping), so every recording ends on a full state."""
+        if self._since_key and self._last_logged == (sim.frame, sim.steps):
+            self.rec.set_time("frame", sequence=sim.frame)
+            self.rec.set_time("sim_time", duration=sim.time)
+            self._keyframe(sim)
+
+    def _keyframe(self, sim):
+        self._since_key = 0
+        arrays, meta = to_parts(sim.capture())
+        meta["small"] = {name: arrays[name].tolist() for name in ("damping", "impulses")}
+        self.columns.add("state/particles", rr.AnyValues.columns, sim.frame, sim.time,
+                         **{name: np.ravel(arrays[name]) for name in LARGE})
+        self.columns.add("state/run", rr.AnyValues.columns, sim.frame, sim.time, meta=np.array([json.dumps(meta)]))
+        rebuilds = meta["list_status"][1] if meta["list_status"] else 0
+        if "order" in arrays and rebuilds != self._rebuilds:
+            self.rec.log("state/list", rr.AnyValues(order=_flat(arrays["order"], np.int64),
+                                                    ref_pos=_flat(arrays["ref_pos"])))
+        self._rebuilds = rebuilds
 
 
 def _column(entity, component):
@@ -84,9 +128,17 @@ def _serve(path):
     return rr.server.Server(host="127.0.0.1", datasets={"run": [str(path)]})
 
 
-def _logged(dataset) -> list[int]:
-    selection = dataset.filter_contents(["/state/run"])
-    table = selection.reader(index="frame").to_arrow_table()
+def _logged(dataset) -> dict[int, int]:
+    """Logged frame -> the run's step count there (from `state/steps`)."""
+    table = dataset.filter_contents(["/state/steps"]).reader(index="frame").to_arrow_table()
+    steps = _column("steps", "steps")
+    if steps not in table.column_names:
+        return {}
+    return {f: s[0] for f, s in zip(table.column("frame").to_pylist(), table.column(steps).to_pylist()) if s}
+
+
+def _keyframes(dataset) -> list[int]:
+    table = dataset.filter_contents(["/state/run"]).reader(index="frame").to_arrow_table()
     meta = _column("run", "meta")
     if meta not in table.column_names:
         return []
@@ -107,9 +159,9 @@ def _opened(path, action):
 
 
 def logged_frames(path) -> list[int]:
-    """The frames of the recording at `path` that carry a full state."""
+    """The frames of the recording at `path` a run can continue from."""
     path = _checked(path)
-    return _opened(path, _logged)
+    return sorted(_opened(path, _logged))
 
 
 def read_state(path, frame: int) -> RunState:
@@ -117,8 +169,10 @@ def read_state(path, frame: int) -> RunState:
     path = _checked(path)
 
     def query(dataset):
-        frames = _logged(dataset)
-        if not frames:
+        steps = _logged(dataset)
+        frames = sorted(steps)
+        keys = [k for k in _keyframes(dataset) if k <= frame]
+        if not frames or not keys:
             raise SnapshotError(f"{path}: the recording holds no run state (recorded before particle-lab logged "
                                 f"it, or without it)")
         if frame not in frames:
@@ -128,11 +182,11 @@ def read_state(path, frame: int) -> RunState:
             raise MissingFrame(f"{path}: frame {frame} was not logged (the recording skipped it, or the run "
                                f"ended before it); nearest logged: {near}")
         row = dataset.filter_contents(["/state/**"]).reader(
-            index="frame", fill_latest_at=True, using_index_values=np.array([frame], np.int64)).to_arrow_table()
+            index="frame", fill_latest_at=True, using_index_values=np.array([keys[-1]], np.int64)).to_arrow_table()
         static = dataset.filter_contents(["/state/initial"]).reader(index=None).to_arrow_table()
-        return row, static
+        return row, static, keys[-1], [(f, steps[f]) for f in frames if keys[-1] <= f <= frame]
 
-    row, static = _opened(path, query)
+    row, static, key, path_to = _opened(path, query)
     try:
         meta = json.loads(row.column(_column("run", "meta"))[0].values[0].as_py())
         arrays = {name: _values(row, _column("particles", name), np.float64).reshape(-1, 2) for name in LARGE}
@@ -147,4 +201,12 @@ def read_state(path, frame: int) -> RunState:
     except (KeyError, TypeError, ValueError, IndexError) as exc:
         raise SnapshotError(f"{path}: frame {frame}: incomplete state in the recording ({exc})") from None
     meta.setdefault("extra", {})["resumed_from"] = f"{path}#frame={frame}"
-    return from_parts(arrays, meta, f"{path} (frame {frame})")
+    state = from_parts(arrays, meta, f"{path} (frame {key})")
+    if key == frame:
+        return state
+    from sim import Simulation  # on from the keyframe, one call per logged frame, as the run made them
+    sim = Simulation.from_state(state)
+    for (_, before), (_, after) in zip(path_to, path_to[1:]):
+        sim.step(after - before)
+    sim.frame = frame
+    return sim.capture()

@@ -12,8 +12,8 @@ Contract.
   a call with no bad step `ws.backup` holds the final state.
 - `Engine(pos, vel, table, path, rk4)` owns the arrays for one run. `run(p, nsteps)` is one call: it chooses
   the thread count for this call only (restoring the process's own), recomputes the forces first when the state
-  or the parameters changed since the last call (`state_changed`), and grows the neighbour list after a call
-  that found it too small. `refresh_forces(p)` evaluates the forces at the current state. The diagnostics
+  or the parameters changed since the last call (`state_changed`; `changes` counts such calls), and grows the
+  neighbour list after a call that found it too small. `refresh_forces(p)` evaluates the forces at the current state. The diagnostics
   (energy, cells for display) use a workspace of their own (`diagnostics`), so they never disturb the
   neighbour list's order between steps.
 - `capture()` is the engine's part of a snapshot (`EngineState`): the state, the force and the spring's damping
@@ -40,7 +40,7 @@ from .force_paths import compute_forces
 from .integrators import copy_pair, reference_step
 from .ledger import blew_up, book_damping, book_step, new_call_stats
 from .thermostat import Bath, apply_bath, bath_applies
-from .neighbors import gather, restore_list, with_capacity
+from .neighbors import gather, half_list_sums, restore_list, with_capacity
 from .workspace import StepParams, new_state, new_workspace
 
 # The neighbour list's status fields a snapshot keeps (sim.neighbors.NL_STATUS).
@@ -136,6 +136,7 @@ class Engine:
                                 threads=numba.config.NUMBA_NUM_THREADS, rk4=rk4)
         self._diagnostics = None
         self._ended_with = None  # the StepParams the last complete call ended with (None: state unknown)
+        self.changes = 0  # calls that began with a changed state or physics (a write, an edit, a pick, a drag)
 
     @property
     def diagnostics(self):
@@ -169,6 +170,7 @@ class Engine:
         bath = bath if bath is not None else NO_BATH
         with threads_for(self.n):
             if self.state_changed(p):
+                self.changes += 1
                 self.refresh_forces(p)
                 copy_pair(self.state.pos, self.state.vel, self.ws.backup.pos, self.ws.backup.vel)
             self.ws.hits.obstacle[:] = -1
@@ -177,6 +179,20 @@ class Engine:
         self._grow_list_if_needed()
         self._ended_with = None if blew_up(stats) else p
         return stats
+
+    def listed_pair_sums(self, p: StepParams):
+        """(pair energy, pair virial) of the current state over the neighbour list, when the slot-order arrays
+        hold it (the last call ended without a change since) and no particle has moved past half the skin;
+        else None (the caller sorts into cells instead). One pass, no sort: what makes the energy terms cheap
+        enough to record every frame."""
+        st = self.ws.nlist.status[0]
+        if not (self.path == ForcePath.NEIGHBOR_LIST and st["valid"] and st["slots_current"]
+                and not self.state_changed(p)):
+            return None
+        half = 0.5 * p.skin
+        with threads_for(self.n):
+            energy, virial, ok = half_list_sums(self.ws.slots.pos, self.ws.nlist, p.law, half * half)
+        return (energy, virial) if ok else None
 
     def capture(self, p: StepParams) -> EngineState:
         """The engine's part of a snapshot; `p`: the physics of the next call. When the state or the physics

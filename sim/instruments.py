@@ -45,8 +45,27 @@ def kinetic_temperature(vel: np.ndarray) -> float:
     n_dof = degrees_of_freedom(vel.shape[0])
     if n_dof == 0:
         return 0.0
-    thermal = vel - vel.mean(axis=0)
-    return float(np.sum(thermal * thermal)) / n_dof
+    return _thermal_square_sum(np.ascontiguousarray(vel, np.float64)) / n_dof
+
+
+# Compiled, two passes (the mean, then the squares about it: no cancellation when a falling block's flow dwarfs
+# its heat): numpy's temporaries cost 0.5 ms at 10k particles, measured on every recorded frame.
+@njit(cache=True)
+def _thermal_square_sum(vel):
+    n = vel.shape[0]
+    mx = 0.0
+    my = 0.0
+    for i in range(n):
+        mx += vel[i, 0]
+        my += vel[i, 1]
+    mx /= n
+    my /= n
+    s = 0.0
+    for i in range(n):
+        dx = vel[i, 0] - mx
+        dy = vel[i, 1] - my
+        s += dx * dx + dy * dy
+    return s
 
 
 def virial_pressure(temperature: float, n: int, pair_virial: float, area: float) -> float:

@@ -34,7 +34,7 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit, prange
 
-from .forces import grid_pair_forces, limited, pair_ff, smoothing
+from .forces import grid_pair_forces, limited, pair_energy_and_virial, pair_ff, smoothing
 from .partition import (CellSort, Grid, axis_cell, build_cells, grid_geometry, neighbour_rows, row_span,
                         set_obstacle_grid)
 
@@ -364,3 +364,39 @@ def restore_list(ws, p):
     _slot_cells(slots.pos, grid, slots.cell)
     _build(ws, grid, p)
     return ws.nlist.status[0].valid
+
+
+@njit(cache=True, parallel=True, error_model="numpy")
+def half_list_sums(spos, nl, law, half_skin2):
+    """(pair energy, pair virial, ok) of the slot-order positions `spos` over the half list: each pair once, no
+    sort, no writes. ok is False (and the sums not to be used) if a slot has moved more than half the skin since
+    the build: the list might then miss a pair within the cutoff."""
+    flat = nl.flat
+    first = nl.first
+    cnt = nl.cnt
+    ref_pos = nl.ref_pos
+    c = smoothing(law.lam, law.r0)
+    rc2 = c.rc2
+    limit2 = law.limit * law.limit
+    energy = 0.0
+    virial = 0.0
+    worst = 0.0
+    for k in prange(spos.shape[0]):
+        xi = spos[k, 0]
+        yi = spos[k, 1]
+        worst = max(worst, displacement2(xi, yi, ref_pos, k))
+        e = 0.0
+        w = 0.0
+        q0 = first[k]
+        for q in range(q0, q0 + cnt[k]):
+            m = flat[q]
+            dx = xi - spos[m, 0]
+            dy = yi - spos[m, 1]
+            r2 = dx * dx + dy * dy
+            if r2 < rc2:
+                u, v = pair_energy_and_virial(r2, law, c, limit2)
+                e += u
+                w += v
+        energy += e
+        virial += w
+    return energy, virial, worst <= half_skin2

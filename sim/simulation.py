@@ -277,6 +277,12 @@ class Simulation:
         return self.ledger.max_penetration
 
     @property
+    def changes(self) -> int:
+        """How many step calls began with a state or physics changed since the call before (a write into pos or
+        vel, a live edit, a pick, a drag, a reverse): a run without them continues as its last call left it."""
+        return self._engine.changes
+
+    @property
     def list_rebuilds(self) -> int:
         """How often the neighbour list was rebuilt (0 on the other force paths)."""
         return self._engine.list_rebuilds
@@ -285,6 +291,12 @@ class Simulation:
     def _partition(self) -> Grid:
         ws = self._engine.diagnostics
         return sort_into_cells(self.pos, ws.sort, ws.obstacles, self.params.cutoff, self._engine.max_cells)
+
+    @property
+    def collision_grid(self) -> Grid:
+        """The partition (cells of 2 r0) the run's collision pass uses, as its last list build or force evaluation
+        chose it (it changes only then: what the recorder logs when it changes)."""
+        return obstacle_grid(self._engine.ws.obstacles)
 
     @property
     def grid(self) -> Grid:
@@ -403,7 +415,11 @@ class Simulation:
         return grid, ws.slots.pos, ws.slots.cell, ws.sort.cell_start
 
     def pair_sums(self) -> tuple[float, float]:
-        """(pair energy, pair virial sum r . F) of the current state, by the cell list."""
+        """(pair energy, pair virial sum r . F) of the current state: over the neighbour list where it holds the
+        state as the last step left it (one pass, no sort), else by the cell list (the same sums to rounding)."""
+        listed = self._engine.listed_pair_sums(self.step_params())
+        if listed is not None:
+            return listed
         grid, spos, scell, cell_start = self._cell_order()
         return F.grid_pair_sums(spos, scell, cell_start, grid, self._law)
 
@@ -472,15 +488,19 @@ class Simulation:
         grid, spos, scell, cell_start = self._cell_order()
         return I.psi6_cells(spos, scell, cell_start, grid, I.PSI6_SHELL * self.params.spacing)
 
-    def measure(self) -> Measurements:
-        """Every instrument's reading of the current state, and its energy terms (once per frame: one sort into
-        cells serves the pair sums and psi6)."""
-        grid, spos, scell, cell_start = self._cell_order()
-        pair_energy, pair_virial = F.grid_pair_sums(spos, scell, cell_start, grid, self._law)
-        psi6 = I.psi6_cells(spos, scell, cell_start, grid, I.PSI6_SHELL * self.params.spacing)
+    def measure(self, psi6: bool = True) -> Measurements:
+        """Every instrument's reading of the current state, and its energy terms. The pair sums come from
+        `pair_sums` (over the neighbour list when it can); psi6 needs a sort into cells (psi6=False: left out,
+        nan), which then serves the pair sums too."""
+        if psi6:
+            grid, spos, scell, cell_start = self._cell_order()
+            pair_energy, pair_virial = F.grid_pair_sums(spos, scell, cell_start, grid, self._law)
+            order = I.psi6_cells(spos, scell, cell_start, grid, I.PSI6_SHELL * self.params.spacing)
+        else:
+            (pair_energy, pair_virial), order = self.pair_sums(), math.nan
         t = self.temperature()
         return Measurements(t, t / self.params.lambda_ if self.params.lambda_ > 0 else math.inf,
-                            self._pressure(t, pair_virial), psi6, self.energy(pair_energy))
+                            self._pressure(t, pair_virial), order, self.energy(pair_energy))
 
 
 def _as_state(value, shape, name):

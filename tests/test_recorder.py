@@ -89,20 +89,23 @@ def test_the_instruments_are_recorded(tmp_path):
     for f, m in truth.items():
         row = frames[f]
         assert row["/metrics/temperature:Scalars:scalars"] == [pytest.approx(m.temperature, rel=1e-12)]
-        assert row["/metrics/psi6:Scalars:scalars"] == [pytest.approx(m.psi6, rel=1e-12)]
         virial, wall = row["/metrics/pressure:Scalars:scalars"]
         assert virial == pytest.approx(m.pressure.virial, rel=1e-12)
         assert np.isnan(wall) if f == 0 else wall == pytest.approx(m.pressure.wall, rel=1e-12)
-        speeds = row["/distributions/speed:BarChart:values"][0]
-        density = np.array(speeds["buffer"])
-        widths = np.array(row["/distributions/speed:BarChart:widths"])
-        assert speeds["shape"] == [len(density)] and np.sum(density * widths) == pytest.approx(1.0)
         g_of_r = row["/distributions/g_of_r:BarChart:values"]
-        assert (g_of_r is not None) == (f % G_OF_R_EVERY == 0), f  # every 10th logged frame, the first included
-        if g_of_r is not None:
+        every = f % G_OF_R_EVERY == 0  # every 30th logged frame, the first included: psi6 and the distributions
+        assert (g_of_r is not None) == every, f
+        assert (row["/metrics/psi6:Scalars:scalars"] == [pytest.approx(m.psi6, rel=1e-12)] if every
+                else row["/metrics/psi6:Scalars:scalars"] is None), f
+        if every:
+            speeds = row["/distributions/speed:BarChart:values"][0]
+            density = np.array(speeds["buffer"])
+            widths = np.array(row["/distributions/speed:BarChart:widths"])
+            assert speeds["shape"] == [len(density)] and np.sum(density * widths) == pytest.approx(1.0)
             r = np.array(row["/distributions/g_of_r:BarChart:abscissa"][0]["buffer"])
             g = np.array(g_of_r[0]["buffer"])
-            assert r[-1] < G_OF_R_RANGE and abs(r[np.argmax(g)] - 1.0) < 0.05  # the first shell near r0
+            # The first shell near r0 (within three bins: a liquid's first peak sits a little beyond the minimum).
+            assert r[-1] < G_OF_R_RANGE and abs(r[np.argmax(g)] - 1.0) < 0.1
     assert frames[0]["/metrics/pressure:SeriesLines:names"] == ["virial", "wall"]
 
 
@@ -120,10 +123,11 @@ def test_partition_colours_and_picked_particle_are_recorded(tmp_path):
     assert colors[42] == 0xFFE600FF  # yellow, RGBA packed
     cells = sim.cell_of()
     others = np.delete(np.arange(sim.n), 42)
-    # Same cell, same colour; the partition boxes are logged too.
+    # Same cell, same colour; the partition's grid lines are logged too (one per row and column boundary).
     same = others[cells[others] == cells[others[0]]]
     assert len(set(colors[same])) == 1
-    assert len(row["/world/partition:Boxes2D:half_sizes"]) == len(np.unique(cells))
+    grid = sim.collision_grid
+    assert len(row["/world/partition:LineStrips2D:strips"]) == grid.ncx + grid.ncy + 2
     assert row["/world/drag:LineStrips2D:strips"]
 
 

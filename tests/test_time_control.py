@@ -230,7 +230,8 @@ def test_cli_save_and_load_continue_one_run(tmp_path):
 
 # ---------------------------------------------------------------------------------------------------- recordings
 def read_positions(path, frame):
-    """The float64 positions logged at `frame`, through Rerun's catalog server (not our own reader)."""
+    """The float64 positions logged at `frame` (a keyframe: every recording ends on one), through Rerun's catalog
+    server (not our own reader)."""
     with rr.server.Server(host="127.0.0.1", datasets={"run": [str(path)]}) as server:
         client = server.client()  # client and dataset must stay alive while the query runs
         dataset = client.get_dataset("run")
@@ -251,7 +252,7 @@ def test_a_run_resumed_from_a_recorded_frame_ends_where_the_recording_does(tmp_p
     recorded = read_positions(first, k + m)
     resumed = read_positions(second, k + m)
     assert recorded.shape == (400, 2) and np.array_equal(resumed, recorded)
-    assert not np.array_equal(read_positions(first, k), recorded)  # it moved in between
+    assert not np.array_equal(read_state(first, k).engine.pos, recorded)  # it moved in between
 
 
 def test_a_recording_without_state_or_not_a_recording_is_one_line(tmp_path):
@@ -273,6 +274,29 @@ def test_a_recording_without_state_or_not_a_recording_is_one_line(tmp_path):
             read_state(path, 1)
         r = run_cli("run", "--from", path, "--frame", 1, "--frames", 1)
         assert r.returncode == 2 and why in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
+
+
+def test_keyframes_come_every_few_frames_and_where_the_run_changed(tmp_path):
+    from lab.resume import KEY_EVERY
+    sim = Simulation(Params(grid_size=10))
+    path = tmp_path / "keys.rrd"
+    truth = {}
+    with Recorder(sim, path=path) as rec:
+        rec.log_frame(sim, force=True)
+        for f in range(1, 31):
+            if f == 17:
+                sim.pick(0.5, 0.8)  # a change between frames: frame 17 must be a keyframe
+            sim.step(10)
+            rec.log_frame(sim)
+            truth[sim.frame] = sim.capture()
+    with rr.server.Server(host="127.0.0.1", datasets={"run": [str(path)]}) as server:
+        client = server.client()
+        table = client.get_dataset("run").reader(index="frame").to_arrow_table()
+    keys = [row["frame"] for row in table.select(["frame", "/state/run:meta"]).to_pylist() if row["/state/run:meta"]]
+    assert {0, 17, 30} <= set(keys) and len(keys) < 30 // KEY_EVERY + 5  # far fewer than the frames
+    for f in (5, 16, 18, 29):  # frames between keyframes, stepped on from the keyframe before them
+        state = read_state(path, f)
+        assert np.array_equal(state.engine.pos, truth[f].engine.pos) and state.frame == f, f
 
 
 def test_resume_carries_the_bath_and_the_given_start(tmp_path):

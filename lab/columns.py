@@ -1,0 +1,63 @@
+"""Frames buffered as columns: many frames of an entity sent to Rerun in one `send_columns` call.
+
+Contract. `FrameColumns(rec)` buffers for a RecordingStream. `add(entity, columns_of, frame, time, key=None,
+**fields)` appends one frame's batch of `entity`: `fields` are arrays with one row per instance (the same number
+of rows each), `columns_of` the archetype's `columns` (rr.Points2D.columns, rr.Scalars.columns, ...) that turns
+the fields, concatenated over the frames, into component columns; `key` (default the entity) tells apart two
+archetypes logged to one entity. `flush()` sends each buffer as one call on the timelines `frame` (sequence) and
+`sim_time` (seconds) and empties them; `nbytes` is what the buffers hold, `frames` how many frames the fullest
+holds. Why: one `log` call costs tens of microseconds of Python whatever it carries, which at 1,000 particles is
+more than a whole frame's steps; a column of ten frames costs about what one frame did.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pyarrow as pa
+import rerun as rr
+
+
+class FrameColumns:
+    def __init__(self, rec):
+        self.rec = rec
+        self._buffers: dict[str, tuple] = {}  # key -> (entity, columns_of, frames, times, {field: [arrays]}, rows)
+        self.nbytes = 0
+
+    @property
+    def frames(self) -> int:
+        return max((len(b[2]) for b in self._buffers.values()), default=0)
+
+    def add(self, entity: str, columns_of, frame: int, time: float, key: str | None = None, **fields):
+        key = key or entity
+        buffer = self._buffers.get(key)
+        if buffer is None:
+            buffer = self._buffers[key] = (entity, columns_of, [], [], {name: [] for name in fields}, [])
+        _, _, frames, times, store, rows = buffer
+        frames.append(frame)
+        times.append(time)
+        lengths = set()
+        for name, values in fields.items():
+            values = np.asarray(values)
+            store[name].append(values)
+            self.nbytes += values.nbytes
+            lengths.add(len(values))
+        if len(lengths) != 1:
+            raise ValueError(f"{entity}: fields of one frame must have the same number of rows, got {lengths}")
+        rows.append(lengths.pop())
+
+    def flush(self):
+        for entity, columns_of, frames, times, store, rows in self._buffers.values():
+            if not frames:
+                continue
+            joined = {name: np.concatenate(parts) for name, parts in store.items()}
+            if columns_of == rr.AnyValues.columns:  # AnyValues converts numpy element by element: 700x slower
+                joined = {name: pa.array(values) for name, values in joined.items()}
+            columns = columns_of(**joined).partition(rows)
+            self.rec.send_columns(entity, indexes=[rr.TimeColumn("frame", sequence=frames),
+                                                   rr.TimeColumn("sim_time", duration=times)], columns=columns)
+            frames.clear()
+            times.clear()
+            rows.clear()
+            for parts in store.values():
+                parts.clear()
+        self.nbytes = 0
