@@ -79,7 +79,8 @@ def _time_steps(scene: str, integrator: str, dt: float, runs: dict) -> tuple[flo
     from sim.scenes import SCENES
     done, wall = 0, 0.0
     while done < COST_STEPS or wall < COST_BLOCK_S:
-        if dt not in runs:
+        fresh = dt not in runs
+        if fresh:
             runs[dt] = SCENES[scene].make(dt, integrator)
             runs[dt].step(1)  # the first call (cache load, first force evaluation) outside the timing
         sim = runs[dt]
@@ -88,8 +89,8 @@ def _time_steps(scene: str, integrator: str, dt: float, runs: dict) -> tuple[flo
             sim.step(COST_CALL)
         except BlowUp:
             del runs[dt]
-            if done == 0 and sim.steps < COST_CALL:
-                return math.inf, 1  # it blows up within one call of its start: no cost to speak of
+            if fresh:
+                return math.inf, 1  # it blows up within its first call: no cost to speak of
             continue
         wall += time.perf_counter() - t0
         done += COST_CALL
@@ -100,8 +101,9 @@ def cost_task(scene: str, integrator: str, dts):
     """Wall seconds per step for each dt of one scene x integrator: the least of interleaved timings (a round
     times every dt once, so a busy spell of a shared machine hits them alike), until COST_REPEATS rounds and
     COST_SECONDS per dt have been spent. Every dt is timed over the same calls of COST_CALL steps, so the
-    per-call overhead is shared alike and doubling dt halves the cost per simulated second (the chart's caption
-    says so)."""
+    per-call overhead is shared alike and the cost per simulated second measures the steps, not the calls: where
+    a step costs the same at dt and 2 dt, doubling dt halves it (measured: README). The runs go on from round to
+    round, past the horizon where needed (a step's cost, not the trajectory's accuracy, is what is timed)."""
     best = {dt: math.inf for dt in dts}
     spent = {dt: 0.0 for dt in dts}
     runs = {}
@@ -371,7 +373,7 @@ def plot_work_precision(rows, scenes, integrators, out):
             ax.set_ylabel(label, fontsize=8)
             _grid_and_legend(ax)
     _save_figure(fig, out, "work_precision", "Work-precision: error against cost (lower left is better); the cost "
-                 "is per step from calibrated repeated runs, so doubling dt halves it")
+                 "is per step from interleaved, repeated, equally chunked timings, divided by dt")
 
 
 def plot_stability(stability, scenes, integrators, out):

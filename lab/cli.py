@@ -300,8 +300,8 @@ def cmd_run(args) -> int:
               f"psi6 {_or_nan(report['psi6']):.3f}")
         if report["max_verify_error"] is not None:
             print(f"grid vs brute force: largest relative deviation {report['max_verify_error']:.3g}")
-        print(f"accuracy: energy error {report['energy_error']:.3g}, energy put in by collisions "
-              f"{report['collision_gain']:.3g} (of the energy in play)")
+        print(f"accuracy: energy error {_or_nan(report['energy_error']):.3g}, energy put in by collisions "
+              f"{_or_nan(report['collision_gain']):.3g} (of the energy in play)")
     for line in report["warnings"]:
         sys.stderr.write(f"particle-lab: warning: {line}\n")
     if report["blowup"]:

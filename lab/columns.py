@@ -29,20 +29,19 @@ class FrameColumns:
 
     def add(self, entity: str, columns_of, frame: int, time: float, key: str | None = None, **fields):
         key = key or entity
+        arrays = {name: np.asarray(values) for name, values in fields.items()}
+        lengths = {len(a) for a in arrays.values()}
+        if len(lengths) != 1:  # checked before anything is kept: a refused frame leaves the buffers as they were
+            raise ValueError(f"{entity}: fields of one frame must have the same number of rows, got {lengths}")
         buffer = self._buffers.get(key)
         if buffer is None:
             buffer = self._buffers[key] = (entity, columns_of, [], [], {name: [] for name in fields}, [])
         _, _, frames, times, store, rows = buffer
         frames.append(frame)
         times.append(time)
-        lengths = set()
-        for name, values in fields.items():
-            values = np.asarray(values)
-            store[name].append(values)
-            self.nbytes += values.nbytes
-            lengths.add(len(values))
-        if len(lengths) != 1:
-            raise ValueError(f"{entity}: fields of one frame must have the same number of rows, got {lengths}")
+        for name, a in arrays.items():
+            store[name].append(a)
+            self.nbytes += a.nbytes
         rows.append(lengths.pop())
 
     def flush(self):

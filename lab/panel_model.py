@@ -194,7 +194,8 @@ class PanelModel:
 
     def _adopt(self, sim: Simulation, scene: str):
         """Make `sim` the running simulation (a new session: a recording goes on, into a new file)."""
-        recording = self.recording
+        recording = self.recording or self._record_on_resume  # a scrub had paused it
+        self._record_on_resume = False
         if recording:
             self.set_recording(False)
         self.session = Session(sim)
@@ -420,6 +421,8 @@ class PanelModel:
 
     def set_recording(self, on: bool) -> bool:
         """Start or stop recording; returns whether it is recording now (`record_text` says where, or why not)."""
+        if not on:
+            self._record_on_resume = False
         if on and not self.recording:
             try:
                 from .recorder import default_recording_path

@@ -12,8 +12,10 @@ Contract.
   cells of 2 r0, logged when the run re-chooses the grid), `world/collisions` (Points2D at the contacts of the
   frame with `particle` and `obstacle` ids, an empty batch once after the last contact) with
   `world/collisions/normals` (Arrows2D), `world/drag` (the spring while a particle is dragged, cleared after),
-  and `metrics/...` Scalars, buffered and sent as columns (`send_columns`) every FLUSH_EVERY logged frames and on
-  close: `metrics/energy` (the terms of ENERGY_TERMS, in that order; the heat bath's share is inside `ledger` and
+  and `metrics/...` Scalars. Particles, forces, contacts, scalars and the state's per-frame parts are buffered
+  and sent as columns (`send_columns`, lab.columns) every FLUSH_EVERY logged frames (or FLUSH_BYTES, or
+  FLUSH_SECONDS, whichever comes first), every frame when streaming to a viewer, and on close; the styling of
+  the column entities (radii, colours) is logged once, static. The scalars: `metrics/energy` (the terms of ENERGY_TERMS, in that order; the heat bath's share is inside `ledger` and
   `total_plus_ledger`, like the other losses), `metrics/counters` (collisions, clamp hits), `metrics/speed/fps`,
   `metrics/speed/particle_steps_per_s`, `metrics/temperature` (T, energy units), `metrics/pressure` (virial and
   wall, named by SeriesLines; the wall figure is NaN before the first step), from `sim.measure()` (the pair
@@ -61,7 +63,8 @@ INSTRUMENTS_EVERY = 30     # logged frames between psi6, speed distribution and 
                            # into cells and an N x 2,000 pair count: 8 ms at 10k particles)
 G_OF_R_EVERY = INSTRUMENTS_EVERY
 FLUSH_EVERY = 10           # logged frames that go out together (send_columns), and on close...
-FLUSH_BYTES = 64 << 20     # ...or sooner, when the buffers hold this much
+FLUSH_BYTES = 64 << 20     # ...or sooner, when the buffers hold this much, or FLUSH_SECONDS have passed
+FLUSH_SECONDS = 0.25
 G_OF_R_PARTICLES = 2000    # g(r) from at most this many particles
 G_OF_R_RANGE = 3.0         # in r0
 G_OF_R_BINS = 90
@@ -136,6 +139,7 @@ class Recorder:
         self._columns = FrameColumns(self.rec)  # the frames' batches, sent as columns (lab.columns)
         self._state_log = resume.StateLog(self.rec, self._columns)  # keyframes of the full state (lab.resume)
         self._sim = None  # the simulation last logged (its last frame is made a keyframe on close)
+        self._flushed_at = time.perf_counter()
 
         self.closed = False
         self.log_static(sim)
@@ -163,6 +167,11 @@ class Recorder:
         rec.log("metrics/counters", rr.SeriesLines(names=["collisions", "clamp_hits"]), static=True)
         rec.log("metrics/pressure", rr.SeriesLines(names=list(PRESSURES)), static=True)
         text = "\n".join(f"{k} = {v}" for k, v in sim.params.to_dict().items())
+        # The styling of the entities whose frames go out as columns (positions and vectors only), once.
+        r0 = sim.params.spacing
+        rec.log("world/forces", rr.Arrows2D.from_fields(radii=0.05 * r0, colors=[[200, 200, 255, 160]]), static=True)
+        rec.log("world/collisions", rr.Points2D.from_fields(radii=0.3 * r0, colors=[[255, 80, 80]]), static=True)
+        rec.log("world/collisions/normals", rr.Arrows2D.from_fields(colors=[[255, 120, 120]]), static=True)
         if self.full_state:
             resume.log_initial(rec, sim)
         rec.log("params", rr.TextDocument(f"{text}\nr0 in force = {sim.params.spacing}\nparticles = {sim.n}"),
@@ -220,8 +229,11 @@ class Recorder:
             self._state_log.log(sim)
             self._sim = sim
         self.logged_frames.append(sim.frame)
-        if cols.frames >= FLUSH_EVERY or cols.nbytes >= FLUSH_BYTES:
+        streaming = self.path is None  # a viewer watching live sees each frame as it comes
+        if (streaming or cols.frames >= FLUSH_EVERY or cols.nbytes >= FLUSH_BYTES
+                or time.perf_counter() - self._flushed_at >= FLUSH_SECONDS):
             cols.flush()
+            self._flushed_at = time.perf_counter()
         self._log_seconds += time.perf_counter() - t0
         self._last_wall = time.perf_counter()
         return True

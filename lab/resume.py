@@ -7,12 +7,14 @@ Contract.
   `state/run` (AnyValues `meta`: the snapshot's JSON, with the small arrays in it), and `state/list` (the
   neighbour list's slot order and build positions) when the list was rebuilt since the last keyframe. A frame is
   a keyframe every KEY_EVERY logged frames, the first included, and whenever something other than stepping
-  changed the run since the last logged frame: its params, the picked particle or the drag target, or a step
-  call that began with a changed state (`Simulation.changes`: a write, a pick, a drag, a reverse). Between two
+  changed the run since the last logged frame: its params, the picked particle or the drag target, an edit
+  through the API (`Simulation.edits`: a live edit, pick, drag, release, reverse, assigning pos or vel, restart,
+  restore), a step call that began with a changed state (`Simulation.changes`: also a write into the arrays in
+  place), or a change not yet stepped (`Simulation.changed_since_step`). Between two
   keyframes the run is therefore nothing but its steps: the frames in between are the keyframe's state stepped
   on, which the physics does bit for bit (a full state at every frame was 5.7 times the bytes of the rest of a
-  10k-particle frame). `close(sim)` makes the last logged frame a keyframe, so a recording ends on a full
-  state. Given positions a run started from (what restart goes back to) are logged once,
+  10k-particle frame). `close(sim)` makes the last logged frame a keyframe when the run is still as it was
+  logged. Given positions a run started from (what restart goes back to) are logged once,
   static, as `state/initial` (`log_initial`).
 - `read_state(path, frame)` reads the keyframe at or before `frame` back through Rerun's catalog server and its
   DataFusion reader (latest-at, so the list in force comes with it), steps it on through the logged frames up to
@@ -25,6 +27,7 @@ Contract.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import pathlib
 
@@ -34,7 +37,7 @@ import rerun as rr
 
 from sim.snapshot import RunState, SnapshotError, from_parts, to_parts
 
-LARGE = ("pos", "vel", "force")        # every logged frame
+LARGE = ("pos", "vel", "force")        # at keyframes
 LIST = ("order", "ref_pos")            # when the list was rebuilt
 INITIAL = ("initial_pos", "initial_vel")
 
@@ -69,8 +72,10 @@ class StateLog:
 
     def log(self, sim) -> bool:
         """See the module docstring; returns whether the frame was a keyframe."""
-        now = (sim.params, sim.picked, sim.target, sim.changes)
-        key = self._since_key is None or self._since_key + 1 >= KEY_EVERY or now != self._last
+        now = (sim.params, sim.picked, sim.target, sim.changes, sim.edits)
+        # A write between the step and this log (not stepped on yet) is caught by changed_since_step.
+        key = (self._since_key is None or self._since_key + 1 >= KEY_EVERY or now != self._last
+               or sim.changed_since_step)
         self._last = now
         self._last_logged = (sim.frame, sim.steps)
         self.columns.add("state/steps", rr.AnyValues.columns, sim.frame, sim.time,
@@ -82,9 +87,11 @@ class StateLog:
         return True
 
     def close(self, sim):
-        """At the end of the recording: the last logged frame becomes a keyframe too (if `sim` is still there:
-        a run continued from a recording's end then needs no stepping), so every recording ends on a full state."""
-        if self._since_key and self._last_logged == (sim.frame, sim.steps):
+        """At the end of the recording: the last logged frame becomes a keyframe too if `sim` is still as it was
+        logged (nothing stepped or changed since), so a run continued from a recording's end needs no stepping."""
+        unchanged = (self._last_logged == (sim.frame, sim.steps) and not sim.changed_since_step
+                     and self._last == (sim.params, sim.picked, sim.target, sim.changes, sim.edits))
+        if self._since_key and unchanged:
             self.rec.set_time("frame", sequence=sim.frame)
             self.rec.set_time("sim_time", duration=sim.time)
             self._keyframe(sim)
@@ -209,4 +216,4 @@ def read_state(path, frame: int) -> RunState:
     for (_, before), (_, after) in zip(path_to, path_to[1:]):
         sim.step(after - before)
     sim.frame = frame
-    return sim.capture()
+    return dataclasses.replace(sim.capture(), extra=state.extra)

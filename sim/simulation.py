@@ -126,6 +126,7 @@ class Simulation:
         self.time = 0.0
         self.frame = 0
         self.steps = 0
+        self.edits = getattr(self, "edits", 0) + 1  # see `edits`
 
     # ----------------------------------------------------------------------------------------------- snapshots
     def capture(self) -> RunState:
@@ -150,7 +151,9 @@ class Simulation:
             if isinstance(exc, ValueError) and str(exc).split(" ")[0] in Params.__dataclass_fields__:
                 raise  # a Params field's own message: "name = value: must be ..."
             raise SnapshotError(f"snapshot: {exc}") from None
+        edits = getattr(self, "edits", 0)
         self.__dict__.update(fresh.__dict__)
+        self.edits = edits + 1
 
     def _restore(self, state: RunState):
         params = Params(**state.params)
@@ -207,6 +210,11 @@ class Simulation:
         own (it is where the user holds it), so there is nothing of it to negate."""
         self.vel = -self.vel
 
+    @property
+    def changed_since_step(self) -> bool:
+        """Whether the state or the physics changed since the last step call (the next one recomputes the force)."""
+        return self._engine.state_changed(self.step_params())
+
     def step_params(self) -> StepParams:
         """The physics of the next call, from the params in force and the drag."""
         p = self.params
@@ -228,6 +236,7 @@ class Simulation:
             self._book_external(lambda: setattr(self, "params", self.params.replace(**changes)))
 
     def _book_external(self, change):
+        self.edits += 1
         before = self._external_energy()
         change()
         self.ledger.book_external(before, self._external_energy())
@@ -246,6 +255,7 @@ class Simulation:
     @pos.setter
     def pos(self, value):
         self.pos[...] = _as_state(value, self.pos.shape, "pos")
+        self.edits += 1
 
     @property
     def vel(self) -> np.ndarray:
@@ -254,6 +264,7 @@ class Simulation:
     @vel.setter
     def vel(self, value):
         self.vel[...] = _as_state(value, self.vel.shape, "vel")
+        self.edits += 1
 
     @property
     def force(self) -> np.ndarray:
@@ -275,6 +286,10 @@ class Simulation:
     @property
     def max_penetration(self) -> float:
         return self.ledger.max_penetration
+
+    # `edits` counts the changes made through the API other than stepping (restart, restore, a live edit, pick,
+    # drag, release, reverse, assigning pos or vel); `changes` the step calls that found the state changed (which
+    # also catches writes into the arrays in place). A recording keys its full state on both (lab.resume).
 
     @property
     def changes(self) -> int:

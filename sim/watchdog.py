@@ -5,8 +5,9 @@ Contract.
   are measured against (never zero while anything moves or is held; the conserved total alone can be zero, as
   for the spring scene, whose spring energy is booked as put in from outside).
 - `Watchdog()` follows one run. `check(sim, terms=None)` (terms: `sim.energy()` of the current state, if the caller
-  has it) updates `energy_error` = |(total + ledger) - its value at the first check| / the energy in play at
-  the first check, and `collision_gain` = the energy the collisions put in since the first check (the ledger's
+  has it) updates `energy_error`, the largest |(total + ledger) - its value at the first check| / the energy in
+  play at the first check (inf once it is not finite), and `collision_gain`, the largest energy the collisions
+  put in since the first check (the ledger's
   collision entry going negative: the seed's projection rule lifting a particle that forces press into a face
   does work nobody did), over the same scale; it returns the warnings that are new, and `warnings` holds all of
   them, one line each, naming the figure, the threshold and what to try.
@@ -19,6 +20,8 @@ Contract.
 """
 
 from __future__ import annotations
+
+import math
 
 ENERGY_ERROR = 0.05
 COLLISION_GAIN = 0.01
@@ -43,8 +46,11 @@ class Watchdog:
             self.start = (terms.total_plus_ledger, terms.loss_collision)
             self.scale = max(energy_in_play(terms), 1e-300)
             return []
-        self.energy_error = max(self.energy_error, abs(terms.total_plus_ledger - self.start[0]) / self.scale)
-        self.collision_gain = max(self.collision_gain, -(terms.loss_collision - self.start[1]) / self.scale)
+        error = abs(terms.total_plus_ledger - self.start[0]) / self.scale
+        gain = -(terms.loss_collision - self.start[1]) / self.scale
+        # max() would pass a NaN by: a non-finite energy is the largest error there is.
+        self.energy_error = math.inf if not math.isfinite(error) else max(self.energy_error, error)
+        self.collision_gain = max(self.collision_gain, gain) if math.isfinite(gain) else math.inf
         new = []
         if self.energy_error > ENERGY_ERROR and "energy" not in self._raised:
             new.append(("energy", f"energy error {self.energy_error:.3g} of the energy in play (threshold "

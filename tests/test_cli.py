@@ -73,8 +73,8 @@ def test_bench_recording_times_the_same_run_with_and_without_a_recording():
     assert every["logged_frames"] == 3 and every["rrd_bytes"] > 0  # every timed frame, the initial one apart
     assert budgeted["budget"] == 0.15 and 0 <= budgeted["logged_frames"] <= 3
     assert every["wall_on_s"] > 0 and every["wall_off_s"] > 0 and every["wall_no_state_s"] > 0
-    # The full state (float64 positions, velocities, forces: 48 bytes a particle, and the list) makes frames bigger.
-    assert every["rrd_bytes_per_logged_frame"] > every["rrd_bytes_per_logged_frame_no_state"] + 100 * 48
+    # The full state (float64 positions, velocities, forces at keyframes, a step count each frame) adds bytes.
+    assert every["rrd_bytes_per_logged_frame"] > every["rrd_bytes_per_logged_frame_no_state"]
 
 
 def test_replay_of_a_missing_file_is_a_one_line_error(tmp_path):

@@ -116,13 +116,21 @@ def test_chart_quick_writes_every_row(tmp_path):
         assert (out / name).stat().st_size > 0, name
     rows = list(csv.DictReader(open(out / "sweep.csv")))
     from lab.chart import QUICK_DTS
-    expected = {(s, i, float(dt)) for s, dts in QUICK_DTS.items() for i in
+    # The dt used divides the horizon: 1.2 / 6000 is 0.00019999999999999998, the 2e-4 asked for.
+    expected = {(s, i, float(f"{dt:.12g}")) for s, dts in QUICK_DTS.items() for i in
                 ("euler", "symplectic_euler", "verlet", "rk4") for dt in dts}
-    got = {(r["scene"], r["integrator"], float(r["dt"])) for r in rows if r["mode"] == "fixed"}
+    got = {(r["scene"], r["integrator"], float(f"{float(r['dt']):.12g}")) for r in rows if r["mode"] == "fixed"}
     assert got == expected
     assert sum(r["mode"] == "auto" for r in rows) == 3
     stab = list(csv.DictReader(open(out / "stability.csv")))
     assert len(stab) == 12
+    # Doubling dt halves the cost: every pair within 20% of 2 on this machine in one quick run (the README's
+    # figure); a shared CI machine is noisier, so only the median is held here, to 15%.
+    from lab.chart import cost_ratios
+    for r in rows:
+        r["dt"], r["wall_per_sim_s"] = float(r["dt"]), float(r["wall_per_sim_s"])
+    ratios = [c["ratio"] for c in cost_ratios(rows)]
+    assert len(ratios) >= 30 and abs(float(np.median(ratios)) - 2.0) < 0.3, ratios
     reversal = list(csv.DictReader(open(out / "reversibility.csv")))
     from lab.chart import QUICK_REVERSAL_STEPS
     assert len(reversal) == 2 * 4 * len(QUICK_REVERSAL_STEPS)  # crystal and liquid, four integrators

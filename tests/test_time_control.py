@@ -296,7 +296,26 @@ def test_keyframes_come_every_few_frames_and_where_the_run_changed(tmp_path):
     assert {0, 17, 30} <= set(keys) and len(keys) < 30 // KEY_EVERY + 5  # far fewer than the frames
     for f in (5, 16, 18, 29):  # frames between keyframes, stepped on from the keyframe before them
         state = read_state(path, f)
-        assert np.array_equal(state.engine.pos, truth[f].engine.pos) and state.frame == f, f
+        got, want = snapshot.to_parts(state), snapshot.to_parts(truth[f])
+        for name in want[0]:
+            assert np.array_equal(got[0][name], want[0][name]), (f, name)
+        for name in ("time", "frame", "steps", "picked", "target", "ledger", "rng", "window", "last_step"):
+            assert got[1][name] == want[1][name], (f, name)
+
+
+def test_a_change_after_the_last_logged_frame_is_not_saved_as_that_frame(tmp_path):
+    sim = Simulation(Params(grid_size=10))
+    path = tmp_path / "late.rrd"
+    with Recorder(sim, path=path) as rec:
+        rec.log_frame(sim, force=True)
+        for _ in range(3):
+            sim.step(10)
+            rec.log_frame(sim)
+        logged = sim.capture()
+        sim.reverse()  # after the last logged frame, before the recording ends
+        sim.apply_live(sim.params.replace(gravity=5.0))
+    state = read_state(path, 3)
+    assert np.array_equal(state.engine.vel, logged.engine.vel) and state.params["gravity"] == 1.0
 
 
 def test_resume_carries_the_bath_and_the_given_start(tmp_path):
@@ -405,7 +424,18 @@ def test_a_scrub_ends_the_recording_and_resume_starts_a_new_one(tmp_path, monkey
     model.scrub(5)
     assert not model.recording
     model.resume()
-    assert model.recording and model.recording_path != first
+    second = model.recording_path
+    assert model.recording and second != first
+    model.scrub(2)
+    model.restart()  # a restart while scrubbed: the recording goes on, into a new file
+    assert model.recording and model.recording_path not in (first, second)
+    for _ in range(5):
+        clock.now += 1 / 60
+        model.advance()
+    model.scrub(1)  # recording ends at the scrub...
+    model.set_recording(False)  # ...and the person says no more recording
+    model.resume()
+    assert not model.recording  # so Resume starts none
     model.close()
     assert first.stat().st_size > 0
 
