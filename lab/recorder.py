@@ -52,7 +52,7 @@ from sim import Plane2D, Rect, instruments
 from . import resume
 from .columns import FrameColumns
 from .instrument_plots import speed_plot
-from .palette import cell_colors, particle_colors
+from .palette import particle_colors
 
 APP_ID = "particle_lab"
 RECORDINGS = pathlib.Path("recordings")

@@ -339,8 +339,8 @@ def test_rewind_reverse_save_and_load_from_real_clicks(driver, output_dir, tmp_p
     assert len(model.history) >= 20
     latest = model.sim.frame
     row_now = block_row(panel.screenshot(output_dir / "panel-before-rewind.png"), panel)
-    (x0, y0), (x1, y1) = panel.dpg.get_item_rect_min("slider:rewind"), panel.dpg.get_item_rect_max("slider:rewind")
-    xdo("mousemove", int(driver.origin[0] + x0 + 4), int(driver.origin[1] + (y0 + y1) / 2))
+    (x0, y0), (_, y1) = panel.dpg.get_item_rect_min("slider:rewind"), panel.dpg.get_item_rect_max("slider:rewind")
+    xdo("mousemove", int(driver.origin[0] + x0 + 4), int(driver.origin[1] + (y0 + y1) / 2))  # its left end
     driver.frames(2)
     xdo("click", 1)
     driver.frames(4)

@@ -127,9 +127,8 @@ def test_chart_quick_writes_every_row(tmp_path):
     # Doubling dt halves the cost: every pair within 20% of 2 on this machine in one quick run (the README's
     # figure); a shared CI machine is noisier, so only the median is held here, to 15%.
     from lab.chart import cost_ratios
-    for r in rows:
-        r["dt"], r["wall_per_sim_s"] = float(r["dt"]), float(r["wall_per_sim_s"])
-    ratios = [c["ratio"] for c in cost_ratios(rows)]
+    timed = [dict(row, dt=float(row["dt"]), wall_per_sim_s=float(row["wall_per_sim_s"])) for row in rows]
+    ratios = [c["ratio"] for c in cost_ratios(timed)]
     assert len(ratios) >= 30 and abs(float(np.median(ratios)) - 2.0) < 0.3, ratios
     reversal = list(csv.DictReader(open(out / "reversibility.csv")))
     from lab.chart import QUICK_REVERSAL_STEPS
