@@ -61,7 +61,6 @@ ENERGY_TERMS = ("kinetic", "potential", "gravity", "spring", "ledger", "total", 
 PRESSURES = ("virial", "wall")
 INSTRUMENTS_EVERY = 30     # logged frames between psi6, speed distribution and g(r) logs (each costs a sort
                            # into cells and an N x 2,000 pair count: 8 ms at 10k particles)
-G_OF_R_EVERY = INSTRUMENTS_EVERY
 FLUSH_EVERY = 10           # logged frames that go out together (send_columns), and on close...
 FLUSH_BYTES = 64 << 20     # ...or sooner, when the buffers hold this much, or FLUSH_SECONDS have passed
 FLUSH_SECONDS = 0.25

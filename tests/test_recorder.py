@@ -13,7 +13,7 @@ import pytest
 import rerun as rr
 
 from conftest import ROOT, run_cli
-from lab.recorder import ENERGY_TERMS, G_OF_R_EVERY, G_OF_R_RANGE, Recorder
+from lab.recorder import ENERGY_TERMS, G_OF_R_RANGE, INSTRUMENTS_EVERY, Recorder
 from sim import Params, Simulation, matter
 from xvfb import image_stats, xvfb_display
 
@@ -80,7 +80,7 @@ def test_the_instruments_are_recorded(tmp_path):
     with Recorder(sim, path=path) as rec:
         rec.log_frame(sim, force=True)
         truth[sim.frame] = sim.measure()
-        for _ in range(2 * G_OF_R_EVERY):
+        for _ in range(2 * INSTRUMENTS_EVERY):
             sim.step(50)
             rec.log_frame(sim)
             truth[sim.frame] = sim.measure()
@@ -93,7 +93,7 @@ def test_the_instruments_are_recorded(tmp_path):
         assert virial == pytest.approx(m.pressure.virial, rel=1e-12)
         assert np.isnan(wall) if f == 0 else wall == pytest.approx(m.pressure.wall, rel=1e-12)
         g_of_r = row["/distributions/g_of_r:BarChart:values"]
-        every = f % G_OF_R_EVERY == 0  # every 30th logged frame, the first included: psi6 and the distributions
+        every = f % INSTRUMENTS_EVERY == 0  # every 30th logged frame, the first included: psi6 and the distributions
         assert (g_of_r is not None) == every, f
         assert (row["/metrics/psi6:Scalars:scalars"] == [pytest.approx(m.psi6, rel=1e-12)] if every
                 else row["/metrics/psi6:Scalars:scalars"] is None), f
