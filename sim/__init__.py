@@ -6,7 +6,11 @@ the typed results (`StepStats`, `EnergyTerms`, `CollisionEvents`, `Grid`), the p
 README.md's "Layout" says which module does what.
 """
 
-from .codes import ForcePath, Integrator
+from .kernel_cache import use_source_keyed_cache
+
+use_source_keyed_cache()  # before any kernel is defined (see sim.kernel_cache)
+
+from .codes import ForcePath, Integrator  # noqa: E402 (after the cache is chosen)
 from .collision import CollisionEvents, handle_collision, handle_collision_reference
 from .forces import PairLaw, pair_law
 from .guard import BlowUp

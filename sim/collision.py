@@ -214,10 +214,13 @@ def _project(x, y, px, py, nx, ny):
 
 @njit(cache=True, inline="always")
 def _response(ovx, ovy, vx, vy, nx, ny, friction):
-    if vx * nx + vy * ny > 0.0:
+    vn_new = vx * nx + vy * ny
+    if vn_new > 0.0:
         return vx, vy
+    # The tangential part is the new velocity's (sim.shapes.response_velocity says why), the normal part the old
+    # one's, reversed and scaled.
     vn = ovx * nx + ovy * ny
-    return ovx - (1.0 + friction) * vn * nx, ovy - (1.0 + friction) * vn * ny
+    return vx - (vn_new + friction * vn) * nx, vy - (vn_new + friction * vn) * ny
 
 
 @njit(cache=True, inline="always")

@@ -5,7 +5,8 @@ Contract. A shape answers three questions, for one point or many:
 - `response(old_pos, old_vel, new_pos, new_vel, friction)`: for one point that is inside, the corrected position
   (the projection onto the chosen face), the response velocity, and the face's outward normal. The rule is the
   seed's (section D): if the new velocity points out of the face (v_new . n > 0) it is kept; otherwise the OLD
-  velocity's normal component is reversed and multiplied by `friction` and its tangential component is kept.
+  velocity's normal component is reversed, multiplied by `friction` and added to the NEW velocity's tangential
+  component (see `response_velocity`).
 - `intersect(xmin, ymin, xmax, ymax)`: does the solid's interior overlap that closed axis-aligned box (used to
   give each partition cell its obstacle list).
 
@@ -69,14 +70,21 @@ def project_onto_plane(p, point, normal):
 
 
 def response_velocity(old_vel, new_vel, normal, friction):
-    """Seed D: keep the new velocity if it leaves the face; else reflect the old one's normal part, scaled."""
+    """Seed D: keep the new velocity if it leaves the face; else reverse the old one's normal part, scale it by
+    `friction` and add it back to the tangential part of the new velocity (the one just computed).
+
+    The seed's words ("add back to horizontal component") leave open whose tangential part; the new one's is the
+    reading that lets forces act along a face. Taking the old one's instead freezes a sliding particle's
+    tangential speed for as long as it touches the face: the tangential forces' work is undone every step, and a
+    10 x 10 block dropped onto the obstacles gained 10-230% of its energy in play over 1.2 s, at every dt from
+    1e-4 down to 1.7e-5 (a rate independent of dt: power F_t v_t). With the new one's it gains under 1%."""
     n = np.asarray(normal, dtype=np.float64)
     new_vel = np.asarray(new_vel, dtype=np.float64)
-    if new_vel @ n > 0.0:
+    vn_new = new_vel @ n
+    if vn_new > 0.0:
         return new_vel.copy()
-    old_vel = np.asarray(old_vel, dtype=np.float64)
-    vn = old_vel @ n
-    return old_vel - vn * n - friction * vn * n
+    vn_old = np.asarray(old_vel, dtype=np.float64) @ n
+    return new_vel - vn_new * n - friction * vn_old * n
 
 
 class Plane2D(Shape2D):

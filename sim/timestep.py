@@ -7,6 +7,15 @@ omega_max is the fastest angular frequency the scene can have:
   particle squeezed by COORDINATION such neighbours has omega = sqrt(COORDINATION * k) (unit mass);
 - the drag spring (when a particle is, or may be, picked): omega = sqrt(spring_k).
 
+and, where particles can hit something (gravity on: a floor is always there), it is also no larger than
+`contact_dt(params)` = CONTACT_ACCURACY * r0 / sqrt(2 g): a particle that has fallen the box's height arrives at
+sqrt(2 g) and moves at most CONTACT_ACCURACY * r0 into a face in one step, the distance the projection then
+moves it (the position error a contact makes, first order in dt). CONTACT_ACCURACY = 1e-3, measured on the
+chart's drop scene (sim.scenes, verlet, error against the fine reference): at 1e-3 (dt 5.7e-5) the error is
+5.0e-5, below the fixed 1e-4 row's 1.7e-4; at 2e-3 (dt 1.1e-4) it was 5.0e-4, above it. The energy the
+contacts put in does not bound dt: with the collision rule's tangential part taken from the new velocity
+(sim.shapes.response_velocity) the drop scenes gain none at any dt (sim.watchdog).
+
 ACCURACY = omega dt = 0.2 keeps velocity Verlet's energy error for that mode near (omega dt)^2 / 8 = 0.5%, ten
 times inside its stability limit omega dt < 2 (see sim.scenes.THEORY_LIMIT).
 """
@@ -20,6 +29,7 @@ from .params import MAX_DT, Params
 
 ACCURACY = 0.2
 COORDINATION = 4
+CONTACT_ACCURACY = 1e-3
 
 
 def pair_omega(params: Params, n_particles: int | None = None) -> float:
@@ -32,6 +42,12 @@ def pair_omega(params: Params, n_particles: int | None = None) -> float:
     return math.sqrt(COORDINATION * k)
 
 
+def contact_dt(params: Params) -> float:
+    if not params.gravity_on or params.gravity <= 0.0:
+        return math.inf
+    return CONTACT_ACCURACY * params.spacing / math.sqrt(2.0 * params.gravity)
+
+
 def auto_dt(params: Params, spring_on: bool = True, n_particles: int | None = None) -> float:
     omega = max(pair_omega(params, n_particles), math.sqrt(params.spring_k) if spring_on else 0.0, 1e-12)
-    return min(MAX_DT, ACCURACY / omega)
+    return min(MAX_DT, ACCURACY / omega, contact_dt(params))

@@ -8,15 +8,17 @@ Contract.
   has it) updates `energy_error`, the largest |(total + ledger) - its value at the first check| / the energy in
   play at the first check (inf once it is not finite), and `collision_gain`, the largest energy the collisions
   put in since the first check (the ledger's
-  collision entry going negative: the seed's projection rule lifting a particle that forces press into a face
+  collision entry going negative: a projection that lifts a particle against the forces pressing it into a face
   does work nobody did), over the same scale; it returns the warnings that are new, and `warnings` holds all of
   them, one line each, naming the figure, the threshold and what to try.
 - Thresholds. ENERGY_ERROR = 0.05: the auto time step aims at velocity Verlet's energy error of
   (omega dt)^2 / 8 = 0.5% for the stiffest mode (sim.timestep), so ten times that means the step is too large
   for the scene (at the seed's dt = 1e-4 the demo and the states of matter stay below 0.1%). COLLISION_GAIN =
-  0.01: a 10x10 block dropped with friction 0.5 gains 4% at dt = 1e-4 and 0.2% at 5e-5 (measured over 0.6 s):
-  more than 1% of the energy in play coming from the collision rule means its trajectories are no longer the
-  physics' (the cure is a smaller time step, or friction 1).
+  0.01: more than 1% of the energy in play coming from the collision rule means its trajectories are no longer
+  the physics'. The rule in force takes energy out (sim.shapes.response_velocity): 10 x 10 and 12 x 12 blocks
+  dropped onto the obstacles with friction 0.2 or 0.5 lose energy to collisions at every dt from 2e-4 to 2.5e-5
+  (tests/test_watchdog.py); the reading it replaced gained 10-230% there over 1.2 s at every dt, which is what
+  this threshold was set for. It stays as the check that says so should a rule, a scene or a dt bring it back.
 """
 
 from __future__ import annotations
@@ -59,7 +61,7 @@ class Watchdog:
         if self.collision_gain > COLLISION_GAIN and "collisions" not in self._raised:
             new.append(("collisions", f"collisions put in {self.collision_gain:.3g} of the energy in play "
                                       f"(threshold {COLLISION_GAIN:g}) by step {sim.steps}: the contact rule is "
-                                      f"not energy-consistent at this time step; try a smaller dt or friction 1"))
+                                      f"not energy-consistent here; try a smaller dt or friction 1"))
         for kind, line in new:
             self._raised.add(kind)
             self.warnings.append(line)

@@ -45,9 +45,10 @@ def test_after_handle_collision_nothing_is_inside_and_no_energy_is_gained(seed):
     assert len(old) >= PARTICLES_PER_CASE * 0.8
     # Nothing inside an obstacle or past a boundary.
     assert penetration(pos, SCENE) == 0.0
-    # A response never gains kinetic energy over what the particle had (old or new velocity) when friction <= 1.
+    # A response never gains kinetic energy over the new velocity's tangential part and the old one's normal part
+    # (bounded by the sum of both kinetic energies) when friction <= 1.
     ke_after = 0.5 * (vel ** 2).sum(axis=1)
-    ke_before = 0.5 * np.maximum((old_vel ** 2).sum(axis=1), (new_vel ** 2).sum(axis=1))
+    ke_before = 0.5 * ((old_vel ** 2).sum(axis=1) + (new_vel ** 2).sum(axis=1))
     assert np.all(ke_after <= ke_before * (1 + 1e-12) + 1e-300)
     # Particles that did not collide are untouched.
     hit = np.zeros(len(pos), bool)

@@ -40,7 +40,7 @@ def test_side_regions_use_their_face(region, friction):
     pos, vel, ev = collide(old, old_vel, new, new_vel, friction, [BOX])
     assert pos == pytest.approx(projected, abs=1e-15)
     vn = old_vel @ n
-    expected = old_vel - vn * n - friction * vn * n       # tangential kept, normal reversed and scaled
+    expected = new_vel - (new_vel @ n) * n - friction * vn * n  # the new tangential part, the old normal reversed
     assert vel == pytest.approx(expected, abs=1e-15)
     assert list(ev.normal[0]) == pytest.approx(normal)
     assert list(ev.contact[0]) == pytest.approx(projected)

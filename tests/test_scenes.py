@@ -1,6 +1,7 @@
 """Speed against accuracy: stability limits against theory, orders of convergence, the blow-up guard beyond the
 limits, the auto time step, and the chart command."""
 
+import math
 import csv
 import pathlib
 import subprocess
@@ -80,8 +81,11 @@ def test_auto_time_step_is_stable_and_no_smaller_than_needed():
         sim = Simulation(p.replace(dt=dt))
         sim.step(2000)  # no blow-up
         assert 0 < dt <= 0.01
-    # One particle alone: only the spring sets the step; no pairs.
-    assert auto_dt(Params(grid_size=1, spring_k=1e4)) == pytest.approx(0.2 / 100.0)
+    # One particle alone, no gravity: only the spring sets the step; no pairs, no contacts.
+    assert auto_dt(Params(grid_size=1, spring_k=1e4, gravity_on=False)) == pytest.approx(0.2 / 100.0)
+    # With gravity a face can be hit: a particle falling the box's height moves 1e-3 r0 into it in one step.
+    p = Params(grid_size=1, spring_k=1e4, gravity=4.0)
+    assert auto_dt(p) == pytest.approx(1e-3 * p.spacing / math.sqrt(8.0)) and auto_dt(p) < 0.2 / 100.0
 
 
 def test_collision_tests_only_the_obstacles_listed_for_the_cell():

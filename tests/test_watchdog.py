@@ -20,12 +20,33 @@ def watched(sim, seconds, checks=60):
     return dog
 
 
-def test_a_block_dropped_with_friction_half_gains_energy_from_collisions_at_the_default_step():
-    dog = watched(Simulation(Params(grid_size=10, dt=1e-4)), 0.6)
-    assert dog.collision_gain > COLLISION_GAIN and any("collisions put in" in w for w in dog.warnings)
-    assert dog.energy_error < ENERGY_ERROR  # the ledger books it: total + ledger still holds
-    small = watched(Simulation(Params(grid_size=10, dt=2.5e-5)), 0.6)
-    assert small.collision_gain < COLLISION_GAIN and small.warnings == []
+@pytest.mark.parametrize("grid, friction, dt", [(10, 0.5, 1e-4), (10, 0.2, 5e-5), (12, 0.5, 1e-4)])
+def test_a_block_dropped_onto_the_obstacles_gains_no_energy_from_collisions(grid, friction, dt):
+    # With the old velocity's tangential part in the response (the reading this replaced), these piles gained
+    # 11%, 50% and 26% of their energy in play by 1.2 s: sliding particles kept their speed against the forces.
+    sim = Simulation(Params(grid_size=grid, friction=friction, dt=dt))
+    start = sim.energy().total
+    dog = watched(sim, 1.2)
+    assert sim.collisions > 10_000                       # a pile in contact, not a few bounces
+    assert dog.collision_gain <= 1e-3 * COLLISION_GAIN    # contacts took energy out, never put it in
+    assert sim.ledger.loss_collision > 0
+    assert dog.energy_error < 1e-3                       # and the ledger books it: total + ledger holds
+    assert sim.energy().total < start and dog.warnings == []
+
+
+def test_energy_put_in_by_collisions_is_flagged():
+    sim = Simulation(Params())
+    dog = Watchdog()
+    terms = sim.energy()
+    dog.check(sim, terms)
+    scale = dog.scale
+    # A contact rule that lifted particles against the forces would drive the ledger's collision entry below
+    # its start: the watchdog names it once, with the figure and the threshold.
+    injected = terms._replace(loss_collision=terms.loss_collision - 2 * COLLISION_GAIN * scale)
+    new = dog.check(sim, injected)
+    assert dog.collision_gain == pytest.approx(2 * COLLISION_GAIN)
+    assert len(new) == 1 and "collisions put in 0.02 of the energy in play (threshold 0.01)" in new[0]
+    assert dog.check(sim, injected) == [] and len(dog.warnings) == 1
 
 
 def test_the_default_scenes_raise_no_warning():
