@@ -87,12 +87,12 @@ def bench_case(n_particles: int, obstacles: bool, seconds: float = 2.0, seed: in
             "bytes_per_particle": None if grown is None else grown * 2 ** 20 / sim.n}
 
 
-def interleaved_rates(sims: dict, seconds: float = 4.0, rounds: int = 8) -> dict:
+def interleaved_rates(sims: dict, seconds: float = 4.0, rounds: int = 8, steps_per_call: int | None = None) -> dict:
     """Particle-steps/s of each simulation in `sims` (name -> Simulation), advanced in alternating short rounds
     so a noisy moment of the machine hits all alike; the median over the rounds, by name."""
     for sim in sims.values():
         sim.step(3)
-    steps_per_call = max(1, min(200, int(2e6 / next(iter(sims.values())).n)))
+    steps_per_call = steps_per_call or max(1, min(200, int(2e6 / next(iter(sims.values())).n)))
     rates = {name: [] for name in sims}
     per_round = seconds / (len(sims) * rounds)
     for _ in range(rounds):
@@ -126,6 +126,23 @@ def bench_thermostat(n_particles: int, seconds: float = 4.0, rounds: int = 8, se
     rates = interleaved_rates(sims, seconds, rounds)
     return {"particles": sims[False].n, "rate_thermostat_off": rates[False], "rate_thermostat_on": rates[True],
             "ratio_on_off": rates[True] / rates[False], "heat_exchanged": -sims[True].ledger.loss_thermostat}
+
+
+def bench_interrupt(n_particles: int, seconds: float = 6.0, rounds: int = 6, seed: int = 0) -> dict:
+    """What interruptible long calls cost (sim.interrupt): calls of about a second cut into pieces of
+    CHUNK_SECONDS against the same calls in one piece, interleaved."""
+    sims = {}
+    for cut in (False, True):
+        sim = bench_scene(n_particles, False, seed)
+        if not cut:
+            sim._clock.chunk_seconds = math.inf
+        sims[cut] = sim
+    sims[True].step(200)  # measure the step time the pieces are sized by
+    per_call = max(1, int(1.0 / max(sims[True]._clock.seconds_per_step, 1e-9)))
+    rates = interleaved_rates(sims, seconds, rounds, steps_per_call=per_call)
+    return {"particles": sims[False].n, "steps_per_call": per_call, "pieces_per_call": -(-per_call //
+            sims[True]._clock.piece()), "rate_one_piece": rates[False], "rate_pieces": rates[True],
+            "ratio_pieces_one": rates[True] / rates[False]}
 
 
 def bench(sizes=DEFAULT_SIZES, seconds: float = 2.0, obstacles_compare=(10_000,), progress=None) -> list[dict]:

@@ -181,10 +181,28 @@ def auto_dt_of(scene: str) -> float:
                                                         n_particles=sim.n))[1]
 
 
+SCHEDULER_TIMEOUT = 10  # s to reach a given dask scheduler before the chart says it cannot
+
+
+class ChartError(Exception):
+    """A chart that cannot run where it was asked to (a scheduler out of reach, an output it cannot write)."""
+
+
 def _client(scheduler):
     from distributed import Client, LocalCluster
     if scheduler:
-        return Client(scheduler), None
+        import logging
+        quiet = logging.getLogger("distributed")
+        level = quiet.level
+        quiet.setLevel(logging.CRITICAL)  # a failed connect logs dozens of lines; ours is one
+        try:
+            return Client(scheduler, timeout=SCHEDULER_TIMEOUT), None
+        except Exception as e:  # OSError, TimeoutError, ValueError for a malformed address
+            first = (str(e).strip().splitlines() or [type(e).__name__])[0]
+            raise ChartError(f"--scheduler {scheduler}: cannot reach a dask scheduler there within "
+                             f"{SCHEDULER_TIMEOUT} s ({first})") from None
+        finally:
+            quiet.setLevel(level)
     os.environ["NUMBA_NUM_THREADS"] = "1"  # workers inherit it: one numba thread each, one worker per core
     cluster = LocalCluster(n_workers=os.cpu_count() or 1, threads_per_worker=1, processes=True,
                            host="127.0.0.1", dashboard_address=None, silence_logs=40)
@@ -447,12 +465,34 @@ def log_to_rerun(rows, stability, path):
     rec.disconnect()
 
 
+def _writable_folder(out) -> pathlib.Path:
+    out = pathlib.Path(out)
+    if out.exists() and not out.is_dir():
+        raise ChartError(f"--out {out}: not a folder; give a folder for the chart's files")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        probe = out / ".particle-lab-write-test"
+        probe.write_bytes(b"x")
+        probe.unlink()
+    except OSError as e:
+        raise ChartError(f"--out {out}: cannot write there ({e.strerror or e})") from None
+    return out
+
+
 def main_chart(args) -> int:
     scenes = tuple(args.scene) if args.scene else ("spring", "crystal", "drop")
     integrators = tuple(args.integrators) if args.integrators else INTEGRATORS
-    rows, stability = run_chart(scenes, integrators, args.dts, args.out, args.quick, args.scheduler,
-                                progress=lambda m: print(m, file=sys.stderr, flush=True),
-                                reversal_scenes=() if args.no_reversibility else ("crystal", "liquid"))
+    try:
+        _writable_folder(args.out)
+        rows, stability = run_chart(scenes, integrators, args.dts, args.out, args.quick, args.scheduler,
+                                    progress=lambda m: print(m, file=sys.stderr, flush=True),
+                                    reversal_scenes=() if args.no_reversibility else ("crystal", "liquid"))
+    except ChartError as e:
+        print(f"particle-lab: error: {e}", file=sys.stderr)
+        return 2
+    except OSError as e:  # the disk filled or failed while the chart wrote its files
+        print(f"particle-lab: error: writing the chart to {args.out} failed ({e.strerror or e})", file=sys.stderr)
+        return 2
     print((pathlib.Path(args.out) / "stability.md").read_text())
     print(f"wrote {args.out}/sweep.csv, stability.csv, stability.md, work_precision.png/.svg, stability.png/.svg, "
           f"reversibility.csv, reversibility.png/.svg, chart.rrd")

@@ -9,7 +9,11 @@
 Contract: bad arguments or parameter values print ONE line naming the field and its allowed range to stderr and
 exit with code 2. A blow-up in `run` prints what happened and exits with code 3 (the JSON, if asked for, is still
 printed, with `nan: true`). The accuracy watchdog's warnings (sim.watchdog) are printed to stderr, one line each,
-and are in the JSON; with `--strict` they make `run` exit with code 4.
+and are in the JSON; with `--strict` they make `run` exit with code 4. A recording that stops early (a full disk,
+a write error, a viewer that is gone: lab.recorder) is said in one line, the run goes on and prints its summary,
+and `run` exits with code 5. Ctrl-C, SIGTERM and SIGHUP stop a run at a complete step (a long frame is cut: see
+sim.interrupt), close the recording, print the summary and exit with 128 + the signal's number (130, 143, 129).
+`particle-lab repair FILE` rewrites a cut recording (a kill, a full disk) into a valid one.
 
 Scenes and the heat bath (panel, `run` and `measure`): `--scene solid|liquid|gas` starts that state of matter
 (`sim.matter`; default the seed's demo) and the other parameter flags then change its params (`--grid-size` its
@@ -30,6 +34,8 @@ from sim import INTEGRATORS, Params, matter
 EXIT_USAGE = 2
 EXIT_BLOWUP = 3
 EXIT_INACCURATE = 4  # run --strict: the accuracy watchdog raised a warning
+EXIT_RECORDING = 5   # run: the recording stopped early (disk full, write error, viewer gone); the run went on
+MAX_STEPS_PER_FRAME = 10**12
 
 
 class _OneLineParser(argparse.ArgumentParser):
@@ -160,6 +166,9 @@ def build_parser():
                      help="log only as many frames as keep logging under this fraction of the run time "
                           "(default: every frame below 5,000 particles, 0.15 above)")
     run.add_argument("--max-arrows", type=int, default=2000, help="force arrows logged per frame (thinned)")
+    run.add_argument("--flush-timeout", type=float, default=None, metavar="S",
+                     help="seconds to wait for the viewer or the disk to take the recording's data before the "
+                          "recording is stopped (default 5)")
     run.add_argument("--save", metavar="FILE", help="after the run, save its whole state to FILE (a snapshot)")
     run.add_argument("--load", metavar="FILE", help="continue the run saved in FILE (parameter flags: live "
                                                     "fields only, applied on load)")
@@ -194,6 +203,12 @@ def build_parser():
     replay.error = parser.error
     replay.add_argument("file", help="a .rrd file")
 
+    repair = sub.add_parser("repair", help="rewrite a cut recording (killed run, full disk) into a valid one")
+    repair.error = parser.error
+    repair.add_argument("file", help="the cut .rrd (or .rrd.partial) file")
+    repair.add_argument("--out", default=None,
+                        help="where to write it (default: FILE without .partial, or FILE.repaired.rrd)")
+
     bench = sub.add_parser("bench", help="benchmark particle-steps/s")
     bench.error = parser.error
     bench.add_argument("--json", action="store_true", help="print a JSON list of rows")
@@ -211,9 +226,10 @@ def build_parser():
 
 
 def main(argv=None) -> int:
-    # Rerun's Rust side logs its warnings to stderr (a file it cannot read, say); the lab reports those in its
-    # own one line, so only Rerun's errors are let through (RUST_LOG set by the user wins).
-    os.environ.setdefault("RUST_LOG", "error")
+    # Rerun's Rust side logs its warnings and errors to stderr (a file it cannot read or write, a viewer that is
+    # gone), several lines each; the lab detects those and says each in its own one line, so Rerun's are off
+    # (RUST_LOG set by the user wins).
+    os.environ.setdefault("RUST_LOG", "off")
     parser = build_parser()
     args = parser.parse_args(argv)
     if args.command == "run":
@@ -225,6 +241,9 @@ def main(argv=None) -> int:
         return cmd_bench(args)
     if args.command == "replay":
         return cmd_replay(args)
+    if args.command == "repair":
+        from .repair import cmd_repair
+        return cmd_repair(args)
     if args.command == "chart":
         if args.dts and any(not (0 < d <= 0.01) for d in args.dts):
             _usage_error(f"--dts = {args.dts}: each must be a finite number in (0, 0.01]")
@@ -251,8 +270,12 @@ def _note_if_compiling():
 def cmd_run(args) -> int:
     if args.frames < 0:
         _usage_error(f"--frames = {args.frames}: must be an integer >= 0")
-    if args.steps_per_frame < 1:
-        _usage_error(f"--steps-per-frame = {args.steps_per_frame}: must be an integer >= 1")
+    if not 1 <= args.steps_per_frame <= MAX_STEPS_PER_FRAME:
+        _usage_error(f"--steps-per-frame = {args.steps_per_frame}: must be an integer in [1, {MAX_STEPS_PER_FRAME:.0e}]")
+    if args.max_arrows < 1:
+        _usage_error(f"--max-arrows = {args.max_arrows}: must be an integer >= 1")
+    if args.flush_timeout is not None and not 0 < args.flush_timeout < 1e6:
+        _usage_error(f"--flush-timeout = {args.flush_timeout}: must be a number of seconds in (0, 1e6)")
     if args.verify < 0:
         _usage_error(f"--verify = {args.verify}: must be an integer >= 0 (0 = off)")
     if args.record_budget is not None and not (0 < args.record_budget <= 1):
@@ -265,11 +288,18 @@ def cmd_run(args) -> int:
         budget = args.record_budget
         if budget is None and session.sim.n >= 5000:
             budget = 0.15  # above 5,000 particles logging every frame would cost more than the run (README)
-        session.start_recording(**_recording_destination(args), max_arrows=args.max_arrows, budget=budget)
+        from .recorder import FLUSH_TIMEOUT, RecordingError
+        timeout = FLUSH_TIMEOUT if args.flush_timeout is None else args.flush_timeout
+        try:
+            session.start_recording(**_recording_destination(args), max_arrows=args.max_arrows, budget=budget,
+                                    flush_timeout=timeout)
+        except RecordingError as e:
+            _usage_error(str(e))
     recorder = session.recorder
-    # Ctrl-C and SIGTERM only ask the run to stop; run_headless looks between frames, and the session is closed
-    # below, so the recording ends at a complete frame. (An exception raised from the handler could land inside
-    # numba's dispatcher while it types a call's arguments, and crash the process: seen as a segfault.)
+    # Ctrl-C, SIGTERM and SIGHUP only ask the run to stop; run_headless looks between frames (and a long frame
+    # is cut at a complete step: sim.interrupt), and the session is closed below, so the recording ends at a
+    # complete frame. (An exception raised from the handler could land inside numba's dispatcher while it types
+    # a call's arguments, and crash the process: seen as a segfault.)
     stop = StopRequest()
     try:
         report = run_headless(session, args.frames, args.steps_per_frame, args.verify, stop=stop)
@@ -277,8 +307,11 @@ def cmd_run(args) -> int:
         stop.restore()
         session.close()
     if recorder is not None:
-        report["recording"] = str(recorder.path) if recorder.path else None
+        report["recording"] = None if recorder.failure or not recorder.path else str(recorder.path)
         report["recorded_frames"] = len(recorder.logged_frames)
+        report["recording_error"] = session.recording_failure
+        if session.recording_failure:
+            report["recording_partial"] = str(recorder.writing_to) if recorder.path else None
     if args.save:
         try:
             report["saved"] = str(session.sim.save(args.save))
@@ -304,14 +337,23 @@ def cmd_run(args) -> int:
               f"{_or_nan(report['collision_gain']):.3g} (of the energy in play)")
     for line in report["warnings"]:
         sys.stderr.write(f"particle-lab: warning: {line}\n")
+    if recorder is not None and session.recording_failure:
+        sys.stderr.write(f"particle-lab: {session.recording_failure}\n")
+    elif recorder is not None and not args.json and recorder.path:
+        sys.stderr.write(f"particle-lab: recorded {len(recorder.logged_frames)} frames to {recorder.path}\n")
     if report["blowup"]:
         sys.stderr.write(f"particle-lab: {report['blowup']['message']}\n")
         return EXIT_BLOWUP
     if args.strict and report["warnings"]:
         return EXIT_INACCURATE
     if report["interrupted"]:
-        sys.stderr.write("particle-lab: interrupted; the recording ends at the last complete frame\n")
-        return 130
+        ends = "; the recording ends at the last complete frame" if recorder is not None and recorder.logged_frames \
+            and not session.recording_failure else ""
+        sys.stderr.write(f"particle-lab: interrupted by {stop.signal_name or 'a signal'} at step {report['steps']}"
+                         f"{ends}\n")
+        return 128 + (stop.signum or signal.SIGINT)
+    if recorder is not None and session.recording_failure:
+        return EXIT_RECORDING
     return 0
 
 
@@ -362,15 +404,21 @@ def _or_nan(value):
 
 
 class StopRequest:
-    """While it lives, SIGINT and SIGTERM set `requested` instead of raising; `restore()` puts the old handlers
-    back. Calling it says whether a stop was asked for."""
+    """While it lives, SIGINT, SIGTERM and SIGHUP set `requested` (and the first one's `signum`) instead of
+    raising; `restore()` puts the old handlers back. Calling it says whether a stop was asked for."""
 
-    def __init__(self, signals=(signal.SIGINT, signal.SIGTERM)):
+    def __init__(self, signals=(signal.SIGINT, signal.SIGTERM, signal.SIGHUP)):
         self.requested = False
+        self.signum = None
         self._previous = {s: signal.signal(s, self._ask) for s in signals}
 
     def _ask(self, signum, frame):
         self.requested = True
+        self.signum = self.signum or signum
+
+    @property
+    def signal_name(self):
+        return signal.Signals(self.signum).name if self.signum else None
 
     def __call__(self) -> bool:
         return self.requested
@@ -392,14 +440,20 @@ def _recording_destination(args) -> dict:
 
 
 def cmd_replay(args) -> int:
+    """Open a recording in the viewer, after Rerun's own reader accepted it (`rerun rrd verify`): a file that is
+    not a recording is refused in one line, before any viewer starts."""
     import pathlib
-    import shutil
     import subprocess
+    from .repair import verify, viewer_executable
     path = pathlib.Path(args.file)
     if not path.is_file():
         _usage_error(f"replay: {args.file}: no such file")
-    exe = shutil.which("rerun") or str(pathlib.Path(sys.executable).with_name("rerun"))
-    return subprocess.call([exe, str(path)])
+    problem = verify(path)
+    if problem:
+        _usage_error(f"replay: {args.file}: not a readable recording ({problem}); a cut one can be mended with "
+                     f"`particle-lab repair`")
+    # An absolute path never reads as an option of the viewer (a file named -h.rrd is a file).
+    return subprocess.call([viewer_executable(), str(path.resolve())])
 
 
 def cmd_bench(args) -> int:
@@ -412,8 +466,12 @@ def cmd_bench(args) -> int:
             _usage_error(f"--sizes = {args.sizes!r}: must be comma-separated integers")
         if any(s < 1 or s > 4_000_000 for s in sizes):
             _usage_error(f"--sizes = {args.sizes!r}: each must be in [1, 4000000]")
-    if not (args.seconds > 0):
-        _usage_error(f"--seconds = {args.seconds}: must be > 0")
+    if not (0 < args.seconds <= 3600):
+        _usage_error(f"--seconds = {args.seconds}: must be in (0, 3600]")
+    if args.frames < 1:
+        _usage_error(f"--frames = {args.frames}: must be an integer >= 1")
+    if args.repeats < 1:
+        _usage_error(f"--repeats = {args.repeats}: must be an integer >= 1")
     _note_if_compiling()
     if args.recording:
         return _bench_recording(args, sizes if args.sizes else (1_000, 10_000, 100_000))
@@ -435,15 +493,17 @@ def cmd_bench(args) -> int:
     if not args.json:
         print(HEADER)
     rows = bench(sizes, args.seconds, progress=None if args.json else (lambda r: print(format_row(r), flush=True)))
-    from .bench import bench_obstacles, bench_thermostat
+    from .bench import bench_interrupt, bench_obstacles, bench_thermostat
     pair = bench_obstacles(10_000) if 10_000 in sizes else None
     bath = bench_thermostat(10_000) if 10_000 in sizes else None
+    cut = bench_interrupt(10_000) if 10_000 in sizes else None
     if args.json:
         if pair is not None:  # the interleaved comparisons go with the 10k rows they compare
             for r in rows:
                 if r["particles"] == pair["particles"]:
                     r["interleaved_ratio_obstacles_on_off"] = pair["ratio_on_off"]
                     r["interleaved_ratio_thermostat_on_off"] = bath["ratio_on_off"]
+                    r["interleaved_ratio_interruptible_pieces_one"] = cut["ratio_pieces_one"]
         print(json.dumps(rows))
     elif pair is not None:
         print(f"obstacles on/off at {pair['particles']:,d}, interleaved rounds: on {pair['rate_obstacles_on']:.3e}, "
@@ -452,6 +512,9 @@ def cmd_bench(args) -> int:
         print(f"heat bath on/off at {bath['particles']:,d}, interleaved rounds: on {bath['rate_thermostat_on']:.3e}, "
               f"off {bath['rate_thermostat_off']:.3e} particle-steps/s, ratio {bath['ratio_on_off']:.3f} "
               f"(the bath costs {100 * (1 - bath['ratio_on_off']):.1f}%)")
+        print(f"interruptible calls at {cut['particles']:,d}: {cut['steps_per_call']} steps a call in "
+              f"{cut['pieces_per_call']} pieces {cut['rate_pieces']:.3e} vs one piece {cut['rate_one_piece']:.3e} "
+              f"particle-steps/s, ratio {cut['ratio_pieces_one']:.3f}")
     return 0
 
 

@@ -49,6 +49,11 @@ def run_headless(session: Session, frames: int, steps_per_frame: int = 10, verif
     max_err = None
     blowup = None
     interrupted = False
+    # The kernels compile (or load from numba's cache) on the first call: a call of no steps, timed apart, so
+    # the run's wall time and rate are the physics'.
+    t0 = time.perf_counter()
+    sim.step(0, count_frame=False)
+    compile_s = time.perf_counter() - t0
     t0 = time.perf_counter()
     done_since_verify = 0
     try:
@@ -78,6 +83,7 @@ def run_headless(session: Session, frames: int, steps_per_frame: int = 10, verif
                   "message": str(exc)}
     except KeyboardInterrupt:
         interrupted = True
+    interrupted = interrupted or (stop is not None and stop())  # a signal that cut the last frame short
     wall = time.perf_counter() - t0
     e1 = sim.energy()
     watchdog.check(sim, e1)
@@ -88,6 +94,7 @@ def run_headless(session: Session, frames: int, steps_per_frame: int = 10, verif
         "steps": sim.steps,
         "sim_time": sim.time,
         "wall_s": wall,
+        "compile_s": compile_s,
         "particle_steps_per_s": sim.n * (sim.steps - steps0) / wall if wall > 0 else 0.0,
         "energy_initial": e0.total,
         "energy_final": e1.total,

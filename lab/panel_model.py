@@ -377,6 +377,10 @@ class PanelModel:
         self._step_cost = 0.8 * self._step_cost + 0.2 * elapsed / steps
         self.steps_per_s = steps / max(elapsed, 1e-9)
         self.session.end_frame()
+        if self.session.recording_failure:  # the disk or the viewer failed: said once, the run goes on
+            self.record_text = self.session.recording_failure
+            self.status = Message(self.session.recording_failure, error=True)
+            self.session.recording_failure = None
         self.history.offer(self.sim)
         return steps
 

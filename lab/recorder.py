@@ -33,11 +33,21 @@ Contract.
   simulating, so recording a run costs at most that (plus the first frame, always logged).
 - `close()` flushes and closes; the recorder is a context manager, and `close()` is also what the CLI's
   SIGINT/SIGTERM handling calls, so a recording always ends at a complete frame and passes `rerun rrd verify`.
+- Faults (`RecordingError`, one line each). A file is written to `<path>.partial` (`partial_path`) under an
+  exclusive lock (a second writer to the same path is refused) and renamed to `path` by a successful `close()`;
+  a folder (existing, or a name ending in `/`) gets `<timestamp>.rrd` inside; a path that is not a regular file
+  (/dev/full), a name that is not UTF-8, or one the system refuses raises at start. Every HEALTH_SECONDS, and on
+  close, the recorder waits up to `flush_timeout` (FLUSH_TIMEOUT) for Rerun to take what was logged: a full disk,
+  a write error or a viewer that is gone (or never listened) then stops the recording (`failure`, one line; the
+  simulation is not affected), and a file is left as `<path>.partial`, which `particle-lab repair` makes valid.
+  A file cut by a kill is also left as `.partial`: its name says it is not complete.
 """
 
 from __future__ import annotations
 
 import datetime
+import fcntl
+import os
 import pathlib
 import time
 import uuid
@@ -67,16 +77,69 @@ FLUSH_SECONDS = 0.25
 G_OF_R_PARTICLES = 2000    # g(r) from at most this many particles
 G_OF_R_RANGE = 3.0         # in r0
 G_OF_R_BINS = 90
+FLUSH_TIMEOUT = 5.0        # s the recorder waits for Rerun to take the logged data (a viewer, a disk)...
+HEALTH_SECONDS = 2.0       # ...checked this often while recording, and on close
+PARTIAL_SUFFIX = ".partial"
 
 
-def default_recording_path() -> pathlib.Path:
-    """`recordings/<timestamp>.rrd`; `<timestamp>-2.rrd` and so on when that file exists (a second recording
-    started within the same second, as a Restart while recording does, must not overwrite the first)."""
+class RecordingError(Exception):
+    """A recording that cannot start or cannot go on: one line, naming the destination and why."""
+
+
+def partial_path(path) -> pathlib.Path:
+    path = pathlib.Path(path)
+    return path.with_name(path.name + PARTIAL_SUFFIX)
+
+
+def file_destination(path) -> pathlib.Path:
+    """The file a recording to `path` ends as: `path` itself, or `<timestamp>.rrd` inside it when it is a folder
+    (an existing one, or a name ending in a separator). Raises RecordingError for a name Rerun cannot take or a
+    path that is not a regular file."""
+    text = os.fspath(path)
+    try:
+        text.encode("utf-8")
+    except UnicodeEncodeError:
+        raise RecordingError(f"{text.encode('utf-8', 'backslashreplace').decode()}: the file name is not valid "
+                             f"UTF-8; give another name") from None
+    target = pathlib.Path(text)
+    try:
+        if text.endswith(("/", os.sep)) or target.is_dir():
+            return default_recording_path(target)
+        if target.exists() and not target.is_file():
+            raise RecordingError(f"{text}: not a regular file; give the path of a .rrd file")
+        os.stat(target.parent)  # a name too long, or a parent that is a file, is said here
+    except FileNotFoundError:
+        pass  # folders that do not exist yet are made
+    except OSError as e:
+        raise RecordingError(f"{text}: cannot write there: {e.strerror or e}") from None
+    return target
+
+
+def _claim(path: pathlib.Path) -> int:
+    """Create (or open) `path` and hold an exclusive lock on it; returns the descriptor."""
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd = os.open(path, os.O_WRONLY | os.O_CREAT, 0o644)
+    except OSError as e:
+        raise RecordingError(f"{path}: cannot write there: {e.strerror or e}") from None
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        os.close(fd)
+        raise RecordingError(f"{path}: another run is recording to this file; give another path") from None
+    return fd
+
+
+def default_recording_path(folder=RECORDINGS) -> pathlib.Path:
+    """`<folder>/<timestamp>.rrd` (folder: `recordings/`); `<timestamp>-2.rrd` and so on when that file or its
+    partial exists (a second recording started within the same second, as a Restart while recording does, must
+    not overwrite the first)."""
+    folder = pathlib.Path(folder)
     stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
-    path = RECORDINGS / f"{stamp}.rrd"
+    path = folder / f"{stamp}.rrd"
     copy = 2
-    while path.exists():
-        path = RECORDINGS / f"{stamp}-{copy}.rrd"
+    while path.exists() or partial_path(path).exists():
+        path = folder / f"{stamp}-{copy}.rrd"
         copy += 1
     return path
 
@@ -106,21 +169,62 @@ def blueprint() -> rrb.Blueprint:
     )
 
 
+def _first_line(error) -> str:
+    text = str(error).strip() or type(error).__name__
+    return text.splitlines()[0]
+
+
+def _put_this_environment_on_path():
+    """Rerun spawns the viewer by name from PATH: put this interpreter's scripts folder (where pip installed the
+    `rerun` viewer with rerun-sdk) first, so a venv that is not activated still finds its own viewer."""
+    import sys
+    scripts = os.path.dirname(sys.executable)
+    if scripts not in os.environ.get("PATH", "").split(os.pathsep):
+        os.environ["PATH"] = scripts + os.pathsep + os.environ.get("PATH", "")
+
+
 class Recorder:
     def __init__(self, sim, path=None, spawn: bool = False, connect: str | None = None, max_arrows: int = 2000,
-                 budget: float | None = None, recording_id: str | None = None, full_state: bool = True):
+                 budget: float | None = None, recording_id: str | None = None, full_state: bool = True,
+                 flush_timeout: float = FLUSH_TIMEOUT):
+        if int(max_arrows) < 1:
+            raise ValueError(f"max_arrows = {max_arrows}: must be an integer >= 1")
+        if not flush_timeout > 0:
+            raise ValueError(f"flush_timeout = {flush_timeout}: must be > 0 seconds")
         self.rec = rr.RecordingStream(APP_ID, recording_id=recording_id or str(uuid.uuid4()))
-        self.path = None
+        self.path = None          # the file the recording ends as (None: streamed)
+        self.writing_to = None    # the file being written: <path>.partial until close() renames it
+        self.failure = None       # why the recording stopped early (one line), if it did
+        self.flush_timeout = float(flush_timeout)
+        self._lock = None
         if path is not None:
-            self.path = pathlib.Path(path)
-            self.path.parent.mkdir(parents=True, exist_ok=True)
-            self.rec.save(str(self.path), default_blueprint=blueprint())
-        elif spawn:
-            self.rec.spawn(default_blueprint=blueprint())
-        elif connect is not None:
-            self.rec.connect_grpc(connect or None, default_blueprint=blueprint())
+            self.path = file_destination(path)
+            self.writing_to = partial_path(self.path)
+            self._lock = _claim(self.writing_to)
+            try:
+                self.rec.save(str(self.writing_to), default_blueprint=blueprint())
+            except Exception as e:
+                self._release()
+                self.writing_to.unlink(missing_ok=True)
+                raise RecordingError(f"{self.path}: cannot record there: {_first_line(e)}") from None
+            self.destination = str(self.path)
+        elif spawn or connect is not None:
+            self.destination = "a spawned viewer" if spawn else f"the viewer at {connect or 'the default address'}"
+            try:
+                if spawn:
+                    _put_this_environment_on_path()
+                    self.rec.spawn(default_blueprint=blueprint())
+                else:
+                    self.rec.connect_grpc(connect or None, default_blueprint=blueprint())
+                self.rec.flush(timeout_sec=self.flush_timeout)  # a viewer that is not there is said now
+            except Exception as e:
+                what = "--spawn" if spawn else f"--connect {connect}"
+                self._disconnect()
+                raise RecordingError(f"{what}: no Rerun viewer took the recording within {self.flush_timeout:g} s "
+                                     f"({_first_line(e)})") from None
         else:
             raise ValueError("Recorder needs a path, spawn=True or connect=URL")
+        self._checked_at = time.perf_counter()
         self.max_arrows = int(max_arrows)
         self.budget = budget
         self.logged_frames: list[int] = []
@@ -233,6 +337,8 @@ class Recorder:
                 or time.perf_counter() - self._flushed_at >= FLUSH_SECONDS):
             cols.flush()
             self._flushed_at = time.perf_counter()
+        if self._flushed_at - self._checked_at >= HEALTH_SECONDS:
+            self._check_sink()
         self._log_seconds += time.perf_counter() - t0
         self._last_wall = time.perf_counter()
         return True
@@ -315,15 +421,60 @@ class Recorder:
                                                     widths=np.full(len(r), G_OF_R_RANGE / G_OF_R_BINS)))
 
     # ------------------------------------------------------------------------------------------- teardown
+    def _check_sink(self) -> bool:
+        """Wait (at most flush_timeout) for Rerun to take what was logged; on failure stop recording, keep why."""
+        self._checked_at = time.perf_counter()
+        try:
+            self.rec.flush(timeout_sec=self.flush_timeout)
+            return True
+        except Exception as e:
+            if self.path is not None:
+                why = "the disk is full, the file hit a size limit, or a write failed"
+                self.failure = (f"recording stopped at frame {self.logged_frames[-1] if self.logged_frames else 0}: "
+                                f"{why}; the frames written so far are in {self.writing_to} "
+                                f"(`particle-lab repair {self.writing_to}` makes it a valid recording)")
+            else:
+                self.failure = (f"recording stopped: {self.destination} did not take the frames within "
+                                f"{self.flush_timeout:g} s ({_first_line(e)}); the run goes on without it")
+            self.closed = True
+            self._disconnect()
+            self._release()
+            return False
+
     def close(self):
+        """End the recording: flush (within flush_timeout), close, and rename `<path>.partial` to `path`. Never
+        raises for a failed sink: `failure` says what happened."""
         if self.closed:
+            self._disconnect()
+            self._release()
             return
-        self.closed = True
-        if self.full_state and self._sim is not None:
-            self._state_log.close(self._sim)
-        self._columns.flush()
-        self.rec.flush()
-        self.rec.disconnect()
+        try:
+            if self.full_state and self._sim is not None:
+                self._state_log.close(self._sim)
+            self._columns.flush()
+        finally:
+            self.closed = True
+        try:
+            if self._check_sink():
+                self._disconnect()
+                if self.path is not None:  # renamed while still locked: no second writer can slip in
+                    os.replace(self.writing_to, self.path)
+                    self.writing_to = self.path
+        finally:
+            self._release()
+
+    def _disconnect(self):
+        if self.rec is not None:
+            rec, self.rec = self.rec, None
+            try:
+                rec.disconnect()
+            except Exception:
+                pass  # the sink already failed: `failure` says so
+
+    def _release(self):
+        if self._lock is not None:
+            os.close(self._lock)
+            self._lock = None
 
     def __enter__(self):
         return self

@@ -105,8 +105,11 @@ class StateLog:
         self.columns.add("state/run", rr.AnyValues.columns, sim.frame, sim.time, meta=np.array([json.dumps(meta)]))
         rebuilds = meta["list_status"][1] if meta["list_status"] else 0
         if "order" in arrays and rebuilds != self._rebuilds:
-            self.rec.log("state/list", rr.AnyValues(order=_flat(arrays["order"], np.int64),
-                                                    ref_pos=_flat(arrays["ref_pos"])))
+            # As columns with the rest of the keyframe (not `log`, whose batcher may hold it back past the
+            # frames' own chunks): a file cut by a kill then has a keyframe's parts together or not at all.
+            for name, dtype in (("order", np.int64), ("ref_pos", np.float64)):
+                self.columns.add("state/list", rr.AnyValues.columns, sim.frame, sim.time, key=f"state/list:{name}",
+                                 **{name: _flat(arrays[name], dtype)})
         self._rebuilds = rebuilds
 
 
@@ -131,7 +134,7 @@ def _checked(path) -> pathlib.Path:
 
 def _serve(path):
     """Rerun's catalog server over the one recording (a file it cannot read is our message: the CLI sets
-    RUST_LOG=error so the server's own warning does not add a line)."""
+    RUST_LOG=off so the server's own warning does not add a line)."""
     return rr.server.Server(host="127.0.0.1", datasets={"run": [str(path)]})
 
 

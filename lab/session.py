@@ -9,7 +9,9 @@ measures `fps` and `particle_steps_per_s` from the wall time since the previous 
 started) and, while recording, logs the frame with them (the Recorder's budget decides whether it is written).
 A BlowUp from the step propagates before the frame is ended, so a failed frame is never logged.
 `stop_recording()` closes the recorder (a complete file) and returns it; `close()` (also the context manager's
-exit) does the same, which is what `particle-lab run` relies on after Ctrl-C or SIGTERM.
+exit) does the same, which is what `particle-lab run` relies on after Ctrl-C or SIGTERM. A recorder whose sink
+fails (lab.recorder: a full disk, a viewer gone) is stopped at the end of that frame, and `recording_failure`
+keeps its one line; the simulation goes on.
 
 `particle-lab run`, the panel and `bench --recording` all drive their simulation through a Session, so a recording
 made by any of them holds the same data.
@@ -26,6 +28,7 @@ class Session:
     def __init__(self, sim: Simulation, clock=time.perf_counter):
         self.sim = sim
         self.recorder = None
+        self.recording_failure = None   # why the last recording stopped early (one line), if it did
         self.fps = 0.0                  # of the last frame, from wall time
         self.particle_steps_per_s = 0.0  # of the last frame, from wall time
         self._clock = clock
@@ -36,13 +39,14 @@ class Session:
         return self.recorder is not None
 
     def start_recording(self, path=None, spawn: bool = False, connect: str | None = None, max_arrows: int = 2000,
-                        budget: float | None = None, full_state: bool = True):
+                        budget: float | None = None, full_state: bool = True, flush_timeout: float | None = None):
         """Open a Recorder (see lab.recorder) and log the current state as its first frame; return it."""
         if self.recorder is not None:
             raise RuntimeError("already recording; stop_recording() first")
-        from .recorder import Recorder  # Rerun loads only when a recording is asked for
+        from .recorder import FLUSH_TIMEOUT, Recorder  # Rerun loads only when a recording is asked for
         recorder = Recorder(self.sim, path=path, spawn=spawn, connect=connect, max_arrows=max_arrows, budget=budget,
-                            full_state=full_state)
+                            full_state=full_state, flush_timeout=flush_timeout or FLUSH_TIMEOUT)
+        self.recording_failure = None
         try:
             recorder.log_frame(self.sim, force=True)
         except BaseException:
@@ -53,10 +57,12 @@ class Session:
         return recorder
 
     def stop_recording(self):
-        """Close the recording, if there is one, and return its Recorder (for its path and logged frames)."""
+        """Close the recording, if there is one, and return its Recorder (for its path and logged frames);
+        a sink that failed on close leaves its line in `recording_failure`."""
         recorder, self.recorder = self.recorder, None
         if recorder is not None:
             recorder.close()
+            self.recording_failure = recorder.failure or self.recording_failure
         return recorder
 
     def advance_frame(self, steps: int):
@@ -76,6 +82,9 @@ class Session:
         self._last_wall, self._last_steps = now, self.sim.steps
         if self.recorder is not None:
             self.recorder.log_frame(self.sim, fps=self.fps, particle_steps_per_s=self.particle_steps_per_s)
+            if self.recorder.failure:  # the sink failed (disk, viewer): the run goes on without it
+                self.recording_failure = self.recorder.failure
+                self.stop_recording()
 
     def _restart_clock(self):
         self._last_wall = self._clock()

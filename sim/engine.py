@@ -164,9 +164,10 @@ class Engine:
         s, b = self.state, self.ws.backup
         return not (self._ended_with == p and same_state(b.pos, s.pos, b.vel, s.vel))
 
-    def run(self, p: StepParams, nsteps: int, bath: Bath | None = None) -> np.ndarray:
-        """One call of `advance` (with the heat bath `bath`, default none); returns its statistics record. The
-        state before the call is the backup (`ws.backup`) until the call ends without a bad step."""
+    def run(self, p: StepParams, nsteps: int, bath: Bath | None = None, stats: np.ndarray | None = None) -> np.ndarray:
+        """One call of `advance` (with the heat bath `bath`, default none); returns its statistics record (`stats`
+        if given: a call run in pieces adds each piece to one record, in the order one call would). The state
+        before the call is the backup (`ws.backup`) until the call ends without a bad step."""
         bath = bath if bath is not None else NO_BATH
         with threads_for(self.n):
             if self.state_changed(p):
@@ -174,7 +175,7 @@ class Engine:
                 self.refresh_forces(p)
                 copy_pair(self.state.pos, self.state.vel, self.ws.backup.pos, self.ws.backup.vel)
             self.ws.hits.obstacle[:] = -1
-            stats = new_call_stats()
+            stats = new_call_stats() if stats is None else stats
             advance(self.state, self.ws, p, bath, nsteps, stats)
         self._grow_list_if_needed()
         self._ended_with = None if blew_up(stats) else p

@@ -47,6 +47,13 @@ class StepStats(NamedTuple):
     loss_thermostat: float = 0.0   # energy the heat bath removed (negative: heat put in)
     wall_impulse: float = 0.0      # momentum the walls, floor and obstacles received along their normals
 
+    def merged(self, later: "StepStats") -> "StepStats":
+        """This call's figures followed by `later`'s, as one call's (a long call run in pieces)."""
+        return StepStats(self.steps + later.steps, self.clamp_hits + later.clamp_hits,
+                         self.collisions + later.collisions, max(self.max_penetration, later.max_penetration),
+                         self.loss_collision + later.loss_collision, self.loss_damping + later.loss_damping,
+                         self.loss_thermostat + later.loss_thermostat, self.wall_impulse + later.wall_impulse)
+
     @staticmethod
     def from_record(stats: np.ndarray) -> "StepStats":
         s = stats[0]

@@ -27,8 +27,11 @@ Contract.
 from __future__ import annotations
 
 import collections
+import contextlib
 import math
+import numbers
 import pathlib
+import time
 from typing import NamedTuple
 
 import numpy as np
@@ -39,8 +42,9 @@ from .collision import CollisionEvents
 from .drag import Drag
 from .engine import SKIN, Engine, choose_path
 from .guard import FAR, BlowUp, reason, roll_back
+from .interrupt import DeferredSignals, StepClock
 from . import instruments as I
-from .ledger import EnergyTerms, Ledger, StepStats, blew_up
+from .ledger import EnergyTerms, Ledger, StepStats, blew_up, new_call_stats
 from .neighbors import gather_cells
 from .params import LIVE_FIELDS, RESTART_FIELDS, Params
 from .partition import Grid, obstacle_grid, sort_into_cells
@@ -123,6 +127,7 @@ class Simulation:
         self._window = (0.0, 0.0)             # their sums
         self.ledger = Ledger()
         self.last_step_stats = StepStats()
+        self._clock = StepClock()  # wall time per step, to cut long calls into interruptible pieces
         self.time = 0.0
         self.frame = 0
         self.steps = 0
@@ -331,6 +336,8 @@ class Simulation:
     # ----------------------------------------------------------------------------------------------- forces
     def forces(self) -> np.ndarray:
         """The net force on each particle at the current state, by the run's force path."""
+        if not self.finite():  # the passes would skip a NaN particle and give its neighbours finite forces
+            return np.full_like(self.pos, np.nan)
         self._engine.refresh_forces(self.step_params())
         return self.force.copy()
 
@@ -347,34 +354,55 @@ class Simulation:
 
     # ----------------------------------------------------------------------------------------------- stepping
     def step(self, n: int = 1, count_frame: bool = True) -> StepStats:
-        """Advance n steps in one compiled call; returns this call's statistics. Raises BlowUp (see module).
-        `count_frame=False` leaves the frame counter alone (a frame split into parts, e.g. for verification)."""
-        n = int(n)
-        if n < 0:
-            raise ValueError(f"n = {n}: must be an integer >= 0")
+        """Advance n steps; returns this call's statistics. Raises BlowUp (see module).
+        `count_frame=False` leaves the frame counter alone (a frame split into parts, e.g. for verification).
+        A call longer than about CHUNK_SECONDS runs as several compiled calls (sim.interrupt), so Ctrl-C or SIGTERM
+        stops it within about that, at a complete step (the steps done are in `steps` and the returned stats).
+        The pieces share one statistics record and are accounted once, so every number (the trajectory, time,
+        ledger) is the same bit for bit as one call's; `frame_events()` then holds the last piece's contacts."""
+        n = steps_count(n)
+        stats = new_call_stats()
+        done = 0
+        piece = self._clock.piece()
+        with DeferredSignals() if n > piece else contextlib.nullcontext() as signals:
+            while True:
+                k = min(n - done, piece)
+                self._run_piece(k, done, stats)
+                done += k
+                if done >= n or signals.pending:
+                    break
+                piece = self._clock.piece()
+            # Inside the block: a deferred signal is raised on its exit, after the steps done are accounted.
+            self._account(StepStats.from_record(stats), done)
+            self.frame += 1 if count_frame else 0
+        return self.last_step_stats
+
+    def _run_piece(self, k: int, done: int, stats):
+        """k more steps of a call that has done `done`, accumulated into the call's `stats` record; a blow-up is
+        rolled back to the last good step, accounted, and raised."""
         p = self.step_params()
-        bath, drawn_from = self._thermostat.bath(self.params, self.n, self.steps, n)
-        stats = self._engine.run(p, n, bath)
+        bath, drawn_from = self._thermostat.bath(self.params, self.n, self.steps + done, k)
+        before = stats.copy()
+        t0 = time.perf_counter()
+        self._engine.run(p, k, bath, stats)
+        self._clock.observe(k, time.perf_counter() - t0)
         if blew_up(stats):
             particle = int(stats[0]["bad_particle"])
             why = reason(self.pos, self.vel, particle, self.params.dt)
-            good, good_steps = roll_back(self._engine, p, stats, lambda k: self._thermostat.rewind(
-                drawn_from, self.params, self.n, self.steps, k))
-            self._account(good, good_steps, count_frame)
+            good, good_steps = roll_back(self._engine, p, stats, lambda m: self._thermostat.rewind(
+                drawn_from, self.params, self.n, self.steps + done, m))
+            self._account(StepStats.from_record(before).merged(StepStats.from_record(good)), done + good_steps)
             raise BlowUp(particle, self.steps + 1, why, self.time + self.params.dt)
-        self._account(stats, n, count_frame)
-        return self.last_step_stats
 
-    def _account(self, stats, n, count_frame):
+    def _account(self, call: StepStats, n: int):
         self.time += n * self.params.dt
         self.steps += n
-        self.frame += 1 if count_frame else 0
-        self.last_step_stats = StepStats.from_record(stats)
-        self.ledger.book(self.last_step_stats)
+        self.last_step_stats = call
+        self.ledger.book(call)
         if n > 0:
-            call = (n * self.params.dt, self.last_step_stats.wall_impulse)
-            self._impulses.append(call)
-            duration, impulse = self._window[0] + call[0], self._window[1] + call[1]
+            entry = (n * self.params.dt, call.wall_impulse)
+            self._impulses.append(entry)
+            duration, impulse = self._window[0] + entry[0], self._window[1] + entry[1]
             while len(self._impulses) > 1 and duration - self._impulses[0][0] >= WALL_WINDOW:
                 old = self._impulses.popleft()
                 duration, impulse = duration - old[0], impulse - old[1]
@@ -387,9 +415,10 @@ class Simulation:
         return CollisionEvents(idx, hits.obstacle[idx].copy(), hits.contact[idx].copy(), hits.normal[idx].copy())
 
     def escaped(self) -> int:
-        """Particles outside the unit box."""
+        """Particles outside the unit box (a non-finite position is nowhere in it)."""
         p = self.pos
-        return int(np.count_nonzero((p[:, 0] < 0) | (p[:, 0] > 1) | (p[:, 1] < 0) | (p[:, 1] > 1)))
+        inside = (p[:, 0] >= 0) & (p[:, 0] <= 1) & (p[:, 1] >= 0) & (p[:, 1] <= 1)
+        return int(np.count_nonzero(~inside))
 
     # ----------------------------------------------------------------------------------------------- pick & drag
     @property
@@ -401,7 +430,12 @@ class Simulation:
         return self._drag.target
 
     def pick(self, x: float, y: float, radius: float = math.inf) -> int | None:
-        """Attach the drag spring to the particle nearest (x, y), if one is within `radius`; return its index."""
+        """Attach the drag spring to the particle nearest (x, y), if one is within `radius` (> 0, inf: any);
+        return its index."""
+        if not (math.isfinite(x) and math.isfinite(y)):
+            raise ValueError(f"pick point ({x}, {y}) must be finite")
+        if not radius > 0:
+            raise ValueError(f"radius = {radius}: must be > 0 (inf: the nearest particle anywhere)")
         i = self._drag.nearest(self.pos, x, y, radius)
         if i is None:
             return None
@@ -448,11 +482,19 @@ class Simulation:
     def pair_energy_reference(self) -> float:
         return self.pair_sums_reference()[0]
 
+    def finite(self) -> bool:
+        """Whether every position and velocity is a finite number (an array written in place can hold NaN)."""
+        return bool(np.isfinite(self.pos).all() and np.isfinite(self.vel).all())
+
     def energy(self, pair_energy: float | None = None) -> EnergyTerms:
-        """The energy terms (pair_energy: the pair term if the caller already has it for this state)."""
+        """The energy terms (pair_energy: the pair term if the caller already has it for this state). A state
+        that is not finite has a NaN pair term (the cell passes would skip such a particle and report a number)."""
         kinetic = 0.5 * float(np.sum(self.vel * self.vel))
         gravity = self._gravity() * float(self.pos[:, 1].sum())
-        pair = self.pair_energy() if pair_energy is None else pair_energy
+        if not self.finite():
+            pair = math.nan
+        else:
+            pair = self.pair_energy() if pair_energy is None else pair_energy
         return self.ledger.terms(kinetic, pair, gravity, self._drag.energy(self.pos, self.params))
 
     def momentum(self) -> np.ndarray:
@@ -516,6 +558,18 @@ class Simulation:
         t = self.temperature()
         return Measurements(t, t / self.params.lambda_ if self.params.lambda_ > 0 else math.inf,
                             self._pressure(t, pair_virial), order, self.energy(pair_energy))
+
+
+MAX_STEPS = 10**15  # steps in one call: far beyond any run (10^15 steps of 1e-4 s is 3,000 years of wall time)
+
+
+def steps_count(n) -> int:
+    """`n` as a number of steps: a whole number in [0, MAX_STEPS] (2.7 is refused, not truncated)."""
+    if isinstance(n, bool) or not isinstance(n, numbers.Real) or not math.isfinite(n) or int(n) != n:
+        raise ValueError(f"n = {n!r}: must be a whole number of steps in [0, {MAX_STEPS:.0e}]")
+    if not 0 <= int(n) <= MAX_STEPS:
+        raise ValueError(f"n = {int(n)}: must be a whole number of steps in [0, {MAX_STEPS:.0e}]")
+    return int(n)
 
 
 def _as_state(value, shape, name):

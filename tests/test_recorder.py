@@ -13,7 +13,7 @@ import pytest
 import rerun as rr
 
 from conftest import ROOT, run_cli
-from lab.recorder import ENERGY_TERMS, G_OF_R_RANGE, INSTRUMENTS_EVERY, Recorder
+from lab.recorder import ENERGY_TERMS, G_OF_R_RANGE, INSTRUMENTS_EVERY, Recorder, partial_path
 from sim import Params, Simulation, matter
 from xvfb import image_stats, xvfb_display
 
@@ -146,10 +146,15 @@ def test_interrupted_recording_still_verifies(tmp_path, sig):
     proc = subprocess.Popen([sys.executable, "-m", "lab", "run", "--frames", "1000000", "--grid-size", "20",
                              "--record", str(path)], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True)
-    wait_for_growth(path, 300_000)
-    proc.send_signal(sig)
-    out, err = proc.communicate(timeout=60)
-    assert proc.returncode == 130, err
+    try:
+        wait_for_growth(partial_path(path), 300_000)   # written under .partial until complete
+        proc.send_signal(sig)
+        out, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:  # a failed wait must not leave the run going for the rest of the suite
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 128 + sig, err
     assert "interrupted" in err
     verify(path)
     frames = read_frames(path)

@@ -3,6 +3,8 @@ recording that follows them (never a failed frame)."""
 
 import pytest
 
+from lab.recorder import RecordingError
+
 from conftest import FakeClock
 
 from lab.session import Session
@@ -39,16 +41,17 @@ def test_a_recording_logs_the_start_and_every_complete_frame_but_not_a_failed_on
         with pytest.raises(BlowUp):
             for _ in range(200):
                 session.advance_frame(1)
-        # sim.frame counts calls to step, the failed one included: every frame before it was logged, not it.
-        failed = session.sim.frame
-        assert failed >= 2 and recorder.logged_frames == list(range(failed))
+        # sim.frame counts completed calls to step (the failed one is not): every one was logged, the start
+        # (frame 0) too, and the failed one not.
+        done = session.sim.frame
+        assert done >= 1 and recorder.logged_frames == list(range(done + 1))
     assert not session.recording and recorder.closed and path.stat().st_size > 0
 
 
 def test_a_recorder_that_cannot_open_leaves_the_session_without_one(tmp_path):
     (tmp_path / "taken").write_text("")
     session = Session(Simulation(Params()))
-    with pytest.raises(OSError):
+    with pytest.raises(RecordingError, match="cannot write there"):
         session.start_recording(path=tmp_path / "taken" / "run.rrd")
     assert not session.recording and session.stop_recording() is None
     session.advance_frame(3)

@@ -1,0 +1,112 @@
+"""`particle-lab repair FILE`: a cut recording (a killed run, a full disk) rewritten into a valid one.
+
+Contract. `repair(path, out=None)` reads every message of `path` that can be decoded, up to where it was cut, and
+writes them with Rerun's own tool (`rerun rrd merge --continue-on-error`: the chunks as logged, a footer and its
+manifest written anew) to `out` (default: `path` without `.partial` when it ends so, else `<stem>.repaired.rrd`),
+through a temporary sibling renamed into place, then checks the result with `rerun rrd verify` and counts its
+frames with Rerun's catalog reader. Returns a `Repaired` (the output, the frames that have particles, and the
+frames a run can continue from). Raises RepairError (one line) for a missing input, an existing output, a file
+with nothing readable, or a result Rerun does not accept. `viewer_executable()` is the `rerun` binary of this
+environment (the one `pip install rerun-sdk` put beside the interpreter), found without PATH.
+
+What can be recovered: whatever reached the file. The recorder sends its frames every FLUSH_EVERY frames or
+FLUSH_SECONDS (lab.recorder), and Rerun writes them soon after, so a SIGKILL loses at most the frames of the last
+fraction of a second; a run continued from the repaired file starts from its last keyframe at or before the frame
+asked for (lab.resume).
+"""
+
+from __future__ import annotations
+
+import os
+import pathlib
+import shutil
+import subprocess
+import sys
+from typing import NamedTuple
+
+from .recorder import PARTIAL_SUFFIX
+
+
+class RepairError(Exception):
+    """A recording that cannot be repaired: one line."""
+
+
+class Repaired(NamedTuple):
+    path: pathlib.Path
+    frames: list[int]       # frames with particles
+    resumable: list[int]    # frames a run can continue from (lab.resume)
+
+
+def viewer_executable() -> str:
+    beside = pathlib.Path(sys.executable).with_name("rerun")
+    return str(beside) if beside.exists() else (shutil.which("rerun") or "rerun")
+
+
+def default_output(path: pathlib.Path) -> pathlib.Path:
+    if path.name.endswith(PARTIAL_SUFFIX):
+        return path.with_name(path.name[: -len(PARTIAL_SUFFIX)])
+    return path.with_name(path.stem + ".repaired.rrd")
+
+
+def verify(path) -> str | None:
+    """None if Rerun reads `path` as a valid recording, else its first error line."""
+    r = subprocess.run([viewer_executable(), "rrd", "verify", os.path.abspath(path)], capture_output=True,
+                       text=True, env=dict(os.environ, RUST_LOG="error"))
+    if r.returncode == 0:
+        return None
+    lines = [line.strip() for line in (r.stderr + r.stdout).splitlines() if line.strip()]
+    return lines[0] if lines else f"rerun rrd verify exited with {r.returncode}"
+
+
+def frames_with_particles(path) -> list[int]:
+    from .resume import _opened
+
+    def query(dataset):
+        table = dataset.filter_contents(["/world/particles"]).reader(index="frame").to_arrow_table()
+        return sorted(set(table.column("frame").to_pylist()))
+    return _opened(pathlib.Path(path), query)
+
+
+def repair(path, out=None) -> Repaired:
+    path = pathlib.Path(path)
+    if not path.is_file():
+        raise RepairError(f"{path}: no such file")
+    out = pathlib.Path(out) if out else default_output(path)
+    if out.exists():
+        raise RepairError(f"{out}: exists; give another --out (repair never overwrites)")
+    tmp = out.with_name(f".{out.name}.repairing")
+    r = subprocess.run([viewer_executable(), "rrd", "merge", "--continue-on-error", "-o", os.path.abspath(tmp),
+                        os.path.abspath(path)], capture_output=True, text=True, env=dict(os.environ, RUST_LOG="error"))
+    try:
+        if r.returncode != 0 or not tmp.exists():
+            first = next((line for line in r.stderr.splitlines() if line.strip()), f"exit code {r.returncode}")
+            raise RepairError(f"{path}: nothing readable to repair ({first.strip()})")
+        problem = verify(tmp)
+        if problem:
+            raise RepairError(f"{path}: the rewritten recording does not verify ({problem})")
+        from sim.snapshot import SnapshotError
+        try:
+            frames = frames_with_particles(tmp)
+            from .resume import logged_frames
+            resumable = logged_frames(tmp)
+        except SnapshotError as e:
+            raise RepairError(str(e).replace(str(tmp), str(path))) from None
+        if not frames:
+            raise RepairError(f"{path}: no complete frame could be read (is it a particle-lab recording?)")
+        os.replace(tmp, out)
+    finally:
+        tmp.unlink(missing_ok=True)
+    return Repaired(out, frames, resumable)
+
+
+def cmd_repair(args) -> int:
+    from .cli import EXIT_USAGE
+    try:
+        done = repair(args.file, args.out)
+    except (RepairError, OSError) as e:
+        sys.stderr.write(f"particle-lab: error: {e.strerror if isinstance(e, OSError) and e.strerror else e}\n")
+        return EXIT_USAGE
+    span = f"frames {done.frames[0]}-{done.frames[-1]}"
+    print(f"repaired {args.file} -> {done.path}: {len(done.frames)} frames ({span}); a run can continue from "
+          f"{len(done.resumable)} of them")
+    return 0

@@ -1,0 +1,64 @@
+"""Long compiled calls that Ctrl-C and SIGTERM can stop: a call is cut into pieces of bounded wall time.
+
+Contract.
+- `StepClock` estimates the wall seconds one step takes from the calls measured so far (`observe(steps,
+  seconds)`) and says how many steps fit in CHUNK_SECONDS (`piece()`); before any measurement, PROBE_STEPS.
+- `DeferredSignals()` (a context manager): while it is open, SIGINT, SIGTERM and SIGHUP are recorded instead of
+  acted on (`pending`); on exit the previous handlers are put back and each recorded signal is raised again, so
+  it then does what it would have done (KeyboardInterrupt for Ctrl-C's default, a CLI's stop flag, the default
+  termination), with the state at a complete step. Off the main thread (where handlers cannot be set) it records
+  nothing and the signals keep their handlers.
+
+Why pieces and not a flag the kernel polls: a signal reaches Python only between bytecodes, so a compiled call
+of 10^9 steps used to hold Ctrl-C until it returned. Cutting the call costs one dispatch (~25 us) per piece of
+CHUNK_SECONDS (0.1 s): 0.03% (`particle-lab bench` shows it); the kernels stay free of shared flags, and a call
+cut at a piece boundary continues bit for bit (tests/test_simulation_api.py).
+"""
+
+from __future__ import annotations
+
+import math
+import signal
+import threading
+
+CHUNK_SECONDS = 0.1
+PROBE_STEPS = 16
+SIGNALS = tuple(s for s in (getattr(signal, name, None) for name in ("SIGINT", "SIGTERM", "SIGHUP")) if s)
+
+
+class StepClock:
+    def __init__(self, chunk_seconds: float = CHUNK_SECONDS):
+        self.chunk_seconds = chunk_seconds  # inf: never cut (the bench's comparison)
+        self.seconds_per_step = None
+
+    def observe(self, steps: int, seconds: float):
+        if steps > 0 and seconds > 0:
+            self.seconds_per_step = seconds / steps
+
+    def piece(self) -> int:
+        if not math.isfinite(self.chunk_seconds):
+            return 2**62
+        if self.seconds_per_step is None:
+            return PROBE_STEPS
+        return max(1, int(self.chunk_seconds / self.seconds_per_step))
+
+
+class DeferredSignals:
+    def __init__(self):
+        self.pending: list[int] = []
+        self._previous = {}
+
+    def _record(self, signum, frame):
+        self.pending.append(signum)
+
+    def __enter__(self):
+        if threading.current_thread() is threading.main_thread():
+            self._previous = {s: signal.signal(s, self._record) for s in SIGNALS}
+        return self
+
+    def __exit__(self, *exc):
+        for s, handler in self._previous.items():
+            signal.signal(s, handler)
+        for s in dict.fromkeys(self.pending):  # each once, in order
+            signal.raise_signal(s)
+        return False

@@ -1,0 +1,311 @@
+"""Faults lose nothing: each fault injected for real (a file-size limit for a full disk, a port with nothing
+listening, a second process, signals to a real child, SIGKILL), each answered by one line and a meaningful exit
+code, and no recording is left corrupt under its own name."""
+
+import os
+import resource
+import signal
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from conftest import ROOT, run_cli
+from lab.recorder import PARTIAL_SUFFIX
+from lab.repair import frames_with_particles, verify
+from sim import Params, Simulation
+
+PYTHON = [sys.executable, "-m", "lab"]
+
+
+def one_line(stderr: str) -> str:
+    lines = [line for line in stderr.splitlines() if line.strip() and "first run: numba is compiling" not in line]
+    assert len(lines) == 1, stderr
+    return lines[0]
+
+
+STARTED = []
+
+
+@pytest.fixture(autouse=True)
+def no_child_left_behind():
+    """A failed test must not leave its run going (a leftover child ran at full CPU for the rest of the suite)."""
+    yield
+    while STARTED:
+        proc = STARTED.pop()
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+
+
+def start(*args, preexec=None):
+    proc = subprocess.Popen([*PYTHON, *map(str, args)], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, preexec_fn=preexec)
+    STARTED.append(proc)
+    return proc
+
+
+def wait_for(condition, timeout=240.0, what="condition"):
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if condition():
+            return
+        time.sleep(0.05)
+    raise AssertionError(f"timed out waiting for {what}")
+
+
+def grown(path, size=200_000):
+    return lambda: path.exists() and path.stat().st_size > size
+
+
+# ------------------------------------------------------------------------------------------------- viewers
+def test_no_viewer_listening_is_one_line_and_exit_2_within_the_deadline():
+    t0 = time.monotonic()
+    r = run_cli("run", "--frames", "50", "--connect", "rerun+http://127.0.0.1:9/proxy", "--flush-timeout", "1")
+    took = time.monotonic() - t0
+    assert r.returncode == 2, r.stderr
+    assert "no Rerun viewer took the recording within 1 s" in one_line(r.stderr)
+    assert took < 60  # Rerun's own connect and shutdown take 5 s each; the run used to hang here for ever
+
+
+def test_a_malformed_viewer_address_is_one_line():
+    r = run_cli("run", "--frames", "5", "--connect", "notaurl")
+    assert r.returncode == 2 and "--connect notaurl" in one_line(r.stderr)
+
+
+def test_a_viewer_that_goes_away_stops_the_recording_and_the_run_goes_on(tmp_path):
+    # A real gRPC server (Rerun's viewer, headless) that is killed while the run streams to it.
+    port = 9000 + os.getpid() % 500
+    viewer = subprocess.Popen([os.path.join(os.path.dirname(sys.executable), "rerun"), "--serve-grpc",
+                               "--port", str(port)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                              start_new_session=True)  # the `rerun` script runs the viewer as its child
+    try:
+        time.sleep(3)
+        run = start("run", "--frames", "10000000", "--grid-size", "10", "--connect",
+                    f"rerun+http://127.0.0.1:{port}/proxy", "--flush-timeout", "1")
+        time.sleep(8)   # streaming (or refused, if no viewer could start here)
+    finally:
+        os.killpg(viewer.pid, signal.SIGKILL)
+        viewer.wait()
+    time.sleep(8)       # the recorder's next check finds the viewer gone; the run goes on
+    alive = run.poll() is None
+    run.send_signal(signal.SIGINT)
+    out, err = run.communicate(timeout=240)
+    if run.returncode == 2:
+        pytest.skip(f"the viewer did not start here: {err.strip()}")
+    assert alive and run.returncode == 130, err
+    assert "recording stopped: the viewer at" in err and "the run goes on without it" in err
+    assert "particles," in out and "frames" in out  # the summary of the whole run
+
+
+# ------------------------------------------------------------------------------------------------- the disk
+def small_disk():
+    signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # a write past the limit then fails (EFBIG), as on a full disk
+    resource.setrlimit(resource.RLIMIT_FSIZE, (400_000, 400_000))
+
+
+def test_a_full_disk_stops_the_recording_keeps_the_summary_and_leaves_a_repairable_partial(tmp_path):
+    target = tmp_path / "full.rrd"
+    run = start("run", "--frames", "300", "--grid-size", "30", "--record", target, "--json", preexec=small_disk)
+    out, err = run.communicate(timeout=300)
+    assert run.returncode == 5, err
+    line = one_line(err)
+    assert "recording stopped at frame" in line and "the disk is full" in line and "particle-lab repair" in line
+    import json
+    report = json.loads(out)
+    assert report["frames"] == 300 and report["recording"] is None and "recording stopped" in report["recording_error"]
+    partial = tmp_path / ("full.rrd" + PARTIAL_SUFFIX)
+    assert not target.exists() and partial.exists()   # never a broken file under the name asked for
+    assert verify(partial) is not None                 # cut: Rerun refuses it as it is...
+    r = run_cli("repair", partial)
+    assert r.returncode == 0, r.stderr
+    assert verify(target) is None                      # ...and accepts it repaired
+    frames = frames_with_particles(target)
+    assert frames[0] == 0 and frames == list(range(len(frames))) and len(frames) >= 2
+    assert f"{len(frames)} frames" in r.stdout
+
+
+# ------------------------------------------------------------------------------------------------- writers
+def test_a_second_writer_to_the_same_file_is_refused(tmp_path):
+    target = tmp_path / "shared.rrd"
+    first = start("run", "--frames", "1000000", "--grid-size", "20", "--record", target)
+    try:
+        wait_for(grown(tmp_path / ("shared.rrd" + PARTIAL_SUFFIX), 1000), what="the first writer")
+        second = run_cli("run", "--frames", "20", "--record", target)
+        assert first.poll() is None   # refused while the first was writing...
+        assert second.returncode == 2
+        assert "another run is recording to this file" in one_line(second.stderr)
+    finally:
+        first.send_signal(signal.SIGINT)
+        out, err = first.communicate(timeout=300)
+    assert first.returncode == 130, err
+    frames = frames_with_particles(target)    # ...whose recording is whole, and only its own
+    assert verify(target) is None and frames == list(range(len(frames))) and len(frames) > 21
+    assert f"frames, {10 * (len(frames) - 1)} steps" in out
+
+
+# ------------------------------------------------------------------------------------------------- signals
+def test_sigkill_leaves_a_partial_that_repair_recovers_with_every_frame_on_disk_before_the_kill(tmp_path):
+    target = tmp_path / "killed.rrd"
+    partial = tmp_path / ("killed.rrd" + PARTIAL_SUFFIX)
+    run = start("run", "--frames", "100000", "--grid-size", "30", "--record", target)
+    wait_for(grown(partial, 3_000_000), what="a few MB recorded")
+    before = tmp_path / "before-kill.rrd.partial"
+    before.write_bytes(partial.read_bytes())   # what was on disk just before the kill
+    run.kill()
+    run.wait()
+    assert not target.exists() and partial.exists()
+    assert run_cli("repair", before, "--out", tmp_path / "before.rrd").returncode == 0
+    r = run_cli("repair", partial)
+    assert r.returncode == 0, r.stderr
+    assert verify(target) is None
+    on_disk = frames_with_particles(tmp_path / "before.rrd")
+    recovered = frames_with_particles(target)
+    assert len(on_disk) >= 5 and set(on_disk) <= set(recovered)
+    assert recovered == list(range(len(recovered)))
+    # The repaired recording continues like any other, from its last frame whose state reached the disk.
+    from lab.resume import logged_frames
+    resumable = logged_frames(target)
+    assert len(resumable) >= len(recovered) - 2 * 10   # all but the last flushes' (FLUSH_EVERY frames each)
+    r = run_cli("run", "--from", target, "--frame", resumable[-1], "--frames", "2")
+    assert r.returncode == 0, r.stderr
+
+
+@pytest.mark.parametrize("sig, code", [(signal.SIGTERM, 143), (signal.SIGINT, 130), (signal.SIGHUP, 129)])
+def test_a_signal_stops_a_long_compiled_call_within_half_a_second_and_the_file_verifies(tmp_path, sig, code):
+    target = tmp_path / "long.rrd"
+    run = start("run", "--frames", "1", "--steps-per-frame", "200000000", "--grid-size", "30", "--record", target)
+    wait_for(lambda: (tmp_path / ("long.rrd" + PARTIAL_SUFFIX)).exists(), what="the recording")
+    time.sleep(2.0)  # into the long call
+    t0 = time.monotonic()
+    run.send_signal(sig)
+    out, err = run.communicate(timeout=120)
+    took = time.monotonic() - t0
+    assert run.returncode == code, err
+    assert f"interrupted by {signal.Signals(sig).name}" in err
+    assert took < 0.5 + 5.0   # the call stops within a piece (0.1 s); closing the recording is the rest
+    assert verify(target) is None and frames_with_particles(target) == [0, 1]
+
+
+def test_the_api_stops_a_billion_step_call_within_half_a_second_at_a_complete_step():
+    sim = Simulation(Params(grid_size=20))
+    sim.step(10)
+    timer = threading.Timer(1.0, lambda: os.kill(os.getpid(), signal.SIGINT))
+    timer.start()
+    t0 = time.monotonic()
+    with pytest.raises(KeyboardInterrupt):
+        sim.step(10**9)
+    assert time.monotonic() - t0 < 1.0 + 1.0  # typically 0.1 s after the signal; margin for a loaded machine
+    assert 10 < sim.steps < 10**9 and sim.time == pytest.approx(sim.steps * sim.params.dt, rel=1e-12)
+    assert np.all(np.isfinite(sim.pos))
+    # Cut into pieces, a call is the same trajectory bit for bit.
+    a, b = Simulation(Params(grid_size=20)), Simulation(Params(grid_size=20))
+    a._clock.chunk_seconds = 1e-4   # pieces of a few steps
+    a.step(300)
+    for _ in range(3):
+        b.step(100)
+    assert np.array_equal(a.pos, b.pos) and np.array_equal(a.vel, b.vel) and a.steps == b.steps == 300
+    assert a.frame == 1 and a.last_step_stats.steps == 300
+
+
+# ------------------------------------------------------------------------------------------------- one line
+@pytest.mark.parametrize("record, expected", [
+    ("/sys/particle-lab-test.rrd", "cannot write there"),
+    ("/dev/full", "not a regular file"),
+    ("/tmp/" + "x" * 300 + ".rrd", "cannot write there"),
+])
+def test_a_recording_path_that_cannot_be_written_is_one_line(record, expected):
+    if record.startswith("/sys") and os.access("/sys", os.W_OK) and not os.path.ismount("/sys"):
+        pytest.skip("/sys is writable here")
+    r = run_cli("run", "--frames", "3", "--record", record)
+    assert r.returncode == 2 and expected in one_line(r.stderr)
+    assert os.path.exists("/dev/full") and not os.path.isfile("/dev/full")  # never replaced
+
+
+def test_a_name_that_is_not_utf8_is_one_line(tmp_path):
+    name = os.fsencode(str(tmp_path)) + b"/bad-\xff.rrd"
+    r = subprocess.run([*map(os.fsencode, PYTHON), b"run", b"--frames", b"3", b"--record", name], cwd=ROOT,
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 2 and "not valid UTF-8" in one_line(r.stderr)
+
+
+def test_a_folder_records_a_timestamped_file_inside(tmp_path):
+    for given in (str(tmp_path), str(tmp_path / "new") + "/"):
+        r = run_cli("run", "--frames", "3", "--record", given)
+        assert r.returncode == 0, r.stderr
+    files = sorted(p.name for p in tmp_path.rglob("*.rrd"))
+    assert len(files) == 2 and all(f[:8].isdigit() for f in files)
+    assert f"recorded 4 frames to {tmp_path}" in r.stderr.replace("new/", "")  # says where it went
+
+
+@pytest.mark.parametrize("args, field", [
+    (["run", "--frames", "3", "--max-arrows", "0", "--record", "/tmp/x.rrd"], "--max-arrows = 0"),
+    (["run", "--frames", "3", "--max-arrows", "-1"], "--max-arrows = -1"),
+    (["run", "--frames", "1", "--steps-per-frame", "99999999999999999999"], "--steps-per-frame"),
+    (["run", "--frames", "1", "--flush-timeout", "0"], "--flush-timeout"),
+    (["bench", "--seconds", "inf"], "--seconds = inf"),
+    (["bench", "--recording", "--frames", "-1"], "--frames = -1"),
+    (["chart", "--quick", "--out", "/dev/full"], "--out /dev/full: not a folder"),
+    (["chart", "--quick", "--scheduler", "tcp://127.0.0.1:9"], "cannot reach a dask scheduler"),
+    (["chart", "--quick", "--scheduler", "notanaddress"], "cannot reach a dask scheduler"),
+])
+def test_user_errors_are_one_line_and_exit_2(args, field):
+    r = run_cli(*args, timeout=120)
+    assert r.returncode == 2, r.stderr
+    assert field in one_line(r.stderr)
+
+
+def test_replay_checks_its_argument_with_rerun_before_starting_a_viewer(tmp_path, monkeypatch):
+    notes = tmp_path / "notes.rrd"
+    notes.write_text("not a recording\n")
+    r = run_cli("replay", notes)
+    assert r.returncode == 2 and "not a readable recording" in one_line(r.stderr)
+    # A recording whose name looks like an option is opened as a file (an absolute path for the viewer).
+    odd = tmp_path / "-h.rrd"
+    assert run_cli("run", "--frames", "2", "--record", odd).returncode == 0
+    import lab.cli
+    calls = []
+    monkeypatch.setattr(subprocess, "call", lambda argv: calls.append(argv) or 0)
+    assert lab.cli.main(["replay", "--", str(odd)]) == 0
+    assert calls and calls[0][-1] == str(odd.resolve()) and calls[0][-1].startswith("/")
+
+
+# ------------------------------------------------------------------------------------------------- the API
+def test_the_api_refuses_non_finite_input_where_it_enters():
+    sim = Simulation(Params())
+    for bad in ((np.inf, np.inf), (0.5, np.nan)):
+        with pytest.raises(ValueError, match="must be finite"):
+            sim.pick(*bad)
+    with pytest.raises(ValueError, match="radius"):
+        sim.pick(0.5, 0.5, radius=-1)
+    for n in (2.7, -1, np.inf, "3", True):
+        with pytest.raises(ValueError, match="whole number of steps"):
+            sim.step(n)
+    assert sim.ledger.removed == 0.0 and sim.picked is None and sim.steps == 0
+    with pytest.raises(ValueError, match="finite"):
+        sim.pos = np.full_like(sim.pos, np.nan)
+
+
+def test_a_non_finite_state_never_reports_finite_numbers():
+    sim = Simulation(Params(grid_size=10))
+    sim.step(5)
+    sim.pos[3] = np.nan   # written in place, past the setter
+    assert not sim.finite()
+    assert np.isnan(sim.energy().total) and np.isnan(sim.energy().potential)
+    assert np.all(np.isnan(sim.forces()))
+    assert sim.escaped() == 1
+
+
+def test_a_blowup_at_the_first_step_reports_no_frame_and_compile_time_apart():
+    import json
+    r = run_cli("run", "--frames", "5", "--dt", "0.01", "--grid-size", "10", "--lambda", "100", "--force-limit",
+                "1e6", "--json")
+    report = json.loads(r.stdout)
+    assert r.returncode == 3 and report["blowup"]["step"] == 1
+    assert report["steps"] == 0 and report["frames"] == 0   # the failed frame is not counted
+    r = run_cli("run", "--frames", "5", "--json")
+    report = json.loads(r.stdout)
+    assert report["compile_s"] >= 0 and report["wall_s"] < 5 and "interrupted" not in r.stderr
