@@ -62,13 +62,13 @@ def _add_param_args(p):
     p.add_argument("--integrator", choices=INTEGRATORS, help="time integrator (default verlet)")
     p.add_argument("--dt", type=_dt_arg, help="time step in seconds, or 'auto' (see sim.timestep)")
     p.add_argument("--lambda", type=float, help="pair potential depth")
-    p.add_argument("--r0", type=float, help="equilibrium distance (default: fits the block)")
+    p.add_argument("--r0", type=_r0_arg, help="equilibrium distance, or 'auto' (default: fits the block)")
     p.add_argument("--force-limit", type=float, help="largest pair force magnitude")
     p.add_argument("--gravity", type=float, help="gravity constant")
     p.add_argument("--friction", type=float, help="collision response factor in [0, 1]")
-    p.add_argument("--spring-k", type=float)
-    p.add_argument("--spring-damping", type=float)
-    p.add_argument("--spring-rest-length", type=float)
+    p.add_argument("--spring-k", type=float, help="stiffness of the drag spring (per unit mass, 1/s^2)")
+    p.add_argument("--spring-damping", type=float, help="damping of the drag spring (1/s)")
+    p.add_argument("--spring-rest-length", type=float, help="rest length of the drag spring")
     p.add_argument("--no-gravity", action="store_true", help="turn gravity off")
     p.add_argument("--no-boundary", action="store_true", help="no ceiling and side walls")
     p.add_argument("--no-obstacles", action="store_true", help="no square and floating rectangle")
@@ -94,6 +94,16 @@ def _thermostat_arg(text):
     return values
 
 
+def _r0_arg(text):
+    """A number, or 'auto' / 'none' for the block's own spacing (Params.r0 = None)."""
+    if text.strip().lower() in ("auto", "none"):
+        return "auto"  # param_changes makes it r0 = None
+    try:
+        return float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"invalid value: {text!r} (a number, or 'auto')") from None
+
+
 def _dt_arg(text):
     if text.strip().lower() == "auto":
         return "auto"
@@ -106,6 +116,8 @@ def _dt_arg(text):
 def param_changes(args) -> dict:
     """The Params fields the flags set (only those given)."""
     changes = {field: getattr(args, flag) for flag, field in PARAM_FLAGS.items() if getattr(args, flag) is not None}
+    if changes.get("r0") == "auto":
+        changes["r0"] = None
     if args.no_gravity:
         changes["gravity_on"] = False
     if args.no_boundary:

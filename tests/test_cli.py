@@ -165,3 +165,15 @@ def test_measure_writes_g_of_r_and_speeds_and_finds_the_crystal_peaks(tmp_path):
 def test_measure_bad_arguments_exit_2():
     r = run_cli("measure", "--r-max", "0")
     assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1 and "r-max" in r.stderr
+
+
+def test_r0_auto_is_the_blocks_own_spacing_and_every_flag_has_help():
+    r = run_cli("run", "--frames", "2", "--scene", "solid", "--r0", "auto", "--json")
+    report = json.loads(r.stdout)
+    assert r.returncode == 0 and report["params"]["r0"] is None and report["params"]["r0_in_force"] > 0
+    bad = run_cli("run", "--frames", "2", "--r0", "abc")
+    assert bad.returncode == 2 and "'abc' (a number, or 'auto')" in bad.stderr
+    text = run_cli("run", "--help").stdout
+    for flag in ("--spring-k", "--spring-damping", "--spring-rest-length", "--flush-timeout"):
+        after = text.split(flag, 2)[-1].split("\n  -")[0]   # the flag's entry in the options list
+        assert len(after.split()) > 2, flag              # more than the metavar: a help text
