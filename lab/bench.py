@@ -229,6 +229,8 @@ def bench_recording(n_particles: int, frames: int, steps_per_frame: int = 10, bu
             recorder = session.stop_recording()
             timings[mode] = time.perf_counter() - t0
             if recorder is not None:
+                if recorder.failure:  # the disk filled (the temporary folder): no figure to give
+                    raise RuntimeError(recorder.failure)
                 sizes[mode] = path.stat().st_size
                 logged[mode] = len(recorder.logged_frames) - 1
     return {"particles": sim.n, "frames": frames, "steps_per_frame": steps_per_frame, "budget": budget,

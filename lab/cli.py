@@ -295,7 +295,18 @@ def cmd_run(args) -> int:
     _note_if_compiling()
     from .headless import run_headless
     from .session import Session
-    session = Session(_run_simulation(args))
+    # Ctrl-C, SIGTERM and SIGHUP only ask the run to stop, from here until the recording is closed; run_headless
+    # looks between frames (and a long frame is cut at a complete step: sim.interrupt). (An exception raised
+    # from the handler could land inside numba's dispatcher while it types a call's arguments, and crash the
+    # process: seen as a segfault.)
+    stop = StopRequest()
+    try:
+        return _run_and_report(args, Session(_run_simulation(args)), stop, run_headless)
+    finally:
+        stop.restore()
+
+
+def _run_and_report(args, session, stop, run_headless) -> int:
     if args.record is not None or args.spawn or args.connect is not None:
         budget = args.record_budget
         if budget is None and session.sim.n >= 5000:
@@ -308,16 +319,10 @@ def cmd_run(args) -> int:
         except RecordingError as e:
             _usage_error(str(e))
     recorder = session.recorder
-    # Ctrl-C, SIGTERM and SIGHUP only ask the run to stop; run_headless looks between frames (and a long frame
-    # is cut at a complete step: sim.interrupt), and the session is closed below, so the recording ends at a
-    # complete frame. (An exception raised from the handler could land inside numba's dispatcher while it types
-    # a call's arguments, and crash the process: seen as a segfault.)
-    stop = StopRequest()
     try:
         report = run_headless(session, args.frames, args.steps_per_frame, args.verify, stop=stop)
     finally:
-        stop.restore()
-        session.close()
+        session.close()  # the recording ends at a complete frame
     if recorder is not None:
         report["recording"] = None if recorder.failure or not recorder.path else str(recorder.path)
         report["recorded_frames"] = len(recorder.logged_frames)
@@ -422,7 +427,8 @@ class StopRequest:
     def __init__(self, signals=(signal.SIGINT, signal.SIGTERM, signal.SIGHUP)):
         self.requested = False
         self.signum = None
-        self._previous = {s: signal.signal(s, self._ask) for s in signals}
+        # A signal set to be ignored (nohup's SIGHUP, a background job's SIGINT) stays ignored.
+        self._previous = {s: signal.signal(s, self._ask) for s in signals if signal.getsignal(s) != signal.SIG_IGN}
 
     def _ask(self, signum, frame):
         self.requested = True
@@ -559,7 +565,11 @@ def _bench_recording(args, sizes) -> int:
     rows = []
     for n in sizes:
         for budget in (None, 0.15):
-            row = bench_recording(n, args.frames, budget=budget)
+            try:
+                row = bench_recording(n, args.frames, budget=budget)
+            except RuntimeError as e:  # the recording failed (a full temporary folder)
+                sys.stderr.write(f"particle-lab: error: bench --recording at {n:,d} particles: {e}\n")
+                return 1
             rows.append(row)
             if not args.json:
                 mode = "every frame" if budget is None else f"budget {budget:.0%}"

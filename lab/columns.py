@@ -5,7 +5,8 @@ Contract. `FrameColumns(rec)` buffers for a RecordingStream. `add(entity, column
 of rows each), `columns_of` the archetype's `columns` (rr.Points2D.columns, rr.Scalars.columns, ...) that turns
 the fields, concatenated over the frames, into component columns; `key` (default the entity) tells apart two
 archetypes logged to one entity. `flush()` sends each buffer as one call on the timelines `frame` (sequence) and
-`sim_time` (seconds) and empties them; `nbytes` is what the buffers hold, `frames` how many frames the fullest
+`sim_time` (seconds) and empties them, the keys named in `last` after all others (so a file cut between two
+sends has a frame's marker only if its other parts are there); `nbytes` is what the buffers hold, `frames` how many frames the fullest
 holds. Why: one `log` call costs tens of microseconds of Python whatever it carries, which at 1,000 particles is
 more than a whole frame's steps; a column of ten frames costs about what one frame did.
 """
@@ -18,9 +19,10 @@ import rerun as rr
 
 
 class FrameColumns:
-    def __init__(self, rec):
+    def __init__(self, rec, last=()):
         self.rec = rec
         self._buffers: dict[str, tuple] = {}  # key -> (entity, columns_of, frames, times, {field: [arrays]}, rows)
+        self._last = tuple(last)  # keys sent after all others (a commit marker: lab.resume's state/run)
         self.nbytes = 0
 
     @property
@@ -45,7 +47,8 @@ class FrameColumns:
         rows.append(lengths.pop())
 
     def flush(self):
-        for entity, columns_of, frames, times, store, rows in self._buffers.values():
+        order = sorted(self._buffers, key=lambda key: key in self._last)  # stable: the rest keep their order
+        for entity, columns_of, frames, times, store, rows in (self._buffers[key] for key in order):
             if not frames:
                 continue
             joined = {name: np.concatenate(parts) for name, parts in store.items()}

@@ -66,11 +66,11 @@ def run_headless(session: Session, frames: int, steps_per_frame: int = 10, verif
             if verify_every > 0:
                 # Break the frame where a verification falls due, so every K-th step is checked.
                 left = steps_per_frame
-                while left > 0:
+                while left > 0 and not (stop is not None and stop()):
                     chunk = min(left, verify_every - done_since_verify)
-                    sim.step(chunk, count_frame=chunk == left)
-                    left -= chunk
-                    done_since_verify += chunk
+                    done = sim.step(chunk, count_frame=chunk == left).steps  # fewer if a signal cut it
+                    left -= done
+                    done_since_verify += done
                     if done_since_verify == verify_every:
                         err = force_deviation(sim)
                         max_err = err if max_err is None else max(max_err, err)

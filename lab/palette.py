@@ -11,6 +11,10 @@ import math
 import numpy as np
 from numba import njit
 
+from sim.kernel_cache import use_source_keyed_cache
+
+use_source_keyed_cache()  # before the kernels below are defined (sim.kernel_cache)
+
 PICKED = np.array([255, 230, 0, 255], np.uint8)  # the seed's yellow
 # A small qualitative palette; neighbouring cells get different entries (see cell_colors).
 _CELL_PALETTE = np.array([

@@ -328,6 +328,7 @@ class Panel:
         if state == self._shown_run_state:
             return
         self._show_rewind()
+        self._show_recording()  # a recording that failed in the frame (disk, viewer) is unticked with its line
         dpg.configure_item("button:pause", label="Resume" if model.paused else "Pause")
         self._show_text("text:status", model.status.text)
         dpg.bind_item_theme("text:status", "theme:error" if model.status.error else "theme:pending")

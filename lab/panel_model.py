@@ -410,7 +410,8 @@ class PanelModel:
 
     @property
     def recording_path(self):
-        """The file being recorded to (None when streaming to a viewer or not recording)."""
+        """The file the recording will be when it stops (None when streaming to a viewer or not recording); it is
+        written as `<path>.partial` until then (lab.recorder)."""
         return self.session.recorder.path if self.session.recorder is not None else None
 
     @property
@@ -440,7 +441,11 @@ class PanelModel:
                 self.record_text = f"cannot record: {exc}"
         elif not on and self.recording:
             recorder = self.session.stop_recording()
-            self.record_text = f"saved {recorder.path}" if recorder.path else "stopped"
+            if recorder.failure:
+                self.record_text = recorder.failure
+                self.session.recording_failure = None
+            else:
+                self.record_text = f"saved {recorder.path}" if recorder.path else "stopped"
         return self.recording
 
     # ------------------------------------------------------------------------------------------- read-outs

@@ -13,6 +13,10 @@ import math
 import numpy as np
 from numba import njit, prange
 
+from sim.kernel_cache import use_source_keyed_cache
+
+use_source_keyed_cache()  # before the kernels below are defined (sim.kernel_cache)
+
 
 class View:
     """The world window shown on a canvas of `size` x `size` pixels."""

@@ -116,18 +116,33 @@ def file_destination(path) -> pathlib.Path:
 
 
 def _claim(path: pathlib.Path) -> int:
-    """Create (or open) `path` and hold an exclusive lock on it; returns the descriptor."""
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd = os.open(path, os.O_WRONLY | os.O_CREAT, 0o644)
-    except OSError as e:
-        raise RecordingError(f"{path}: cannot write there: {e.strerror or e}") from None
-    try:
-        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-    except OSError:
-        os.close(fd)
-        raise RecordingError(f"{path}: another run is recording to this file; give another path") from None
-    return fd
+    """Create (or open) `path` and hold an exclusive lock on it; returns the descriptor. Refused: a path another
+    run holds, and a non-empty one nobody holds (a cut recording left by a kill or a full disk: it is repaired or
+    removed by the user, never overwritten)."""
+    for _ in range(3):
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            fd = os.open(path, os.O_WRONLY | os.O_CREAT, 0o644)
+        except OSError as e:
+            raise RecordingError(f"{path}: cannot write there: {e.strerror or e}") from None
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            os.close(fd)
+            raise RecordingError(f"{path}: another run is recording to this file; give another path") from None
+        try:
+            same = os.fstat(fd).st_ino == os.stat(path).st_ino
+        except FileNotFoundError:
+            same = False
+        if not same:  # the file was renamed into place by the run that held it: take the new one
+            os.close(fd)
+            continue
+        if os.fstat(fd).st_size > 0:
+            os.close(fd)
+            raise RecordingError(f"{path}: a cut recording from an earlier run is there; `particle-lab repair "
+                                 f"{path}` makes it valid (or remove it)")
+        return fd
+    raise RecordingError(f"{path}: another run keeps recording to this file; give another path")
 
 
 def default_recording_path(folder=RECORDINGS) -> pathlib.Path:
@@ -218,7 +233,7 @@ class Recorder:
                     self.rec.connect_grpc(connect or None, default_blueprint=blueprint())
                 self.rec.flush(timeout_sec=self.flush_timeout)  # a viewer that is not there is said now
             except Exception as e:
-                what = "--spawn" if spawn else f"--connect {connect}"
+                what = "spawning a Rerun viewer" if spawn else f"--connect {connect}"
                 self._disconnect()
                 raise RecordingError(f"{what}: no Rerun viewer took the recording within {self.flush_timeout:g} s "
                                      f"({_first_line(e)})") from None
@@ -239,13 +254,25 @@ class Recorder:
         self._radii_for = None       # (picked, r0) the radii were last logged for
         self._had_collisions = True  # so the first frame logs its (possibly empty) contacts
         self._partition_grid = None  # the partition grid last logged
-        self._columns = FrameColumns(self.rec)  # the frames' batches, sent as columns (lab.columns)
+        self._columns = FrameColumns(self.rec, last=resume.COMMIT_KEYS)  # the frames' batches (lab.columns)
         self._state_log = resume.StateLog(self.rec, self._columns)  # keyframes of the full state (lab.resume)
         self._sim = None  # the simulation last logged (its last frame is made a keyframe on close)
         self._flushed_at = time.perf_counter()
 
         self.closed = False
-        self.log_static(sim)
+        try:
+            self.log_static(sim)
+        except BaseException:
+            self.abandon()
+            raise
+
+    def abandon(self):
+        """Stop without keeping anything: a recording that failed before its first frame leaves no file."""
+        self.closed = True
+        self._disconnect()
+        if self.writing_to is not None and self.writing_to != self.path:
+            self.writing_to.unlink(missing_ok=True)
+        self._release()
 
     # ------------------------------------------------------------------------------------------- static
     def log_static(self, sim):
@@ -421,25 +448,34 @@ class Recorder:
                                                     widths=np.full(len(r), G_OF_R_RANGE / G_OF_R_BINS)))
 
     # ------------------------------------------------------------------------------------------- teardown
-    def _check_sink(self) -> bool:
-        """Wait (at most flush_timeout) for Rerun to take what was logged; on failure stop recording, keep why."""
+    def _check_sink(self, closing: bool = False) -> bool:
+        """Wait (at most flush_timeout) for Rerun to take what was logged; on failure stop recording, keep why.
+        Rerun says only "timed out" whether a file sink died (disk full) or is slow: a file that grew during the
+        wait is slow and is waited for again (on close, until it stops growing)."""
         self._checked_at = time.perf_counter()
-        try:
-            self.rec.flush(timeout_sec=self.flush_timeout)
-            return True
-        except Exception as e:
-            if self.path is not None:
-                why = "the disk is full, the file hit a size limit, or a write failed"
-                self.failure = (f"recording stopped at frame {self.logged_frames[-1] if self.logged_frames else 0}: "
-                                f"{why}; the frames written so far are in {self.writing_to} "
-                                f"(`particle-lab repair {self.writing_to}` makes it a valid recording)")
-            else:
-                self.failure = (f"recording stopped: {self.destination} did not take the frames within "
-                                f"{self.flush_timeout:g} s ({_first_line(e)}); the run goes on without it")
-            self.closed = True
-            self._disconnect()
-            self._release()
-            return False
+        while True:
+            size = self._written()
+            try:
+                self.rec.flush(timeout_sec=self.flush_timeout)
+                return True
+            except Exception as e:
+                error = e
+            if size is None or self._written() <= size:
+                break  # a viewer, or a file that did not move: the sink is gone
+            if not closing:
+                return True  # slow, not dead: the next check (or close) waits again
+        if self.path is not None:
+            why = "the disk is full, the file hit a size limit, or a write failed"
+            self.failure = (f"recording stopped at frame {self.logged_frames[-1] if self.logged_frames else 0}: "
+                            f"{why}; the frames written so far are in {self.writing_to} "
+                            f"(`particle-lab repair {self.writing_to}` makes it a valid recording)")
+        else:
+            self.failure = (f"recording stopped: {self.destination} did not take the frames within "
+                            f"{self.flush_timeout:g} s ({_first_line(error)}); the run goes on without it")
+        self.closed = True
+        self._disconnect()
+        self._release()
+        return False
 
     def close(self):
         """End the recording: flush (within flush_timeout), close, and rename `<path>.partial` to `path`. Never
@@ -449,19 +485,32 @@ class Recorder:
             self._release()
             return
         try:
-            if self.full_state and self._sim is not None:
-                self._state_log.close(self._sim)
-            self._columns.flush()
-        finally:
-            self.closed = True
-        try:
-            if self._check_sink():
+            try:
+                if self.full_state and self._sim is not None:
+                    self._state_log.close(self._sim)
+                self._columns.flush()
+            finally:
+                self.closed = True
+            if self._check_sink(closing=True):
                 self._disconnect()
                 if self.path is not None:  # renamed while still locked: no second writer can slip in
-                    os.replace(self.writing_to, self.path)
-                    self.writing_to = self.path
+                    try:
+                        os.replace(self.writing_to, self.path)
+                        self.writing_to = self.path
+                    except OSError as e:
+                        self.failure = (f"recording complete in {self.writing_to}, but renaming it to {self.path} "
+                                        f"failed ({e.strerror or e})")
         finally:
             self._release()
+
+    def _written(self):
+        """Bytes in the file being written (None when streaming)."""
+        if self.writing_to is None:
+            return None
+        try:
+            return os.stat(self.writing_to).st_size
+        except OSError:
+            return None
 
     def _disconnect(self):
         if self.rec is not None:

@@ -48,8 +48,19 @@ def default_output(path: pathlib.Path) -> pathlib.Path:
     return path.with_name(path.stem + ".repaired.rrd")
 
 
+RRD_MAGIC = b"RRF2"  # the first bytes of every .rrd Rerun 0.41 writes (its decoder's "FourCC header")
+
+
 def verify(path) -> str | None:
-    """None if Rerun reads `path` as a valid recording, else its first error line."""
+    """None if Rerun reads `path` as a valid recording, else its first error line. (`rerun rrd verify` accepts
+    a file too short to hold a message as an empty stream: such a file is refused here by its header.)"""
+    try:
+        with open(path, "rb") as f:
+            head = f.read(len(RRD_MAGIC))
+    except OSError as e:
+        return e.strerror or str(e)
+    if head != RRD_MAGIC:
+        return f"not an RRD file: it does not start with Rerun's header {RRD_MAGIC.decode()!r}"
     r = subprocess.run([viewer_executable(), "rrd", "verify", os.path.abspath(path)], capture_output=True,
                        text=True, env=dict(os.environ, RUST_LOG="error"))
     if r.returncode == 0:

@@ -61,6 +61,9 @@ def log_initial(rec, sim):
 KEY_EVERY = 10  # logged frames between keyframes (more often where the run changed otherwise than by stepping)
 
 
+COMMIT_KEYS = ("state/run",)  # sent last of a flush (lab.columns): a keyframe's marker follows its other parts
+
+
 class StateLog:
     def __init__(self, rec, columns):
         self.rec = rec
@@ -106,7 +109,8 @@ class StateLog:
         rebuilds = meta["list_status"][1] if meta["list_status"] else 0
         if "order" in arrays and rebuilds != self._rebuilds:
             # As columns with the rest of the keyframe (not `log`, whose batcher may hold it back past the
-            # frames' own chunks): a file cut by a kill then has a keyframe's parts together or not at all.
+            # frames' own chunks), sent before the keyframe's marker (`state/run`, COMMIT_KEYS): a file cut by a
+            # kill has a keyframe's marker only if its parts reached the disk.
             for name, dtype in (("order", np.int64), ("ref_pos", np.float64)):
                 self.columns.add("state/list", rr.AnyValues.columns, sim.frame, sim.time, key=f"state/list:{name}",
                                  **{name: _flat(arrays[name], dtype)})

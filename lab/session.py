@@ -50,7 +50,7 @@ class Session:
         try:
             recorder.log_frame(self.sim, force=True)
         except BaseException:
-            recorder.close()
+            recorder.abandon()  # no first frame: no file left under any name
             raise
         self.recorder = recorder
         self._restart_clock()

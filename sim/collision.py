@@ -7,8 +7,9 @@ of arrays: `particle`, `obstacle` (index into `obstacles`), `contact` (M, 2) and
 
 A particle that is inside (or past) several shapes, or that a response moves into another shape, is resolved
 again, up to `MAX_PASSES` passes over the shapes. Only the first response of a particle in a step uses the OLD
-velocity; later ones reflect the velocity the previous response produced (old and new are then the same), so a
-response never adds kinetic energy. For convex shapes that do not overlap (the seed's scene), two passes always
+velocity's normal part (with the new velocity's tangential part: sim.shapes.response_velocity); later ones
+reflect the velocity the previous response produced (old and new are then the same), so they never add kinetic
+energy, and the first adds at most the old normal part's over the new one's (the ledger books it). For convex shapes that do not overlap (the seed's scene), two passes always
 suffice, and no particle is left inside any shape.
 
 `resolve_particle` is the one implementation of the rule in compiled code; `handle_collision` and the

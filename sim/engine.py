@@ -164,10 +164,13 @@ class Engine:
         s, b = self.state, self.ws.backup
         return not (self._ended_with == p and same_state(b.pos, s.pos, b.vel, s.vel))
 
-    def run(self, p: StepParams, nsteps: int, bath: Bath | None = None, stats: np.ndarray | None = None) -> np.ndarray:
+    def run(self, p: StepParams, nsteps: int, bath: Bath | None = None, stats: np.ndarray | None = None,
+            grow: bool = True) -> np.ndarray:
         """One call of `advance` (with the heat bath `bath`, default none); returns its statistics record (`stats`
         if given: a call run in pieces adds each piece to one record, in the order one call would). The state
-        before the call is the backup (`ws.backup`) until the call ends without a bad step."""
+        before the call is the backup (`ws.backup`) until the call ends without a bad step. The neighbour list
+        grows after the call if it overflowed (`grow`; a call in pieces grows once, at its end, so its pieces
+        run on what one call would have: an overflowed list falls back to the cells until the call ends)."""
         bath = bath if bath is not None else NO_BATH
         with threads_for(self.n):
             if self.state_changed(p):
@@ -177,7 +180,8 @@ class Engine:
             self.ws.hits.obstacle[:] = -1
             stats = new_call_stats() if stats is None else stats
             advance(self.state, self.ws, p, bath, nsteps, stats)
-        self._grow_list_if_needed()
+        if grow:
+            self.grow_list_if_needed()
         self._ended_with = None if blew_up(stats) else p
         return stats
 
@@ -250,7 +254,7 @@ class Engine:
         self.ws.nlist.status[0]["valid"] = False
         self._ended_with = None
 
-    def _grow_list_if_needed(self):
+    def grow_list_if_needed(self):
         nl = self.ws.nlist
         need = int(nl.status[0]["need"])
         if self.path == ForcePath.NEIGHBOR_LIST and need > nl.flat.shape[0]:

@@ -4,7 +4,7 @@ Contract.
 - `StepClock` estimates the wall seconds one step takes from the calls measured so far (`observe(steps,
   seconds)`) and says how many steps fit in CHUNK_SECONDS (`piece()`); before any measurement, PROBE_STEPS.
 - `DeferredSignals()` (a context manager): while it is open, SIGINT, SIGTERM and SIGHUP are recorded instead of
-  acted on (`pending`); on exit the previous handlers are put back and each recorded signal is raised again, so
+  acted on (`pending`; a signal set to be ignored, as under nohup, stays ignored); on exit the previous handlers are put back and each recorded signal is raised again, so
   it then does what it would have done (KeyboardInterrupt for Ctrl-C's default, a CLI's stop flag, the default
   termination), with the state at a complete step. Off the main thread (where handlers cannot be set) it records
   nothing and the signals keep their handlers.
@@ -12,7 +12,7 @@ Contract.
 Why pieces and not a flag the kernel polls: a signal reaches Python only between bytecodes, so a compiled call
 of 10^9 steps used to hold Ctrl-C until it returned. Cutting the call costs one dispatch (~25 us) per piece of
 CHUNK_SECONDS (0.1 s): 0.03% (`particle-lab bench` shows it); the kernels stay free of shared flags, and a call
-cut at a piece boundary continues bit for bit (tests/test_simulation_api.py).
+cut at a piece boundary continues bit for bit (tests/test_faults.py).
 """
 
 from __future__ import annotations
@@ -53,12 +53,21 @@ class DeferredSignals:
 
     def __enter__(self):
         if threading.current_thread() is threading.main_thread():
-            self._previous = {s: signal.signal(s, self._record) for s in SIGNALS}
+            for s in SIGNALS:
+                previous = signal.getsignal(s)
+                if previous in (signal.SIG_IGN, None):  # ignored (nohup), or not set from Python: left alone
+                    continue
+                signal.signal(s, self._record)
+                self._previous[s] = previous
         return self
 
     def __exit__(self, *exc):
         for s, handler in self._previous.items():
-            signal.signal(s, handler)
-        for s in dict.fromkeys(self.pending):  # each once, in order
+            try:
+                signal.signal(s, handler)
+            except (TypeError, ValueError, OSError):
+                signal.signal(s, signal.SIG_DFL)
+        # Each once; SIGINT last, since its default handler raises (and a SIGTERM after it would be lost).
+        for s in sorted(dict.fromkeys(self.pending), key=lambda s: s == signal.SIGINT):
             signal.raise_signal(s)
         return False

@@ -3,8 +3,10 @@
 Contract.
 - `Simulation(params)` starts the scene of `params` (default: the seed's demo). `.pos` and `.vel` are writable
   (N, 2) float64 arrays (assigning copies into them); `.params` is the Params in force; `.time` (simulated
-  seconds), `.frame` (calls to `step`) and `.steps` count what has been done.
-- `.step(n)` advances n time steps in one compiled call (seed A's animate()) and returns a `StepStats`.
+  seconds), `.frame` (completed calls to `step`; a call that blew up is not one) and `.steps` count what has been
+  done.
+- `.step(n)` advances n time steps (seed A's animate()), in one compiled call or, past about 0.1 s, several
+  (sim.interrupt: a signal then stops it early, at a complete step), and returns a `StepStats`.
   Positions or velocities written between calls (and live parameter changes) are honoured: the forces are then
   recomputed first.
 - `.apply_live(params)` takes the live fields (time step, gravity, show partition, friction, spring) at once;
@@ -31,6 +33,7 @@ import contextlib
 import math
 import numbers
 import pathlib
+import signal
 import time
 from typing import NamedTuple
 
@@ -364,15 +367,19 @@ class Simulation:
         stats = new_call_stats()
         done = 0
         piece = self._clock.piece()
-        with DeferredSignals() if n > piece else contextlib.nullcontext() as signals:
+        # Deferred for a call in pieces, and for any call while Ctrl-C would raise KeyboardInterrupt (Python's
+        # default handler): raised right after the compiled call, it would land before the steps are accounted.
+        defer = n > piece or signal.getsignal(signal.SIGINT) is signal.default_int_handler
+        with DeferredSignals() if defer else contextlib.nullcontext() as signals:
             while True:
                 k = min(n - done, piece)
                 self._run_piece(k, done, stats)
                 done += k
-                if done >= n or signals.pending:
+                if done >= n or (signals is not None and signals.pending):
                     break
                 piece = self._clock.piece()
             # Inside the block: a deferred signal is raised on its exit, after the steps done are accounted.
+            self._engine.grow_list_if_needed()  # once per call, as one compiled call would (see Engine.run)
             self._account(StepStats.from_record(stats), done)
             self.frame += 1 if count_frame else 0
         return self.last_step_stats
@@ -384,7 +391,7 @@ class Simulation:
         bath, drawn_from = self._thermostat.bath(self.params, self.n, self.steps + done, k)
         before = stats.copy()
         t0 = time.perf_counter()
-        self._engine.run(p, k, bath, stats)
+        self._engine.run(p, k, bath, stats, grow=False)
         self._clock.observe(k, time.perf_counter() - t0)
         if blew_up(stats):
             particle = int(stats[0]["bad_particle"])
@@ -565,7 +572,8 @@ MAX_STEPS = 10**15  # steps in one call: far beyond any run (10^15 steps of 1e-4
 
 def steps_count(n) -> int:
     """`n` as a number of steps: a whole number in [0, MAX_STEPS] (2.7 is refused, not truncated)."""
-    if isinstance(n, bool) or not isinstance(n, numbers.Real) or not math.isfinite(n) or int(n) != n:
+    if isinstance(n, bool) or not isinstance(n, numbers.Real) or (
+            not isinstance(n, numbers.Integral) and not (math.isfinite(n) and int(n) == n)):
         raise ValueError(f"n = {n!r}: must be a whole number of steps in [0, {MAX_STEPS:.0e}]")
     if not 0 <= int(n) <= MAX_STEPS:
         raise ValueError(f"n = {int(n)}: must be a whole number of steps in [0, {MAX_STEPS:.0e}]")

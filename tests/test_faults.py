@@ -2,9 +2,11 @@
 listening, a second process, signals to a real child, SIGKILL), each answered by one line and a meaningful exit
 code, and no recording is left corrupt under its own name."""
 
+import math
 import os
 import resource
 import signal
+import socket
 import subprocess
 import sys
 import threading
@@ -76,17 +78,30 @@ def test_a_malformed_viewer_address_is_one_line():
     assert r.returncode == 2 and "--connect notaurl" in one_line(r.stderr)
 
 
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def listening(port):
+    def check():
+        with socket.socket() as s:
+            return s.connect_ex(("127.0.0.1", port)) == 0
+    return check
+
+
 def test_a_viewer_that_goes_away_stops_the_recording_and_the_run_goes_on(tmp_path):
     # A real gRPC server (Rerun's viewer, headless) that is killed while the run streams to it.
-    port = 9000 + os.getpid() % 500
+    port = free_port()
     viewer = subprocess.Popen([os.path.join(os.path.dirname(sys.executable), "rerun"), "--serve-grpc",
                                "--port", str(port)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
                               start_new_session=True)  # the `rerun` script runs the viewer as its child
     try:
-        time.sleep(3)
+        wait_for(listening(port), 60, "the viewer to listen")
         run = start("run", "--frames", "10000000", "--grid-size", "10", "--connect",
                     f"rerun+http://127.0.0.1:{port}/proxy", "--flush-timeout", "1")
-        time.sleep(8)   # streaming (or refused, if no viewer could start here)
+        wait_for(lambda: cpu_seconds(run) > 3.0, 240, "the run to stream")
     finally:
         os.killpg(viewer.pid, signal.SIGKILL)
         viewer.wait()
@@ -94,11 +109,18 @@ def test_a_viewer_that_goes_away_stops_the_recording_and_the_run_goes_on(tmp_pat
     alive = run.poll() is None
     run.send_signal(signal.SIGINT)
     out, err = run.communicate(timeout=240)
-    if run.returncode == 2:
-        pytest.skip(f"the viewer did not start here: {err.strip()}")
     assert alive and run.returncode == 130, err
     assert "recording stopped: the viewer at" in err and "the run goes on without it" in err
     assert "particles," in out and "frames" in out  # the summary of the whole run
+
+
+def cpu_seconds(proc) -> float:
+    """User + system CPU time of a child so far (from /proc): how far it really got, whatever the machine's load."""
+    try:
+        fields = open(f"/proc/{proc.pid}/stat").read().rsplit(")", 1)[1].split()
+    except OSError:
+        return 0.0
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 # ------------------------------------------------------------------------------------------------- the disk
@@ -109,6 +131,8 @@ def small_disk():
 
 def test_a_full_disk_stops_the_recording_keeps_the_summary_and_leaves_a_repairable_partial(tmp_path):
     target = tmp_path / "full.rrd"
+    # The same run once without the limit, so numba's cache is written (under the limit its writes would fail).
+    assert run_cli("run", "--frames", "3", "--grid-size", "30", "--record", tmp_path / "warm.rrd").returncode == 0
     run = start("run", "--frames", "300", "--grid-size", "30", "--record", target, "--json", preexec=small_disk)
     out, err = run.communicate(timeout=300)
     assert run.returncode == 5, err
@@ -147,6 +171,15 @@ def test_a_second_writer_to_the_same_file_is_refused(tmp_path):
     assert f"frames, {10 * (len(frames) - 1)} steps" in out
 
 
+def test_a_cut_recording_left_behind_is_never_overwritten(tmp_path):
+    target = tmp_path / "again.rrd"
+    partial = tmp_path / ("again.rrd" + PARTIAL_SUFFIX)
+    partial.write_bytes(b"RRF2" + b"\0" * 100)   # what a killed run left
+    r = run_cli("run", "--frames", "3", "--record", target)
+    assert r.returncode == 2 and "a cut recording from an earlier run is there" in one_line(r.stderr)
+    assert partial.read_bytes()[:4] == b"RRF2" and partial.stat().st_size == 104 and not target.exists()
+
+
 # ------------------------------------------------------------------------------------------------- signals
 def test_sigkill_leaves_a_partial_that_repair_recovers_with_every_frame_on_disk_before_the_kill(tmp_path):
     target = tmp_path / "killed.rrd"
@@ -175,19 +208,39 @@ def test_sigkill_leaves_a_partial_that_repair_recovers_with_every_frame_on_disk_
 
 
 @pytest.mark.parametrize("sig, code", [(signal.SIGTERM, 143), (signal.SIGINT, 130), (signal.SIGHUP, 129)])
-def test_a_signal_stops_a_long_compiled_call_within_half_a_second_and_the_file_verifies(tmp_path, sig, code):
+def test_a_signal_stops_a_long_compiled_call_at_a_complete_step_and_the_file_verifies(tmp_path, sig, code):
+    import json
     target = tmp_path / "long.rrd"
-    run = start("run", "--frames", "1", "--steps-per-frame", "200000000", "--grid-size", "30", "--record", target)
+    run = start("run", "--frames", "1", "--steps-per-frame", "200000000", "--grid-size", "30", "--record", target,
+                "--json")
     wait_for(lambda: (tmp_path / ("long.rrd" + PARTIAL_SUFFIX)).exists(), what="the recording")
-    time.sleep(2.0)  # into the long call
+    started = cpu_seconds(run)
+    wait_for(lambda: cpu_seconds(run) > started + 2.0, what="the long call")   # well into it
     t0 = time.monotonic()
     run.send_signal(sig)
     out, err = run.communicate(timeout=120)
     took = time.monotonic() - t0
     assert run.returncode == code, err
     assert f"interrupted by {signal.Signals(sig).name}" in err
-    assert took < 0.5 + 5.0   # the call stops within a piece (0.1 s); closing the recording is the rest
+    report = json.loads(out)
+    assert report["frames"] == 1 and 0 < report["steps"] < 200_000_000   # cut short, at a complete step
+    assert report["sim_time"] == pytest.approx(report["steps"] * 1e-4, rel=1e-9)
+    assert took < 10   # measured 0.3-0.6 s (the call stops within a piece, 0.1 s; the rest is the summary and close)
     assert verify(target) is None and frames_with_particles(target) == [0, 1]
+
+
+def test_an_ignored_signal_stays_ignored():
+    sim = Simulation(Params(grid_size=10))
+    sim._clock.chunk_seconds = 1e-4   # many pieces
+    previous = signal.signal(signal.SIGHUP, signal.SIG_IGN)   # as under nohup
+    try:
+        timer = threading.Timer(0.2, lambda: os.kill(os.getpid(), signal.SIGHUP))
+        timer.start()
+        sim.step(20_000)
+        timer.join()
+    finally:
+        signal.signal(signal.SIGHUP, previous)
+    assert sim.steps == 20_000   # not cut short by a signal nobody acts on
 
 
 def test_the_api_stops_a_billion_step_call_within_half_a_second_at_a_complete_step():
@@ -196,14 +249,18 @@ def test_the_api_stops_a_billion_step_call_within_half_a_second_at_a_complete_st
     timer = threading.Timer(1.0, lambda: os.kill(os.getpid(), signal.SIGINT))
     timer.start()
     t0 = time.monotonic()
-    with pytest.raises(KeyboardInterrupt):
-        sim.step(10**9)
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            sim.step(10**9)
+    finally:
+        timer.cancel()
     assert time.monotonic() - t0 < 1.0 + 1.0  # typically 0.1 s after the signal; margin for a loaded machine
     assert 10 < sim.steps < 10**9 and sim.time == pytest.approx(sim.steps * sim.params.dt, rel=1e-12)
     assert np.all(np.isfinite(sim.pos))
     # Cut into pieces, a call is the same trajectory bit for bit.
     a, b = Simulation(Params(grid_size=20)), Simulation(Params(grid_size=20))
     a._clock.chunk_seconds = 1e-4   # pieces of a few steps
+    b._clock.chunk_seconds = math.inf   # never cut
     a.step(300)
     for _ in range(3):
         b.step(100)
@@ -259,14 +316,16 @@ def test_user_errors_are_one_line_and_exit_2(args, field):
 
 
 def test_replay_checks_its_argument_with_rerun_before_starting_a_viewer(tmp_path, monkeypatch):
-    notes = tmp_path / "notes.rrd"
-    notes.write_text("not a recording\n")
-    r = run_cli("replay", notes)
-    assert r.returncode == 2 and "not a readable recording" in one_line(r.stderr)
+    for text in ("not a recording, some notes\n", "x\n"):   # the second is too short for `rrd verify` to mind
+        notes = tmp_path / "notes.rrd"
+        notes.write_text(text)
+        r = run_cli("replay", notes)
+        assert r.returncode == 2 and "not a readable recording" in one_line(r.stderr)
     # A recording whose name looks like an option is opened as a file (an absolute path for the viewer).
     odd = tmp_path / "-h.rrd"
     assert run_cli("run", "--frames", "2", "--record", odd).returncode == 0
     import lab.cli
+    monkeypatch.setenv("RUST_LOG", "off")   # what main() would set, undone after the test
     calls = []
     monkeypatch.setattr(subprocess, "call", lambda argv: calls.append(argv) or 0)
     assert lab.cli.main(["replay", "--", str(odd)]) == 0
