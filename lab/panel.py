@@ -402,7 +402,10 @@ class Panel:
         if self.dpg is None:
             self.build()
         self._handle_mouse()
+        note = self.model.messages["steps_per_frame"]
         self.model.advance()
+        if self.model.messages["steps_per_frame"] is not note:  # slicing began or ended: said by the field
+            self._show_message("steps_per_frame")
         self.renderer.draw(self.model.sim, self._canvas)
         if self.model.refresh_readouts():
             self._show_readouts()

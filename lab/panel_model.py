@@ -11,8 +11,9 @@ its values into widgets, so all of it runs and is tested without a display.
   `Message` next to it (`error` tells an error from a pending mark).
 - Run control: `toggle_pause()`, `request_step()` (one step while paused), `set_steps_per_frame(text)` ("auto"
   or an integer in [1, 100000]). Auto: as many steps as take FRAME_BUDGET_S of stepping, and no more simulated
-  time than real time at 60 fps. `advance()` runs one frame's steps; a BlowUp pauses the run and `status` says
-  what happened and what to try.
+  time than real time at 60 fps. `advance()` runs one displayed frame's steps: a frame that would take more than
+  SLICE_S (0.05 s) is stepped over several displayed frames, so the panel stays responsive (`sliced`); a BlowUp
+  pauses the run and `status` says what happened and what to try.
 - `restart(params=None)`: the scene starts again with the pending edits (or exactly `params`); messages, the
   energy history and the instruments are cleared; a recording goes on, into a new file.
 - Scenes (`lab.scene_choice`): `choose_scene(name)` starts `name` ("seed demo", "solid", "liquid", "gas") with
@@ -73,6 +74,8 @@ from .session import Session
 CANVAS_PX = 600
 WARMUP_FRAMES = 20          # frames before the steady frame rate is measured (start-up, first compiles)
 PICK_PIXELS = 6             # "within a few pixels" of the particle's edge
+SLICE_S = 0.05              # at most this much stepping per displayed frame, whatever the steps per frame
+SLICED_NOTE = "a frame this long is stepped in 0.05 s slices over several shown frames"
 FRAME_BUDGET_S = 0.0025     # auto steps per frame: at most this much stepping per frame (keeps 60 fps)...
 REAL_TIME_FRAME_S = 1 / 60  # ...and no more simulated time than real time at 60 fps
 MAX_STEPS_PER_FRAME = 100_000
@@ -133,6 +136,9 @@ class PanelModel:
         self._frame_times = collections.deque(maxlen=FPS_WINDOW)
         self._steady_start = None  # (time, frames shown) once the warm-up is over
         self._step_cost = 1e-6 * max(self.sim.n, 1) / 5.0  # seconds per step, refined as it runs
+        self._left = 0              # steps of the current frame still to do (a frame stepped in slices)
+        self._slicing = None        # (simulation, its steps) after the last slice: a change drops the rest
+        self.sliced = False         # whether the last displayed frame was a slice of a longer frame
         self.steps_per_s = 0.0  # stepping rate of the last frame, stepping time only
         self.history = History()
         self.watchdog = Watchdog()
@@ -342,6 +348,15 @@ class PanelModel:
         self.messages["steps_per_frame"] = Message(msg, error=bool(msg))
         return not msg, msg
 
+    def _note_slicing(self, sliced: bool):
+        """Say next to the steps-per-frame field that a frame is stepped in slices (and clear it after)."""
+        self.sliced = sliced
+        note = self.messages["steps_per_frame"]
+        if sliced and not note.text:
+            self.messages["steps_per_frame"] = Message(SLICED_NOTE)
+        elif not sliced and note.text == SLICED_NOTE:
+            self.messages["steps_per_frame"] = Message()
+
     @property
     def steps_per_frame(self) -> int | None:
         """The fixed steps per frame, or None for automatic."""
@@ -359,23 +374,43 @@ class PanelModel:
         return max(1, int(min(by_budget, by_real_time)))
 
     def advance(self) -> int:
-        """One frame's stepping (none while paused, one after `request_step`); returns the steps taken."""
+        """One displayed frame's stepping (none while paused, one after `request_step`); returns the steps taken.
+        A frame of more steps than take SLICE_S is stepped in slices, one per displayed frame, so the panel
+        answers input whatever the steps per frame; the frame ends (is counted, recorded, kept for rewind) with
+        its last slice. A restart, a load or a rewind drops the slices left."""
         if self.paused and not self._step_requested:
             return 0
         self.resume_if_scrubbing()
-        steps = 1 if self.paused else self.steps_this_frame()
+        sim = self.sim
+        if self._slicing != (id(sim), sim.steps):
+            self._left = 0  # the run changed under a sliced frame: begin a new one
+        if self.paused:
+            steps, last = 1, True
+        else:
+            if self._left == 0:
+                self._left = self.steps_this_frame()
+            steps = min(self._left, max(1, int(SLICE_S / max(self._step_cost, 1e-9))))
+            last = steps == self._left
         self._step_requested = False
         t0 = time.perf_counter()
         try:
-            self.sim.step(steps)
+            done = sim.step(steps, count_frame=last).steps
         except BlowUp as exc:
             self.paused = True
+            self._left = 0
             self.status = Message(f"Paused: {exc}. Press Restart after changing them.", error=True)
             return 0
         # Timed apart from the recording (logged in end_frame), so recording does not shrink the auto steps.
         elapsed = time.perf_counter() - t0
-        self._step_cost = 0.8 * self._step_cost + 0.2 * elapsed / steps
-        self.steps_per_s = steps / max(elapsed, 1e-9)
+        self._step_cost = 0.8 * self._step_cost + 0.2 * elapsed / max(done, 1)
+        self.steps_per_s = done / max(elapsed, 1e-9)
+        if not self.paused:
+            self._left -= done
+        self._slicing = (id(sim), sim.steps)
+        self._note_slicing(not last)
+        if not last:
+            return done  # the frame goes on in the next displayed frame
+        self._left = 0
         self.session.end_frame()
         if self.session.recording_failure:  # the disk or the viewer failed: said once, the run goes on
             self.record_text = self.session.recording_failure

@@ -4,6 +4,7 @@ pixels, blow-ups, the read-outs and the record toggle, all through PanelModel's 
 import pathlib
 import subprocess
 import sys
+import time
 
 import numpy as np
 import pytest
@@ -232,3 +233,27 @@ def test_a_recorder_that_cannot_start_leaves_recording_off(model, tmp_path, monk
     assert model.advance() > 0  # the panel goes on
     with pytest.raises(ValueError, match="record_to"):
         model.record_to = "printer"
+
+
+def test_a_huge_steps_per_frame_is_stepped_in_slices_and_the_panel_stays_responsive():
+    from lab.panel_model import SLICE_S, SLICED_NOTE
+    model = PanelModel(Params(grid_size=30), steps_per_frame=100_000)
+    sim = model.sim
+    start_steps, start_frame = sim.steps, sim.frame
+    model.advance()  # the frame's first slice (and the kernels' load)
+    longest, shown = 0.0, 0
+    while sim.frame == start_frame:
+        t0 = time.perf_counter()
+        model.advance()
+        longest = max(longest, time.perf_counter() - t0)
+        shown += 1
+        if sim.frame == start_frame:
+            assert model.sliced and model.messages["steps_per_frame"].text == SLICED_NOTE
+    assert sim.frame == start_frame + 1 and sim.steps - start_steps == 100_000  # the whole frame, counted once
+    assert shown > 10 and longest < 10 * SLICE_S   # each shown frame did a slice (0.05 s of stepping), not all
+    # A restart drops the slices left; the note goes once frames fit in a slice again.
+    model.advance()
+    model.restart()
+    assert model.set_steps_per_frame("10")[0]
+    model.advance()
+    assert model.sim.steps == 10 and not model.sliced and model.messages["steps_per_frame"].text == ""
