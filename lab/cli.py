@@ -311,11 +311,10 @@ def _run_and_report(args, session, stop, run_headless) -> int:
         budget = args.record_budget
         if budget is None and session.sim.n >= 5000:
             budget = 0.15  # above 5,000 particles logging every frame would cost more than the run (README)
-        from .recorder import FLUSH_TIMEOUT, RecordingError
-        timeout = FLUSH_TIMEOUT if args.flush_timeout is None else args.flush_timeout
+        from .recorder import RecordingError
         try:
             session.start_recording(**_recording_destination(args), max_arrows=args.max_arrows, budget=budget,
-                                    flush_timeout=timeout)
+                                    flush_timeout=args.flush_timeout)  # None: the recorder's default
         except RecordingError as e:
             _usage_error(str(e))
     recorder = session.recorder
