@@ -199,14 +199,20 @@ def _per_particle(row):
 HEADER = ("particles  obst  p-steps/s     ns/p-step    steps  compile_s  rss_MB  B/pcl  path")
 
 
-def bench_recording(n_particles: int, frames: int, steps_per_frame: int = 10, budget: float | None = None,
-                    tmpdir=None) -> dict:
+RECORDING_SECONDS = 2.0  # of stepping per recording case when the frames are not given (at least 100 frames)
+
+
+def bench_recording(n_particles: int, frames: int | None = None, steps_per_frame: int = 10,
+                    budget: float | None = None, tmpdir=None, rounds: int = 3) -> dict:
     """Wall time of the same headless run without a recording, with one without the run's full state (lab.resume)
-    and with one carrying it (the default), in one process; each overhead is (with - without) / without. Every
-    run goes through a `lab.session.Session`, as `particle-lab run` does; a recording's first frame (the state
-    before the timed frames) is logged before the clock starts and is not counted in `logged_frames`. `budget`
-    as in Recorder (None: every frame is logged)."""
+    and with one carrying it (the default), in one process, `rounds` times in a rotating order; each overhead is
+    the median over the rounds of (with - without) / without, both from the same round. Every run goes through
+    a `lab.session.Session`, as `particle-lab run` does, and its time includes closing the recording (the last
+    batch written and the file renamed); a recording's first frame (the state before the timed frames) is
+    logged before the clock starts and is not counted in `logged_frames`. `frames` None: about
+    RECORDING_SECONDS of stepping (at least 100). `budget` as in Recorder (None: every frame is logged)."""
     import pathlib
+    import statistics
     import tempfile
 
     from .session import Session
@@ -214,29 +220,44 @@ def bench_recording(n_particles: int, frames: int, steps_per_frame: int = 10, bu
     params = Params(grid_size=grid_size, obstacles_on=False)
     warm = Simulation(params)
     warm.step(2)
-    timings, sizes, logged = {}, {}, {}
+    if frames is None:
+        t0 = time.perf_counter()
+        warm.step(5 * steps_per_frame)
+        per_frame = (time.perf_counter() - t0) / 5
+        frames = max(100, int(RECORDING_SECONDS / max(per_frame, 1e-9)))
+    modes = ("off", "no_state", "on")
+    timings = {mode: [] for mode in modes}
+    sizes, logged = {}, {}
     with tempfile.TemporaryDirectory(dir=tmpdir) as tmp:
-        for mode in ("off", "no_state", "on"):
-            path = pathlib.Path(tmp) / f"bench-{mode}.rrd"
-            sim = Simulation(params)
-            sim.step(1)
-            session = Session(sim)
-            if mode != "off":
-                session.start_recording(path=path, budget=budget, full_state=mode == "on")
-            t0 = time.perf_counter()
-            for _ in range(frames):
-                session.advance_frame(steps_per_frame)
-            recorder = session.stop_recording()
-            timings[mode] = time.perf_counter() - t0
-            if recorder is not None:
-                if recorder.failure:  # the disk filled (the temporary folder): no figure to give
-                    raise RuntimeError(recorder.failure)
-                sizes[mode] = path.stat().st_size
-                logged[mode] = len(recorder.logged_frames) - 1
+        for r in range(rounds):
+            for mode in modes[r % 3:] + modes[:r % 3]:
+                path = pathlib.Path(tmp) / f"bench-{mode}-{r}.rrd"
+                sim = Simulation(params)
+                sim.step(1)
+                session = Session(sim)
+                if mode != "off":
+                    session.start_recording(path=path, budget=budget, full_state=mode == "on")
+                t0 = time.perf_counter()
+                for _ in range(frames):
+                    session.advance_frame(steps_per_frame)
+                recorder = session.stop_recording()
+                timings[mode].append(time.perf_counter() - t0)
+                if recorder is not None:
+                    if recorder.failure:  # the disk filled (the temporary folder): no figure to give
+                        raise RuntimeError(recorder.failure)
+                    sizes[mode] = path.stat().st_size
+                    logged[mode] = len(recorder.logged_frames) - 1
+                    path.unlink()
+
+    def overhead(mode):
+        return statistics.median(on / off - 1.0 for on, off in zip(timings[mode], timings["off"]))
+
+    median = {mode: statistics.median(t) for mode, t in timings.items()}
     return {"particles": sim.n, "frames": frames, "steps_per_frame": steps_per_frame, "budget": budget,
-            "wall_off_s": timings["off"], "wall_on_s": timings["on"], "wall_no_state_s": timings["no_state"],
-            "overhead": timings["on"] / timings["off"] - 1.0,
-            "overhead_no_state": timings["no_state"] / timings["off"] - 1.0,
+            "rounds": rounds, "wall_off_s": median["off"], "wall_on_s": median["on"],
+            "wall_no_state_s": median["no_state"], "overhead": overhead("on"),
+            "overhead_no_state": overhead("no_state"),
+            "overheads": [on / off - 1.0 for on, off in zip(timings["on"], timings["off"])],
             "logged_frames": logged["on"], "logged_frames_no_state": logged["no_state"],
             "rrd_bytes": sizes["on"], "rrd_bytes_per_logged_frame": sizes["on"] / max(logged["on"], 1),
             "rrd_bytes_per_logged_frame_no_state": sizes["no_state"] / max(logged["no_state"], 1)}

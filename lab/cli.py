@@ -228,7 +228,8 @@ def build_parser():
     bench.add_argument("--seconds", type=float, default=2.0, help="timed seconds per case (default 2)")
     bench.add_argument("--recording", action="store_true",
                        help="instead: the cost of recording to Rerun (on vs off, same run) at 1k, 10k, 100k")
-    bench.add_argument("--frames", type=int, default=60, help="frames per recording case (default 60)")
+    bench.add_argument("--frames", type=int, help="frames per recording case (default: about 2 s of stepping, "
+                                                   "at least 100)")
     bench.add_argument("--vs-lammps", action="store_true",
                        help="instead: the same 2D LJ box in particle-lab and LAMMPS (needs the [bench] extra)")
     bench.add_argument("--repeats", type=int, default=3, help="repeats per size for --vs-lammps (default 3)")
@@ -485,7 +486,7 @@ def cmd_bench(args) -> int:
             _usage_error(f"--sizes = {args.sizes!r}: each must be in [1, 4000000]")
     if not (0 < args.seconds <= 3600):
         _usage_error(f"--seconds = {args.seconds}: must be in (0, 3600]")
-    if args.frames < 1:
+    if args.frames is not None and args.frames < 1:
         _usage_error(f"--frames = {args.frames}: must be an integer >= 1")
     if args.repeats < 1:
         _usage_error(f"--repeats = {args.repeats}: must be an integer >= 1")
@@ -572,8 +573,10 @@ def _bench_recording(args, sizes) -> int:
             rows.append(row)
             if not args.json:
                 mode = "every frame" if budget is None else f"budget {budget:.0%}"
+                rounds = ", ".join(f"{100 * o:.1f}" for o in row["overheads"])
                 print(f"{row['particles']:>9,d}  {mode:<12}  off {row['wall_off_s']:7.2f} s  on {row['wall_on_s']:7.2f} s"
-                      f"  overhead {100 * row['overhead']:6.1f}%  logged {row['logged_frames']:4d}/{row['frames']}"
+                      f"  overhead {100 * row['overhead']:6.1f}% ({rounds})"
+                      f"  logged {row['logged_frames']:4d}/{row['frames']}"
                       f"  {row['rrd_bytes_per_logged_frame'] / 1024:8.1f} KiB/frame   without the full state: "
                       f"{100 * row['overhead_no_state']:6.1f}%, {row['logged_frames_no_state']:4d} frames, "
                       f"{row['rrd_bytes_per_logged_frame_no_state'] / 1024:8.1f} KiB/frame", flush=True)

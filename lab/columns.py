@@ -7,7 +7,7 @@ the fields, concatenated over the frames, into component columns; `key` (default
 archetypes logged to one entity. `flush()` sends each buffer as one call on the timelines `frame` (sequence) and
 `sim_time` (seconds) and empties them, the keys named in `last` after all others (so a file cut between two
 sends has a frame's marker only if its other parts are there); `nbytes` is what the buffers hold, `frames` how many frames the fullest
-holds. Why: one `log` call costs tens of microseconds of Python whatever it carries, which at 1,000 particles is
+holds; `add_list` is the quick form for a few numbers. Why: one `log` call costs tens of microseconds of Python whatever it carries, which at 1,000 particles is
 more than a whole frame's steps; a column of ten frames costs about what one frame did.
 """
 
@@ -16,6 +16,39 @@ from __future__ import annotations
 import numpy as np
 import pyarrow as pa
 import rerun as rr
+
+
+# The archetypes' fields whose columns are built from their component batches: `Points2D.columns` and the like
+# validate element by element (3 ms for 27 frames of 7 scalars, 4 ms for 27 frames of 10k points), the batches
+# take 10 us; the same descriptors, the same data.
+_DIRECT = {
+    rr.Scalars.columns: {"scalars": (rr.Scalars.descriptor_scalars, rr.components.ScalarBatch)},
+    rr.Points2D.columns: {"positions": (rr.Points2D.descriptor_positions, rr.components.Position2DBatch),
+                          "colors": (rr.Points2D.descriptor_colors, rr.components.ColorBatch)},
+    rr.Arrows2D.columns: {"origins": (rr.Arrows2D.descriptor_origins, rr.components.Position2DBatch),
+                          "vectors": (rr.Arrows2D.descriptor_vectors, rr.components.Vector2DBatch)},
+}
+
+
+def component_columns(columns_of, fields: dict, lengths) -> list:
+    """The columns of `fields` (arrays, one row per instance, concatenated over the frames) cut into frames of
+    `lengths` rows, as `columns_of(**fields).partition(lengths)` makes them."""
+    direct = _DIRECT.get(columns_of)
+    if direct is None or not set(fields) <= set(direct):
+        if columns_of == rr.AnyValues.columns:  # AnyValues converts numpy element by element: 700x slower
+            fields = {name: pa.array(values) for name, values in fields.items()}
+        return columns_of(**fields).partition(lengths)
+    offsets = np.zeros(len(lengths) + 1, np.int32)
+    np.cumsum(lengths, out=offsets[1:])
+    return [rr.ComponentColumn(direct[name][0](), direct[name][1](values), offsets=offsets)
+            for name, values in fields.items()]
+
+
+def time_indexes(frames, times) -> list:
+    """The timelines `frame` (sequence) and `sim_time` (seconds) of a batch of frames, as arrays: Rerun converts
+    a list of durations element by element (7 us each); rounded to the nanosecond as `set_time` does."""
+    nanos = np.round(np.asarray(times, np.float64) * 1e9).astype(np.int64).astype("timedelta64[ns]")
+    return [rr.TimeColumn("frame", sequence=np.asarray(frames, np.int64)), rr.TimeColumn("sim_time", duration=nanos)]
 
 
 class FrameColumns:
@@ -46,17 +79,27 @@ class FrameColumns:
             self.nbytes += a.nbytes
         rows.append(lengths.pop())
 
+    def add_list(self, entity: str, columns_of, frame: int, time: float, field: str, values, key: str | None = None):
+        """`add` of one field given as a short list of numbers (a frame's scalars, its step count), without the
+        checks and conversions: a microsecond, where `add` costs ten."""
+        key = key or entity
+        buffer = self._buffers.get(key)
+        if buffer is None:
+            buffer = self._buffers[key] = (entity, columns_of, [], [], {field: []}, [])
+        buffer[2].append(frame)
+        buffer[3].append(time)
+        buffer[4][field].append(values)
+        buffer[5].append(len(values))
+        self.nbytes += 8 * len(values)
+
     def flush(self):
         order = sorted(self._buffers, key=lambda key: key in self._last)  # stable: the rest keep their order
         for entity, columns_of, frames, times, store, rows in (self._buffers[key] for key in order):
             if not frames:
                 continue
             joined = {name: np.concatenate(parts) for name, parts in store.items()}
-            if columns_of == rr.AnyValues.columns:  # AnyValues converts numpy element by element: 700x slower
-                joined = {name: pa.array(values) for name, values in joined.items()}
-            columns = columns_of(**joined).partition(rows)
-            self.rec.send_columns(entity, indexes=[rr.TimeColumn("frame", sequence=frames),
-                                                   rr.TimeColumn("sim_time", duration=times)], columns=columns)
+            self.rec.send_columns(entity, indexes=time_indexes(frames, times),
+                                  columns=component_columns(columns_of, joined, rows))
             frames.clear()
             times.clear()
             rows.clear()

@@ -1,7 +1,8 @@
 """Colours shared by the panel and the recorder: particles by speed, by partition cell, and the picked one.
 
 Contract: every function is vectorised or compiled over particles (no Python loop per particle) and returns uint8
-RGBA arrays of shape (N, 4).
+RGBA arrays of shape (N, 4), but `packed_colors`, which writes the same colours as Rerun's packed 0xRRGGBBAA
+uint32 into a given array (the recorder's frame buffers, lab.frame_slabs: by speed in one compiled pass).
 """
 
 from __future__ import annotations
@@ -32,18 +33,55 @@ def speed_colors(vel: np.ndarray, scale: float) -> np.ndarray:
     return out
 
 
+def speed_scale(params) -> float:
+    """The speed shown as the top of the colour ramp: what a fall through the box reaches (at least 1)."""
+    return max(1.0, math.sqrt(2 * params.gravity))
+
+
+@njit(cache=True, inline="always")
+def _ramp_at(vx, vy, scale, last):
+    """(stop i, fraction f towards stop i + 1) of the ramp at speed |(vx, vy)| / scale."""
+    t = min(max(math.sqrt(vx * vx + vy * vy) / scale, 0.0), 1.0) * last
+    i = min(int(t), last - 1)
+    return i, t - i
+
+
+@njit(cache=True, inline="always")
+def _channel(stops, i, f, c):
+    return np.uint8(stops[i, c] * (1.0 - f) + stops[i + 1, c] * f)
+
+
 # Compiled: the numpy version's temporaries cost 0.6 ms a frame at 10k particles, a tenth of the panel's own
 # share of a 60 fps frame.
 @njit(cache=True)
 def _speed_ramp(vel, scale, stops, out):
     last = stops.shape[0] - 1
     for k in range(vel.shape[0]):
-        t = min(max(math.sqrt(vel[k, 0] * vel[k, 0] + vel[k, 1] * vel[k, 1]) / scale, 0.0), 1.0) * last
-        i = min(int(t), last - 1)
-        f = t - i
+        i, f = _ramp_at(vel[k, 0], vel[k, 1], scale, last)
         for c in range(3):
-            out[k, c] = np.uint8(stops[i, c] * (1.0 - f) + stops[i + 1, c] * f)
+            out[k, c] = _channel(stops, i, f, c)
         out[k, 3] = 255
+
+
+def _packed_ramp_table(size: int) -> np.ndarray:
+    """The ramp's packed colours at the squared speed fractions j / (size - 1): a lookup by |v|^2, no sqrt."""
+    speeds = np.sqrt(np.linspace(0.0, 1.0, size))
+    rgba = np.empty((size, 4), np.uint8)
+    _speed_ramp(np.column_stack([speeds, np.zeros(size)]), 1.0, SPEED_STOPS, rgba)
+    return rgba.view(">u4").reshape(-1).astype(np.uint32)
+
+
+# 16,384 entries: within 4 levels of the exact ramp below 1% of the top speed, within 1 above 10% (a test), and
+# 30 us at 10k particles against the exact ramp's 180 (the recorder colours every frame).
+PACKED_RAMP = _packed_ramp_table(1 << 14)
+
+
+@njit(cache=True)
+def _speed_lookup_packed(vel, inv_scale2, table, out):
+    top = table.shape[0] - 1
+    for k in range(vel.shape[0]):
+        q = (vel[k, 0] * vel[k, 0] + vel[k, 1] * vel[k, 1]) * inv_scale2
+        out[k] = table[min(int(q * top + 0.5), top)]
 
 
 def cell_colors(cells: np.ndarray, ncx: int) -> np.ndarray:
@@ -67,3 +105,14 @@ def particle_colors(sim, show_partition: bool, speed_scale: float, cells=None) -
     if sim.picked is not None:
         colors[sim.picked] = PICKED
     return colors
+
+
+def packed_colors(sim, show_partition: bool, speed_scale: float, out: np.ndarray, cells=None):
+    """`particle_colors` as packed 0xRRGGBBAA into `out` (uint32, (N,)); Rerun's own conversion of (N, 4) bytes
+    costs 2 ms per 1,000 particles."""
+    if show_partition:
+        out[:] = particle_colors(sim, True, speed_scale, cells).view(">u4").reshape(-1)
+        return
+    _speed_lookup_packed(sim.vel, 1.0 / max(speed_scale, 1e-150) ** 2, PACKED_RAMP, out)
+    if sim.picked is not None:
+        out[sim.picked] = PICKED.view(">u4")[0]

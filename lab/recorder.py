@@ -8,22 +8,24 @@ Contract.
   `sim.frame`) and `sim_time` (seconds), one batch per entity, and only what changed where that is cheaper:
   `world/particles` (Points2D: positions and colours by speed or by partition cell, the picked one yellow, every
   frame; radii when the picked particle changes), `world/forces` (Arrows2D of the net force, scaled by
-  r0^2/lambda and thinned to at most `max_arrows`), `world/partition` (LineStrips2D of the run's partition grid,
-  cells of 2 r0, logged when the run re-chooses the grid), `world/collisions` (Points2D at the contacts of the
+  r0^2/lambda and thinned to at most `max_arrows`), `world/partition` (LineStrips2D of the partition's lattice,
+  cells of 2 r0, over the box and wherever the run's grid reaches: logged when that grows), `world/collisions` (Points2D at the contacts of the
   frame with `particle` and `obstacle` ids, an empty batch once after the last contact) with
   `world/collisions/normals` (Arrows2D), `world/drag` (the spring while a particle is dragged, cleared after),
-  and `metrics/...` Scalars. Particles, forces, contacts, scalars and the state's per-frame parts are buffered
-  and sent as columns (`send_columns`, lab.columns) every FLUSH_EVERY logged frames (or FLUSH_BYTES, or
-  FLUSH_SECONDS, whichever comes first), every frame when streaming to a viewer, and on close; the styling of
-  the column entities (radii, colours) is logged once, static. The scalars: `metrics/energy` (the terms of ENERGY_TERMS, in that order; the heat bath's share is inside `ledger` and
-  `total_plus_ledger`, like the other losses), `metrics/counters` (collisions, clamp hits), `metrics/speed/fps`,
-  `metrics/speed/particle_steps_per_s`, `metrics/temperature` (T, energy units), `metrics/pressure` (virial and
-  wall, named by SeriesLines; the wall figure is NaN before the first step), from `sim.measure()` (the pair
-  sums over the neighbour list: no sort). Every INSTRUMENTS_EVERY-th logged frame, the first included:
+  and `metrics/...` Scalars. The particles and forces are packed into preallocated slabs by compiled passes
+  (lab.frame_slabs); they, the contacts, the scalars and the state's per-frame parts go to Rerun as columns
+  (`send_columns`, lab.columns) when FLUSH_FRAMES frames or FLUSH_BYTES of particles are buffered, after
+  FLUSH_SECONDS (STREAM_SECONDS when streaming to a viewer), and on close; the styling of the column entities
+  (radii, colours) is logged once, static. The scalars: `metrics/energy` (the terms of ENERGY_TERMS, in that
+  order; the heat bath's share is inside `ledger` and `total_plus_ledger`, like the other losses),
+  `metrics/counters` (collisions, clamp hits), `metrics/speed/fps`, `metrics/speed/particle_steps_per_s`,
+  `metrics/temperature` (T, energy units), `metrics/pressure` (virial and wall, named by SeriesLines; the wall
+  figure is NaN before the first step), from `sim.measure()` (the pair sums of the step call's last force
+  pass: sim.simulation.pair_sums). At the first logged frame and then every INSTRUMENTS_EVERY-th (or more
+  where they would cost over INSTRUMENTS_SHARE of the stepping; the frames are `instrument_frames`):
   `metrics/psi6`, and as BarCharts over their abscissae `distributions/speed` (the density of the thermal
   speeds, lab.instrument_plots.speed_plot) and `distributions/g_of_r` (g at r / r0 up to G_OF_R_RANGE r0, from
-  at most G_OF_R_PARTICLES particles: a fixed random subset above that, g(r) costing N x min(N, 2000) pair
-  checks).
+  at most G_OF_R_PARTICLES particles: a fixed random subset above that).
 - With `full_state` (the default) the recording carries the run's whole state in full precision at keyframes
   and its step count at every logged frame (lab.resume: `state/steps`, `state/particles`, `state/run`,
   `state/list`, `state/initial`), so `particle-lab run --from FILE --frame K` continues the run from any logged
@@ -61,19 +63,23 @@ from sim import Plane2D, Rect, instruments
 
 from . import resume
 from .columns import FrameColumns
+from .frame_slabs import ParticleSlabs, capacity_for
 from .instrument_plots import speed_plot
-from .palette import particle_colors
+from .palette import speed_scale
 
 APP_ID = "particle_lab"
 RECORDINGS = pathlib.Path("recordings")
 BACKGROUND_FACTOR = 2.0
 ENERGY_TERMS = ("kinetic", "potential", "gravity", "spring", "ledger", "total", "total_plus_ledger")
 PRESSURES = ("virial", "wall")
-INSTRUMENTS_EVERY = 30     # logged frames between psi6, speed distribution and g(r) logs (each costs a sort
-                           # into cells and an N x 2,000 pair count: 8 ms at 10k particles)
-FLUSH_EVERY = 10           # logged frames that go out together (send_columns), and on close...
-FLUSH_BYTES = 64 << 20     # ...or sooner, when the buffers hold this much, or FLUSH_SECONDS have passed
-FLUSH_SECONDS = 0.25
+INSTRUMENTS_EVERY = 30     # logged frames between psi6, speed distribution and g(r) logs at least (each costs a
+                           # sort into cells and an N x 2,000 pair count: 8 ms at 10k particles)...
+INSTRUMENTS_SHARE = 0.03   # ...and more where that keeps them under this share of the stepping's time
+FLUSH_FRAMES = 200         # logged frames that go out together (send_columns) at most...
+FLUSH_BYTES = 2 << 20      # ...fewer when their particles and forces fill this (a frame at 1M particles: alone)...
+                           # (what a full disk can cut: the batch being written)
+FLUSH_SECONDS = 0.25       # ...and whatever is buffered after this long (what a kill can lose), and on close
+STREAM_SECONDS = 0.05      # a viewer watching live gets the buffered frames at least this often
 G_OF_R_PARTICLES = 2000    # g(r) from at most this many particles
 G_OF_R_RANGE = 3.0         # in r0
 G_OF_R_BINS = 90
@@ -184,6 +190,14 @@ def blueprint() -> rrb.Blueprint:
     )
 
 
+def _snake(a0, h, cells, b0, b1) -> np.ndarray:
+    """The points of one strip through the lines a = a0 + k h (k = 0..cells) from b0 to b1, up one line and
+    down the next, joined along b0 and b1 (themselves grid lines): (x, y) = (a, b)."""
+    a = a0 + h * np.arange(cells + 1)
+    ends = np.array([[b0, b1], [b1, b0]])[np.arange(cells + 1) % 2]  # up, down, up, ...
+    return np.column_stack([np.repeat(a, 2), ends.ravel()])
+
+
 def _first_line(error) -> str:
     text = str(error).strip() or type(error).__name__
     return text.splitlines()[0]
@@ -253,8 +267,13 @@ class Recorder:
         self.full_state = full_state
         self._radii_for = None       # (picked, r0) the radii were last logged for
         self._had_collisions = True  # so the first frame logs its (possibly empty) contacts
-        self._partition_grid = None  # the partition grid last logged
+        self._partition_grid = None  # (ix0, iy0, ncx, ncy, h) of the partition lines last logged
         self._columns = FrameColumns(self.rec, last=resume.COMMIT_KEYS)  # the frames' batches (lab.columns)
+        self._slabs = None  # the particles' and forces' frames (lab.frame_slabs), made at the first frame
+        self._time_set = False
+        self.instrument_frames: list[int] = []  # the frames psi6 and the distributions were logged at
+        self._instruments_seconds = 0.0
+        self._instruments_at = 0  # logged frames before the last instruments frame
         self._state_log = resume.StateLog(self.rec, self._columns)  # keyframes of the full state (lab.resume)
         self._sim = None  # the simulation last logged (its last frame is made a keyframe on close)
         self._flushed_at = time.perf_counter()
@@ -328,81 +347,111 @@ class Recorder:
         if self.closed or not (force or self.should_log()):
             return False
         t0 = time.perf_counter()
-        rec = self.rec
         p = sim.params
-        rec.set_time("frame", sequence=sim.frame)
-        rec.set_time("sim_time", duration=sim.time)
-        r0 = p.spacing
-        cells = sim.cell_of() if p.show_partition else None  # a sort into cells: only when the colours need it
-        colors = particle_colors(sim, p.show_partition, speed_scale=max(1.0, np.sqrt(2 * p.gravity)), cells=cells)
-        cols = self._columns
         frame, now = sim.frame, sim.time
-        # Packed as Rerun's 0xRRGGBBAA: its own conversion of (N, 4) bytes costs 2 ms per 1,000 particles.
-        cols.add("world/particles", rr.Points2D.columns, frame, now, positions=sim.pos.astype(np.float32),
-                 colors=colors.view(">u4").reshape(-1).astype(np.uint32))
+        self._time_set = False  # Rerun's clock is set only if this frame logs something itself (self._at)
+        cells = sim.cell_of() if p.show_partition else None  # a sort into cells: only when the colours need it
+        if self._slabs is None or self._slabs.n != sim.n:
+            self._slabs = ParticleSlabs(sim.n, self.max_arrows, min(FLUSH_FRAMES, capacity_for(
+                sim.n, self.max_arrows, FLUSH_BYTES)))
+        self._slabs.add(sim, frame, now, p.show_partition, speed_scale(p), cells)
+        r0 = p.spacing
         if (sim.picked, r0) != self._radii_for:  # radii change only with the picked particle: logged then
             radii = np.full(sim.n, 0.4 * r0, np.float32)
             if sim.picked is not None:
                 radii[sim.picked] = 0.7 * r0
-            rec.log("world/particles", rr.Points2D.from_fields(radii=radii))
+            self._at(sim).log("world/particles", rr.Points2D.from_fields(radii=radii))
             self._radii_for = (sim.picked, r0)
-        self._log_forces(sim, r0)
         self._log_partition(sim)
         self._log_collisions(sim, r0)
         self._log_drag(sim)
-        full = len(self.logged_frames) % INSTRUMENTS_EVERY == 0
-        m = sim.measure(psi6=full)  # the energy terms and the instruments: the pair sums over the list, no sort
+        full = not self.instrument_frames or (len(self.logged_frames) - self._instruments_at
+                                              >= self._instruments_every())
+        t_instruments = time.perf_counter()  # psi6's sort into cells and g(r) are the instruments' cost
+        m = sim.measure(psi6=full)  # the energy terms and the instruments: the pair sums of the last force pass
         self._buffer_scalars(sim, m, fps, particle_steps_per_s, full)
         if full:
             self._log_distributions(sim)
+            self._instruments_seconds += time.perf_counter() - t_instruments
+            self.instrument_frames.append(frame)
+            self._instruments_at = len(self.logged_frames)
         if self.full_state:
             self._state_log.log(sim)
             self._sim = sim
-        self.logged_frames.append(sim.frame)
-        streaming = self.path is None  # a viewer watching live sees each frame as it comes
-        if (streaming or cols.frames >= FLUSH_EVERY or cols.nbytes >= FLUSH_BYTES
-                or time.perf_counter() - self._flushed_at >= FLUSH_SECONDS):
-            cols.flush()
-            self._flushed_at = time.perf_counter()
+        self.logged_frames.append(frame)
+        clock = time.perf_counter()
+        waited = clock - self._flushed_at
+        if (self._slabs.full or self._columns.nbytes >= FLUSH_BYTES or waited >= FLUSH_SECONDS
+                or (self.path is None and waited >= STREAM_SECONDS)):
+            self._flush()
         if self._flushed_at - self._checked_at >= HEALTH_SECONDS:
             self._check_sink()
         self._log_seconds += time.perf_counter() - t0
         self._last_wall = time.perf_counter()
         return True
 
-    def _log_forces(self, sim, r0):
-        stride = max(1, -(-sim.n // self.max_arrows))
-        idx = slice(None, None, stride)
-        scale = r0 * r0 / max(sim.params.lambda_, 1e-12)
-        vectors = sim.force[idx] * scale
-        # Clip long arrows at 2 r0 so one clamped pair does not hide the rest.
-        length = np.linalg.norm(vectors, axis=1, keepdims=True)
-        vectors = np.where(length > 2 * r0, vectors * (2 * r0 / np.maximum(length, 1e-300)), vectors)
-        self._columns.add("world/forces", rr.Arrows2D.columns, sim.frame, sim.time,
-                          origins=sim.pos[idx].astype(np.float32), vectors=vectors.astype(np.float32))
+    def _at(self, sim):
+        """The recording stream, its clock set to `sim`'s frame (once a frame: most frames log only columns)."""
+        if not self._time_set:
+            self.rec.set_time("frame", sequence=sim.frame)
+            self.rec.set_time("sim_time", duration=sim.time)
+            self._time_set = True
+        return self.rec
+
+    def _flush(self):
+        """Send the buffered frames: the particles and forces, then the other columns (lab.columns: the state's
+        commit marker last)."""
+        if self._slabs is not None:
+            self._slabs.flush(self.rec)
+        self._columns.flush()
+        self._flushed_at = time.perf_counter()
+
+    def _instruments_every(self) -> int:
+        """Logged frames from one psi6 and distributions to the next: INSTRUMENTS_EVERY, or more where they would
+        cost more than INSTRUMENTS_SHARE of the stepping (their mean cost against the mean frame's so far: asked
+        every frame, so the first frames' timing sets the second instruments frame too)."""
+        per_frame = self._sim_seconds / max(len(self.logged_frames), 1)
+        if per_frame <= 0.0:  # no stepping timed yet (a first frame logged at once)
+            return INSTRUMENTS_EVERY
+        cost = self._instruments_seconds / len(self.instrument_frames)
+        return int(np.clip(np.ceil(cost / (INSTRUMENTS_SHARE * per_frame)), INSTRUMENTS_EVERY, 1000))
 
     def _log_partition(self, sim):
-        """The partition's grid lines, when the grid changes (the run re-chooses it at list rebuilds)."""
-        grid = sim.collision_grid
-        if grid == self._partition_grid or grid.ncx <= 0:
+        """The partition's grid lines: the lattice of cells of side h (2 r0) over the unit box and wherever the
+        run's grid reaches beyond it. The run re-chooses its grid at list rebuilds, but always on this lattice
+        (cell edges at multiples of h), so only a new h or a grid beyond the logged extent logs again. Two
+        strips that snake along the vertical and the horizontal lines (a strip per line cost 5 ms at 10k)."""
+        ix0, iy0, ncx, ncy, h = sim.collision_grid
+        if ncx <= 0:
             return
-        ix0, iy0, ncx, ncy, h = grid
-        x0, y0, x1, y1 = ix0 * h, iy0 * h, (ix0 + ncx) * h, (iy0 + ncy) * h
-        lines = [[[x0 + k * h, y0], [x0 + k * h, y1]] for k in range(ncx + 1)]
-        lines += [[[x0, y0 + k * h], [x1, y0 + k * h]] for k in range(ncy + 1)]
-        self.rec.log("world/partition", rr.LineStrips2D(lines, colors=[[110, 110, 140, 90]], radii=0.0005,
-                                                        draw_order=0.5))
-        self._partition_grid = grid
+        logged = self._partition_grid
+        if logged is not None and logged[4] == h and logged[0] <= ix0 and logged[1] <= iy0 \
+                and ix0 + ncx <= logged[0] + logged[2] and iy0 + ncy <= logged[1] + logged[3]:
+            return
+        box = int(np.ceil(1.0 / h - 1e-9))  # the unit box's cells per side
+        lo_x, lo_y = min(ix0, 0), min(iy0, 0)
+        hi_x, hi_y = max(ix0 + ncx, box), max(iy0 + ncy, box)
+        if logged is not None and logged[4] == h:  # grow what was logged: the lines never move back
+            lo_x, lo_y = min(lo_x, logged[0]), min(lo_y, logged[1])
+            hi_x, hi_y = max(hi_x, logged[0] + logged[2]), max(hi_y, logged[1] + logged[3])
+        x0, y0, x1, y1 = lo_x * h, lo_y * h, hi_x * h, hi_y * h
+        self._at(sim).log("world/partition", rr.LineStrips2D([_snake(x0, h, hi_x - lo_x, y0, y1),
+                                                               _snake(y0, h, hi_y - lo_y, x0, x1)[:, ::-1]],
+                                                              colors=[[110, 110, 140, 90]], radii=0.0005,
+                                                              draw_order=0.5))
+        self._partition_grid = (lo_x, lo_y, hi_x - lo_x, hi_y - lo_y, h)
 
     def _log_collisions(self, sim, r0):
+        if sim.last_step_stats.collisions == 0 and not self._had_collisions:
+            return  # nothing new, and the view already shows none (latest-at keeps the empty batch)
         ev = sim.frame_events()
         if len(ev.particle) == 0 and not self._had_collisions:
             return  # nothing new, and the view already shows none (latest-at keeps the empty batch)
         self._had_collisions = len(ev.particle) > 0
         if not self._had_collisions:  # the empty batch that ends the last contacts' display (a column of none
-            self.rec.log("world/collisions", rr.Points2D(np.empty((0, 2))),  # is not a batch)
+            self._at(sim).log("world/collisions", rr.Points2D(np.empty((0, 2))),  # is not a batch)
                          rr.AnyValues(particle=pa.array([], pa.int64()), obstacle=pa.array([], pa.int64())))
-            self.rec.log("world/collisions/normals", rr.Arrows2D(origins=np.empty((0, 2)), vectors=np.empty((0, 2))))
+            self._at(sim).log("world/collisions/normals", rr.Arrows2D(origins=np.empty((0, 2)), vectors=np.empty((0, 2))))
             return
         cols, frame, now = self._columns, sim.frame, sim.time
         cols.add("world/collisions", rr.Points2D.columns, frame, now, positions=ev.contact.astype(np.float32))
@@ -413,11 +462,11 @@ class Recorder:
 
     def _log_drag(self, sim):
         if sim.picked is not None:
-            self.rec.log("world/drag", rr.LineStrips2D([[sim.pos[sim.picked], sim.target]], colors=[[255, 230, 0]],
+            self._at(sim).log("world/drag", rr.LineStrips2D([[sim.pos[sim.picked], sim.target]], colors=[[255, 230, 0]],
                                                        radii=0.002))
             self._dragging = True
         elif self._dragging:
-            self.rec.log("world/drag", rr.Clear(recursive=False))
+            self._at(sim).log("world/drag", rr.Clear(recursive=False))
             self._dragging = False
 
     def _buffer_scalars(self, sim, m, fps, rate, full):
@@ -433,11 +482,11 @@ class Recorder:
                   "metrics/psi6": [m.psi6] if full else None}
         for entity, v in values.items():
             if v is not None:
-                self._columns.add(entity, rr.Scalars.columns, sim.frame, sim.time, scalars=np.asarray(v, np.float64))
+                self._columns.add_list(entity, rr.Scalars.columns, sim.frame, sim.time, "scalars", v)
 
     def _log_distributions(self, sim):
         """The speed distribution and g(r) (every INSTRUMENTS_EVERY-th logged frame, the first included)."""
-        rec = self.rec
+        rec = self._at(sim)
         speeds = speed_plot(sim.vel)
         rec.log("distributions/speed", rr.BarChart(speeds.density, abscissa=speeds.centres,
                                                    widths=np.full(len(speeds.centres), speeds.width)))
@@ -488,7 +537,7 @@ class Recorder:
             try:
                 if self.full_state and self._sim is not None:
                     self._state_log.close(self._sim)
-                self._columns.flush()
+                self._flush()
             finally:
                 self.closed = True
             if self._check_sink(closing=True):

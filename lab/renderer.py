@@ -10,13 +10,12 @@ static scene is drawn once per change of boundary or obstacles and copied in eve
 
 from __future__ import annotations
 
-import math
 
 import numpy as np
 
 from sim import Rect, Simulation
 
-from .palette import particle_colors
+from .palette import particle_colors, speed_scale
 from .raster import View, blank, draw_discs, draw_grid, draw_line, draw_rect_outline
 
 BOX_COLOR = (0.35, 0.35, 0.4)
@@ -31,11 +30,6 @@ PICKED_MIN_RADIUS_PX = 3.0          # the picked particle stays visible even whe
 def disc_radius_px(params, view: View) -> float:
     """The radius a particle is drawn with, in pixels: 0.4 of the block spacing, as the recorder uses."""
     return 0.4 * params.spacing * view.scale
-
-
-def speed_scale(params) -> float:
-    """The speed shown as the top of the colour ramp: what a fall through the box reaches (at least 1)."""
-    return max(1.0, math.sqrt(2 * params.gravity))
 
 
 class SceneRenderer:

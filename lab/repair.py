@@ -9,7 +9,7 @@ frames a run can continue from). Raises RepairError (one line) for a missing inp
 with nothing readable, or a result Rerun does not accept. `viewer_executable()` is the `rerun` binary of this
 environment (the one `pip install rerun-sdk` put beside the interpreter), found without PATH.
 
-What can be recovered: whatever reached the file. The recorder sends its frames every FLUSH_EVERY frames or
+What can be recovered: whatever reached the file. The recorder sends its frames at least every
 FLUSH_SECONDS (lab.recorder), and Rerun writes them soon after, so a SIGKILL loses at most the frames of the last
 fraction of a second; a run continued from the repaired file starts from its last keyframe at or before the frame
 asked for (lab.resume).

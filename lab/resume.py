@@ -58,7 +58,8 @@ def log_initial(rec, sim):
                                               initial_vel=_flat(state.initial[1])), static=True)
 
 
-KEY_EVERY = 10  # logged frames between keyframes (more often where the run changed otherwise than by stepping)
+KEY_EVERY = 50  # logged frames between keyframes (more often where the run changed otherwise than by stepping); a
+# keyframe holds about 6 frames of particles (72 bytes a particle against 12), so they add about a tenth
 
 
 COMMIT_KEYS = ("state/run",)  # sent last of a flush (lab.columns): a keyframe's marker follows its other parts
@@ -81,8 +82,7 @@ class StateLog:
                or sim.changed_since_step)
         self._last = now
         self._last_logged = (sim.frame, sim.steps)
-        self.columns.add("state/steps", rr.AnyValues.columns, sim.frame, sim.time,
-                         steps=np.array([sim.steps], np.int64))
+        self.columns.add_list("state/steps", rr.AnyValues.columns, sim.frame, sim.time, "steps", [sim.steps])
         if not key:
             self._since_key += 1
             return False

@@ -1,7 +1,7 @@
 """The engine: one run's compiled core (state, workspaces, force path) and `advance`, many steps per call.
 
 Contract.
-- `advance(s, ws, p, bath, nsteps, stats)` (compiled) advances `nsteps` steps inside compiled code (Python is
+- `advance(s, ws, p, bath, nsteps, stats, sums)` (compiled) advances `nsteps` steps inside compiled code (Python is
   paid once per call, i.e. once per frame). Velocity Verlet on the neighbour list takes the hot path
   (sim.fast_path); everything else takes a reference step (sim.integrators) followed by the collision pass
   (sim.collision.collide_step: seed D, whose "new velocity" is the one computed from the new force), so
@@ -13,7 +13,8 @@ Contract.
 - `Engine(pos, vel, table, path, rk4)` owns the arrays for one run. `run(p, nsteps)` is one call: it chooses
   the thread count for this call only (restoring the process's own), recomputes the forces first when the state
   or the parameters changed since the last call (`state_changed`; `changes` counts such calls), and grows the
-  neighbour list after a call that found it too small. `refresh_forces(p)` evaluates the forces at the current state. The diagnostics
+  neighbour list after a call that found it too small; its last force pass also sums the pair energy and virial
+  of the final state (`listed_pair_sums` returns them while the state is unchanged). `refresh_forces(p)` evaluates the forces at the current state. The diagnostics
   (energy, cells for display) use a workspace of their own (`diagnostics`), so they never disturb the
   neighbour list's order between steps.
 - `capture()` is the engine's part of a snapshot (`EngineState`): the state, the force and the spring's damping
@@ -75,11 +76,11 @@ class EngineState(NamedTuple):
 
 
 @njit(cache=True)
-def advance(s, ws, p, bath, nsteps, stats):
+def advance(s, ws, p, bath, nsteps, stats, sums=False):
     """See the module docstring."""
     if p.integrator == Integrator.VERLET and p.path == ForcePath.NEIGHBOR_LIST:
         if nsteps > 0:
-            advance_verlet_sorted(s, ws, p, bath, nsteps, stats)
+            advance_verlet_sorted(s, ws, p, bath, nsteps, stats, sums)
         else:
             copy_pair(s.pos, s.vel, ws.backup.pos, ws.backup.vel)
         return
@@ -96,13 +97,38 @@ def advance(s, ws, p, bath, nsteps, stats):
     copy_pair(s.pos, s.vel, ws.backup.pos, ws.backup.vel)
 
 
+# Below this many particles the comparison runs on one thread: it is called between calls, where the second
+# thread may be asleep or busy with the recorder's encoding (a parallel compare cost 70 us at 1k particles
+# while recording, a serial one 3 us).
+SAME_STATE_PARALLEL_FROM = 50_000
+
+
+@njit(cache=True, inline="always")
+def _differs(a, b, c, d, i):
+    return (a[i, 0] != b[i, 0]) | (a[i, 1] != b[i, 1]) | (c[i, 0] != d[i, 0]) | (c[i, 1] != d[i, 1])
+
+
 @njit(cache=True, parallel=True)
-def same_state(a, b, c, d):
-    """a == b and c == d elementwise, in one pass (NaN is never equal: a NaN state counts as changed)."""
+def _same_state_parallel(a, b, c, d):
     differ = 0
     for i in prange(a.shape[0]):
-        differ += (a[i, 0] != b[i, 0]) | (a[i, 1] != b[i, 1]) | (c[i, 0] != d[i, 0]) | (c[i, 1] != d[i, 1])
+        differ += _differs(a, b, c, d, i)
     return differ == 0
+
+
+@njit(cache=True)
+def _same_state_serial(a, b, c, d):
+    for i in range(a.shape[0]):
+        if _differs(a, b, c, d, i):
+            return False
+    return True
+
+
+def same_state(a, b, c, d) -> bool:
+    """a == b and c == d elementwise, in one pass (NaN is never equal: a NaN state counts as changed)."""
+    if a.shape[0] < SAME_STATE_PARALLEL_FROM:
+        return _same_state_serial(a, b, c, d)
+    return _same_state_parallel(a, b, c, d)
 
 
 @contextlib.contextmanager
@@ -136,6 +162,7 @@ class Engine:
                                 threads=numba.config.NUMBA_NUM_THREADS, rk4=rk4)
         self._diagnostics = None
         self._ended_with = None  # the StepParams the last complete call ended with (None: state unknown)
+        self._sums = None  # (pair energy, pair virial) of the state the last call ended in, from its force pass
         self.changes = 0  # calls that began with a changed state or physics (a write, an edit, a pick, a drag)
 
     @property
@@ -165,13 +192,16 @@ class Engine:
         return not (self._ended_with == p and same_state(b.pos, s.pos, b.vel, s.vel))
 
     def run(self, p: StepParams, nsteps: int, bath: Bath | None = None, stats: np.ndarray | None = None,
-            grow: bool = True) -> np.ndarray:
+            grow: bool = True, sums: bool = True) -> np.ndarray:
         """One call of `advance` (with the heat bath `bath`, default none); returns its statistics record (`stats`
         if given: a call run in pieces adds each piece to one record, in the order one call would). The state
         before the call is the backup (`ws.backup`) until the call ends without a bad step. The neighbour list
         grows after the call if it overflowed (`grow`; a call in pieces grows once, at its end, so its pieces
-        run on what one call would have: an overflowed list falls back to the cells until the call ends)."""
+        run on what one call would have: an overflowed list falls back to the cells until the call ends).
+        `sums`: the last step's force pass also sums the pair energy and virial (what `listed_pair_sums` then
+        returns without a pass of its own; about a tenth of one step's cost, paid once per call)."""
         bath = bath if bath is not None else NO_BATH
+        self._sums = None
         with threads_for(self.n):
             if self.state_changed(p):
                 self.changes += 1
@@ -179,21 +209,25 @@ class Engine:
                 copy_pair(self.state.pos, self.state.vel, self.ws.backup.pos, self.ws.backup.vel)
             self.ws.hits.obstacle[:] = -1
             stats = new_call_stats() if stats is None else stats
-            advance(self.state, self.ws, p, bath, nsteps, stats)
+            advance(self.state, self.ws, p, bath, nsteps, stats, sums)
         if grow:
             self.grow_list_if_needed()
         self._ended_with = None if blew_up(stats) else p
+        if self._ended_with is not None and stats[0]["sums_valid"]:
+            self._sums = (float(stats[0]["pair_energy"]), float(stats[0]["pair_virial"]))
         return stats
 
     def listed_pair_sums(self, p: StepParams):
-        """(pair energy, pair virial) of the current state over the neighbour list, when the slot-order arrays
-        hold it (the last call ended without a change since) and no particle has moved past half the skin;
-        else None (the caller sorts into cells instead). One pass, no sort: what makes the energy terms cheap
-        enough to record every frame."""
+        """(pair energy, pair virial) of the current state: those the last call's force pass summed (`run`'s
+        `sums`), or one pass over the neighbour list when the slot-order arrays hold the state (the last call
+        ended without a change since) and no particle has moved past half the skin; else None (the caller
+        sorts into cells instead). No sort: what makes the energy terms cheap enough to record every frame."""
         st = self.ws.nlist.status[0]
         if not (self.path == ForcePath.NEIGHBOR_LIST and st["valid"] and st["slots_current"]
                 and not self.state_changed(p)):
             return None
+        if self._sums is not None:
+            return self._sums
         half = 0.5 * p.skin
         with threads_for(self.n):
             energy, virial, ok = half_list_sums(self.ws.slots.pos, self.ws.nlist, p.law, half * half)
@@ -245,6 +279,7 @@ class Engine:
                     gather(s.force, self.ws.sort.order, slots.force)
         copy_pair(s.pos, s.vel, self.ws.backup.pos, self.ws.backup.vel)
         self._ended_with = p if saved.force_current else None
+        self._sums = None
 
     def restore_backup(self):
         """Back to the state the current call started from (after a bad step), with the list invalidated: the

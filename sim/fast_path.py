@@ -125,10 +125,12 @@ def slot_of(order, particle):
 
 
 @njit(cache=True)
-def advance_verlet_sorted(s, ws, p, bath, nsteps, stats):
+def advance_verlet_sorted(s, ws, p, bath, nsteps, stats, sums=False):
     """See the module docstring. `s` is in particle order; `ws.backup` receives the final state after a call
     with no bad step. A step after which the heat bath acts (sim.thermostat) ends without the fused drift: the
-    bath rescales the step's final velocities, then the next step's drift runs on its own."""
+    bath rescales the step's final velocities, then the next step's drift runs on its own. With `sums` the last
+    step's force pass also sums the pair energy and virial into `stats` (sim.ledger: valid only if no collision
+    then moved a particle, since the sums are of the positions the forces were taken at)."""
     slots = ws.slots
     order = ws.sort.order
     nl = ws.nlist
@@ -151,16 +153,20 @@ def advance_verlet_sorted(s, ws, p, bath, nsteps, stats):
         if not (st.valid and d2 <= half * half):
             resort_and_rebuild(ws, s.old_pos, s.old_vel, p)
             sp = slot_of(order, spring.particle)
-        clamps = listed_pair_forces(ws, p.law)
+        more = step + 1 < nsteps
+        clamps, pair_energy, pair_virial, summed = listed_pair_forces(ws, p.law, sums and not more)
         if sp >= 0:
             slots.force[sp, 1] -= p.gravity  # as on every path: pair, then gravity, then the spring
         add_spring(in_slots, Spring(sp, spring.tx, spring.ty, spring.k, spring.damping, spring.rest), 0.0, False)
         book_damping(in_slots, sp, stats)
         c = collider(s.old_pos, s.old_vel, slots.force, p.friction, ws)  # a rebuild may re-choose the grid
-        more = step + 1 < nsteps
         bathed = bath_applies(bath, step)
         result = kick_collide_drift(in_slots, order, nl.ref_pos, c, ws.hits, p, sp, more and not bathed)
         d2 = result.worst
+        if summed:  # a collision projects particles off the positions the sums were taken at
+            stats[0].pair_energy = pair_energy
+            stats[0].pair_virial = pair_virial
+            stats[0].sums_valid = 1 if result.collisions == 0 else 0
         if book_step(stats, clamps, result, step):
             break
         if bathed:

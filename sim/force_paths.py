@@ -81,7 +81,7 @@ def compute_forces(s, ws, p, kick=0.0):
             fresh = gather_and_check(s.pos, ws.sort.order, ws.nlist.ref_pos, ws.slots.pos) <= half * half
         if not fresh:
             rebuild_list(s.pos, ws, p)
-        clamps = listed_pair_forces(ws, p.law)
+        clamps, _, _, _ = listed_pair_forces(ws, p.law)
         scatter_and_kick(ws.slots.force, ws.sort.order, p.gravity, s.force, s.vel, kick)
         kicked = True
     else:

@@ -28,7 +28,10 @@ STEP_STATS = np.dtype([
     ("steps", np.int64), ("clamps", np.int64), ("collisions", np.int64), ("loss_collision", np.float64),
     ("loss_damping", np.float64), ("max_penetration", np.float64), ("status", np.int64),
     ("bad_particle", np.int64), ("bad_step", np.int64), ("loss_thermostat", np.float64),
-    ("wall_impulse", np.float64)], align=True)
+    ("wall_impulse", np.float64),
+    # The pair energy and virial of the state the call ended in, summed in its last force pass when asked
+    # (sums_valid 1: asked, on the neighbour-list path, and no collision moved a particle after that pass).
+    ("pair_energy", np.float64), ("pair_virial", np.float64), ("sums_valid", np.int64)], align=True)
 
 
 def new_call_stats() -> np.ndarray:
@@ -60,6 +63,20 @@ class StepStats(NamedTuple):
         return StepStats(int(s["steps"]), int(s["clamps"]), int(s["collisions"]), float(s["max_penetration"]),
                          float(s["loss_collision"]), float(s["loss_damping"]), float(s["loss_thermostat"]),
                          float(s["wall_impulse"]))
+
+
+@njit(cache=True)
+def state_sums(pos, vel):
+    """(sum of v^2, sum of y, whether every coordinate is finite) in one serial pass: the energy terms' share of
+    the particles, read after every frame (numpy's three passes and their temporaries cost 20 us at 1k)."""
+    v2 = 0.0
+    y = 0.0
+    finite = True
+    for i in range(pos.shape[0]):
+        v2 += vel[i, 0] * vel[i, 0] + vel[i, 1] * vel[i, 1]
+        y += pos[i, 1]
+        finite &= np.isfinite(pos[i, 0]) & np.isfinite(pos[i, 1]) & np.isfinite(vel[i, 0]) & np.isfinite(vel[i, 1])
+    return v2, y, finite
 
 
 def blew_up(stats: np.ndarray) -> bool:

@@ -34,7 +34,7 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit, prange
 
-from .forces import grid_pair_forces, limited, pair_energy_and_virial, pair_ff, smoothing
+from .forces import grid_pair_forces, limited, pair_energy_and_virial, pair_energy_limited, pair_ff, smoothing
 from .partition import (CellSort, Grid, axis_cell, build_cells, grid_geometry, neighbour_rows, row_span,
                         set_obstacle_grid)
 
@@ -118,25 +118,76 @@ def build_list(spos, scell, cell_start, grid, rl2, nl):
     return need
 
 
+@njit(cache=True, inline="always")
+def _block_forces(spos, flat, first, cnt, force, sd, lo, hi, law, c, limit2, sums):
+    """One thread block's rows of half_list_forces; returns (clamped pairs, pair energy, pair virial). Inlined
+    into its two call sites with `sums` a constant, so the compiler removes the sums from the loop that does
+    not take them (a branch tested per pair cost 10-20% of the whole step: `benchmarks/interleaved.py`)."""
+    lam = law.lam
+    r0sq = c.r0sq
+    rc2 = c.rc2
+    g_c = c.g_c
+    hits = 0
+    e_block = 0.0
+    w_block = 0.0
+    for k in range(lo, hi):
+        xi = spos[k, 0]
+        yi = spos[k, 1]
+        fx = 0.0
+        fy = 0.0
+        e = 0.0
+        w = 0.0
+        q0 = first[k]
+        for q in range(q0, q0 + cnt[k]):
+            m = flat[q]
+            dx = xi - spos[m, 0]
+            dy = yi - spos[m, 1]
+            r2 = dx * dx + dy * dy
+            ff, hit = limited(pair_ff(r2, lam, r0sq, g_c), r2, limit2)  # a rare, well-predicted branch
+            hits += 1 if hit and r2 < rc2 else 0
+            # Pairs between rc and rc + skin get zero, by a select rather than a branch: which side of rc a
+            # listed pair is on is a coin toss, and a mispredicted branch costs more than the arithmetic.
+            ff = ff if r2 < rc2 else 0.0
+            if sums:  # a select, not a branch, on the cutoff (as for ff): the energy is computed either way
+                u = pair_energy_limited(r2, law, c)
+                e += u if r2 < rc2 else 0.0
+                w += ff * r2
+            gx = ff * dx
+            gy = ff * dy
+            fx += gx
+            fy += gy
+            if m < hi:  # the block's own slot (nearly always: well predicted)
+                force[m, 0] -= gx
+                force[m, 1] -= gy
+            else:  # a slot of the next blocks: into this thread's side buffer
+                sd[m - hi, 0] -= gx
+                sd[m - hi, 1] -= gy
+        force[k, 0] += fx
+        force[k, 1] += fy
+        e_block += e
+        w_block += w
+    return hits, e_block, w_block
+
+
 # contract (fused multiply-add) and arcp (x / y as x * (1 / y)) only: no reassociation, so sums keep their order
 # and the result stays deterministic. error_model="numpy" as for every pair kernel (sim.forces).
 @njit(cache=True, parallel=True, fastmath={"contract", "arcp"}, error_model="numpy")
-def half_list_forces(spos, nl, law, force):
-    """Pair forces from the half list into force (slot order). Returns the number of clamped pairs."""
+def half_list_forces(spos, nl, law, force, sums=False):
+    """Pair forces from the half list into force (slot order). Returns (clamped pairs, pair energy, pair
+    virial): with `sums` the pair energy U_L and the virial r . F of the same pairs are summed in the same pass
+    (what the recorder and the panel read after a call: no pass of their own), else both are 0."""
     flat = nl.flat
     first = nl.first
     cnt = nl.cnt
     side = nl.side
     spans = nl.spans
-    lam = law.lam
-    c = smoothing(lam, law.r0)
-    r0sq = c.r0sq
-    rc2 = c.rc2
-    g_c = c.g_c
+    c = smoothing(law.lam, law.r0)
     limit2 = law.limit * law.limit
     n = spos.shape[0]
     threads = spans.shape[0]
     clamps = 0
+    energy = 0.0
+    virial = 0.0
     for t in prange(threads):
         lo = (t * n) // threads
         hi = ((t + 1) * n) // threads
@@ -147,38 +198,15 @@ def half_list_forces(spos, nl, law, force):
         for m in range(spans[t, 1] - hi):
             sd[m, 0] = 0.0
             sd[m, 1] = 0.0
-        hits = 0
-        for k in range(lo, hi):
-            xi = spos[k, 0]
-            yi = spos[k, 1]
-            fx = 0.0
-            fy = 0.0
-            q0 = first[k]
-            for q in range(q0, q0 + cnt[k]):
-                m = flat[q]
-                dx = xi - spos[m, 0]
-                dy = yi - spos[m, 1]
-                r2 = dx * dx + dy * dy
-                ff, hit = limited(pair_ff(r2, lam, r0sq, g_c), r2, limit2)  # a rare, well-predicted branch
-                hits += 1 if hit and r2 < rc2 else 0
-                # Pairs between rc and rc + skin get zero, by a select rather than a branch: which side of rc a
-                # listed pair is on is a coin toss, and a mispredicted branch costs more than the arithmetic.
-                ff = ff if r2 < rc2 else 0.0
-                gx = ff * dx
-                gy = ff * dy
-                fx += gx
-                fy += gy
-                if m < hi:  # the block's own slot (nearly always: well predicted)
-                    force[m, 0] -= gx
-                    force[m, 1] -= gy
-                else:  # a slot of the next blocks: into this thread's side buffer
-                    sd[m - hi, 0] -= gx
-                    sd[m - hi, 1] -= gy
-            force[k, 0] += fx
-            force[k, 1] += fy
+        if sums:
+            hits, e_block, w_block = _block_forces(spos, flat, first, cnt, force, sd, lo, hi, law, c, limit2, True)
+        else:
+            hits, e_block, w_block = _block_forces(spos, flat, first, cnt, force, sd, lo, hi, law, c, limit2, False)
         clamps += hits
+        energy += e_block
+        virial += w_block
     fold_side_buffers(force, side, spans)
-    return clamps
+    return clamps, energy, virial
 
 
 @njit(cache=True)
@@ -331,15 +359,18 @@ def resort_and_rebuild(ws, old_pos, old_vel, p):
 
 
 @njit(cache=True)
-def listed_pair_forces(ws, law):
+def listed_pair_forces(ws, law, sums=False):
     """Pair forces over the neighbour list into ws.slots.force (slot order). With an incomplete list (overflow)
-    the cell list over the list's (larger) cells is used, still exact. Returns clamped pairs."""
+    the cell list over the list's (larger) cells is used, still exact. Returns (clamped pairs, pair energy,
+    pair virial, whether the two sums were taken): with `sums` and a valid list they come from the same pass
+    (half_list_forces); the fallback does not take them (NaN, False)."""
     st = ws.nlist.status[0]
     slots = ws.slots
     if st.valid:
-        return half_list_forces(slots.pos, ws.nlist, law, slots.force)
+        clamps, energy, virial = half_list_forces(slots.pos, ws.nlist, law, slots.force, sums)
+        return clamps, energy, virial, sums
     grid = Grid(0, 0, st.ncx, st.ncy, 0.0)  # the fallback reads only the list grid's shape
-    return grid_pair_forces(slots.pos, slots.cell, ws.sort.cell_start, grid, law, slots.force)
+    return grid_pair_forces(slots.pos, slots.cell, ws.sort.cell_start, grid, law, slots.force), np.nan, np.nan, False
 
 
 @njit(cache=True)

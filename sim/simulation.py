@@ -47,7 +47,7 @@ from .engine import SKIN, Engine, choose_path
 from .guard import FAR, BlowUp, reason, roll_back
 from .interrupt import DeferredSignals, StepClock
 from . import instruments as I
-from .ledger import EnergyTerms, Ledger, StepStats, blew_up, new_call_stats
+from .ledger import EnergyTerms, Ledger, StepStats, blew_up, new_call_stats, state_sums
 from .neighbors import gather_cells
 from .params import LIVE_FIELDS, RESTART_FIELDS, Params
 from .partition import Grid, obstacle_grid, sort_into_cells
@@ -131,6 +131,8 @@ class Simulation:
         self.ledger = Ledger()
         self.last_step_stats = StepStats()
         self._clock = StepClock()  # wall time per step, to cut long calls into interruptible pieces
+        self._sums_wanted = False  # the pair sums were asked for since the last call: the next one takes them
+        self._step_params = None   # (params, engine, spring, StepParams) last made
         self.time = 0.0
         self.frame = 0
         self.steps = 0
@@ -224,13 +226,23 @@ class Simulation:
         return self._engine.state_changed(self.step_params())
 
     def step_params(self) -> StepParams:
-        """The physics of the next call, from the params in force and the drag."""
+        """The physics of the next call, from the params in force and the drag (made again only when the params,
+        the engine or the spring changed: it is asked for several times a frame)."""
         p = self.params
+        spring = self._drag.spring(p)
+        made = self._step_params
+        if made is not None and made[0] is p and made[1] is self._engine and made[2] == spring:
+            return made[3]
+        sp = self._make_step_params(p, spring)
+        self._step_params = (p, self._engine, spring, sp)
+        return sp
+
+    def _make_step_params(self, p, spring) -> StepParams:
         return StepParams(
             dt=p.dt, gravity=p.gravity if p.gravity_on else 0.0, friction=p.friction, cutoff=p.cutoff,
             skin=SKIN * p.spacing, far=FAR, vfar=1.0 / p.dt,  # vfar: one box width per step
             max_cells=self._engine.max_cells, integrator=int(code(Integrator, p.integrator)),
-            path=int(self._engine.path), law=self._law, spring=self._drag.spring(p))
+            path=int(self._engine.path), law=self._law, spring=spring)
 
     def apply_live(self, params: Params):
         """Take the live fields of `params` at once (see module); energy that switching gravity or the spring
@@ -382,6 +394,7 @@ class Simulation:
             self._engine.grow_list_if_needed()  # once per call, as one compiled call would (see Engine.run)
             self._account(StepStats.from_record(stats), done)
             self.frame += 1 if count_frame else 0
+            self._sums_wanted = False
         return self.last_step_stats
 
     def _run_piece(self, k: int, done: int, stats):
@@ -391,7 +404,7 @@ class Simulation:
         bath, drawn_from = self._thermostat.bath(self.params, self.n, self.steps + done, k)
         before = stats.copy()
         t0 = time.perf_counter()
-        self._engine.run(p, k, bath, stats, grow=False)
+        self._engine.run(p, k, bath, stats, grow=False, sums=self._sums_wanted)
         self._clock.observe(k, time.perf_counter() - t0)
         if blew_up(stats):
             particle = int(stats[0]["bad_particle"])
@@ -471,8 +484,12 @@ class Simulation:
         return grid, ws.slots.pos, ws.slots.cell, ws.sort.cell_start
 
     def pair_sums(self) -> tuple[float, float]:
-        """(pair energy, pair virial sum r . F) of the current state: over the neighbour list where it holds the
-        state as the last step left it (one pass, no sort), else by the cell list (the same sums to rounding)."""
+        """(pair energy, pair virial sum r . F) of the current state: the last step call's own sums where it took
+        them (asked for since the call before: a recorder or a panel reading every frame gets them from the
+        call's last force pass, a run that never asks pays nothing), else over the neighbour list where it
+        holds the state as the last step left it (one pass, no sort), else by the cell list (the same sums to
+        rounding)."""
+        self._sums_wanted = True
         listed = self._engine.listed_pair_sums(self.step_params())
         if listed is not None:
             return listed
@@ -496,9 +513,10 @@ class Simulation:
     def energy(self, pair_energy: float | None = None) -> EnergyTerms:
         """The energy terms (pair_energy: the pair term if the caller already has it for this state). A state
         that is not finite has a NaN pair term (the cell passes would skip such a particle and report a number)."""
-        kinetic = 0.5 * float(np.sum(self.vel * self.vel))
-        gravity = self._gravity() * float(self.pos[:, 1].sum())
-        if not self.finite():
+        v2, height, finite = state_sums(self.pos, self.vel)
+        kinetic = 0.5 * v2
+        gravity = self._gravity() * height
+        if not finite:
             pair = math.nan
         else:
             pair = self.pair_energy() if pair_energy is None else pair_energy

@@ -119,3 +119,43 @@ def test_fast_path_follows_brute_force_far_outside_the_partition_region(rng):
     assert fast.list_rebuilds > 1
     np.testing.assert_allclose(fast.pos, ref.pos, rtol=0, atol=1e-9)
     assert np.abs(fast.pos - pos).max() > 1e-3  # they did move
+
+
+def test_the_last_force_pass_sums_the_pair_energy_and_virial_of_the_final_state():
+    # The recorder and the panel read the energy after every call: it comes from the call's own last force pass,
+    # and must be the final state's to rounding, never a stale or a pre-collision one.
+    sim = Simulation(Params(grid_size=20, gravity_on=True, boundary_on=True, obstacles_on=False),
+                     force_path="neighbor_list")
+    sim.pos = sim.pos - [0.0, sim.pos[:, 1].min() - 0.5 * sim.params.spacing]  # falls onto the floor soon
+    summed = fallback = 0
+    sim.pair_sums()  # asked for: from the next call on, each call's last force pass takes them
+    for _ in range(300):
+        if summed > 5 and fallback > 5:
+            break
+        sim.step(7)
+        from_pass = sim._engine._sums
+        energy, virial = sim.pair_sums()
+        ref_energy, ref_virial = sim.pair_sums_reference()
+        assert energy == pytest.approx(ref_energy, rel=1e-11, abs=1e-9)
+        assert virial == pytest.approx(ref_virial, rel=1e-11, abs=1e-9)
+        if from_pass is not None:
+            summed += 1
+            assert (energy, virial) == from_pass
+        else:  # the last step had a contact: a collision moved particles after the pass
+            fallback += 1
+            assert sim.frame_events().particle.size > 0
+    assert summed > 0 and fallback > 0
+    # A write into the state after the call: the pass's sums are not the state's any more.
+    sim.pos = sim.pos + 0.01 * sim.params.spacing
+    assert sim.pair_sums()[0] == pytest.approx(sim.pair_sums_reference()[0], rel=1e-11, abs=1e-9)
+
+
+def test_a_run_that_never_asks_for_the_pair_sums_does_not_take_them():
+    sim = hot_block()
+    sim.step(5)
+    assert sim._engine._sums is None  # nobody asked: the force passes stay as they were
+    sim.pair_sums()
+    sim.step(5)
+    assert sim._engine._sums is not None
+    sim.step(5)  # not asked since the last call
+    assert sim._engine._sums is None

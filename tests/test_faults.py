@@ -126,7 +126,7 @@ def cpu_seconds(proc) -> float:
 # ------------------------------------------------------------------------------------------------- the disk
 def small_disk():
     signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # a write past the limit then fails (EFBIG), as on a full disk
-    resource.setrlimit(resource.RLIMIT_FSIZE, (400_000, 400_000))
+    resource.setrlimit(resource.RLIMIT_FSIZE, (3_000_000, 3_000_000))  # more than one batch of frames (FLUSH_BYTES)
 
 
 def test_a_full_disk_stops_the_recording_keeps_the_summary_and_leaves_a_repairable_partial(tmp_path):
@@ -202,7 +202,10 @@ def test_sigkill_leaves_a_partial_that_repair_recovers_with_every_frame_on_disk_
     # The repaired recording continues like any other, from its last frame whose state reached the disk.
     from lab.resume import logged_frames
     resumable = logged_frames(target)
-    assert len(resumable) >= len(recovered) - 2 * 10   # all but the last flushes' (FLUSH_EVERY frames each)
+    from lab.frame_slabs import capacity_for
+    from lab.recorder import FLUSH_BYTES, FLUSH_FRAMES
+    batch = min(FLUSH_FRAMES, capacity_for(900, 2000, FLUSH_BYTES))  # frames a flush sends at 30 x 30
+    assert len(resumable) >= len(recovered) - batch   # all but the last flush's (its state may not be there)
     r = run_cli("run", "--from", target, "--frame", resumable[-1], "--frames", "2")
     assert r.returncode == 0, r.stderr
 

@@ -171,3 +171,24 @@ def test_a_rolled_back_call_replays_the_same_bath_draws():
     blown.step(3 * EVERY)
     clean.step(3 * EVERY)
     np.testing.assert_array_equal(blown.vel, clean.vel)
+
+
+def test_g_of_r_counts_every_pair_within_range_as_all_against_all_does():
+    # The pair count goes by cells: it must find exactly the pairs a check of all against all finds, for a
+    # clustered, a spread and a lopsided set (one particle far away, one not finite).
+    rng = np.random.default_rng(3)
+    pos = np.concatenate([rng.normal(0.5, 0.05, (400, 2)), rng.uniform(0, 1, (300, 2)), [[40.0, -7.0]]])
+    pos[5] = np.nan
+    centres = np.arange(0, len(pos), 3, dtype=np.int64)
+    r_max, bins = 0.07, 35
+    got = I._pair_counts(pos, centres, r_max, bins)
+    finite = np.isfinite(pos).all(axis=1)
+    want = np.zeros(bins, np.int64)
+    for i in centres:
+        if not finite[i]:
+            continue
+        d = np.linalg.norm(pos[finite] - pos[i], axis=1)
+        d = d[(d < r_max) & (d > 0)]
+        np.add.at(want, np.minimum((d / (r_max / bins)).astype(int), bins - 1), 1)
+    np.testing.assert_array_equal(got, want)
+    assert want.sum() > 1000

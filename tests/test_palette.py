@@ -21,3 +21,24 @@ def test_cells_of_a_3x3_block_all_differ():
     block = [(cy * ncx + cx) for cy in (2, 3, 4) for cx in (3, 4, 5)]
     colors = cell_colors(np.array(block), ncx)[:, :3]
     assert len({tuple(c) for c in colors}) == 9
+
+
+def test_packed_colours_are_the_ramp_as_rerun_packs_it():
+    from types import SimpleNamespace
+
+    from lab.palette import PICKED, packed_colors
+    scale = 2.0
+    rng = np.random.default_rng(1)
+    vel = rng.normal(0.0, 0.6, (5000, 2))
+    vel[:3] = [[0.0, 0.0], [2.0, 0.0], [50.0, 0.0]]  # at rest, at the top, far past it
+    sim = SimpleNamespace(vel=vel, picked=7)
+    out = np.empty(len(vel), np.uint32)
+    packed_colors(sim, False, scale, out)
+    rgba = out.astype(">u4").view(np.uint8).reshape(-1, 4)  # 0xRRGGBBAA, big-endian bytes: R, G, B, A
+    want = speed_colors(vel, scale)
+    want[7] = PICKED
+    diff = np.abs(rgba.astype(int) - want.astype(int))
+    fast = np.linalg.norm(vel, axis=1) > 0.1 * scale
+    assert diff[fast].max() <= 1 and diff.max() <= 4
+    np.testing.assert_array_equal(rgba[[0, 1, 2], :3], SPEED_STOPS[[0, 4, 4]].astype(np.uint8))
+    assert np.all(rgba[:, 3] == 255) and tuple(rgba[7]) == tuple(PICKED)

@@ -13,6 +13,7 @@ import pytest
 import rerun as rr
 
 from conftest import ROOT, run_cli
+import lab.recorder as recorder_module
 from lab.recorder import ENERGY_TERMS, G_OF_R_RANGE, INSTRUMENTS_EVERY, Recorder, partial_path
 from sim import Params, Simulation, matter
 from xvfb import image_stats, xvfb_display
@@ -73,7 +74,8 @@ def test_recording_reads_back_as_the_simulation(tmp_path):
             assert value == pytest.approx(getattr(energy, term), rel=1e-12, abs=1e-12)
 
 
-def test_the_instruments_are_recorded(tmp_path):
+def test_the_instruments_are_recorded(tmp_path, monkeypatch):
+    monkeypatch.setattr(recorder_module, "INSTRUMENTS_SHARE", 1e9)  # every INSTRUMENTS_EVERY-th frame, however slow
     sim = matter.make("liquid", n_side=10)
     path = tmp_path / "liquid.rrd"
     truth = {}
@@ -94,6 +96,7 @@ def test_the_instruments_are_recorded(tmp_path):
         assert np.isnan(wall) if f == 0 else wall == pytest.approx(m.pressure.wall, rel=1e-12)
         g_of_r = row["/distributions/g_of_r:BarChart:values"]
         every = f % INSTRUMENTS_EVERY == 0  # every 30th logged frame, the first included: psi6 and the distributions
+        assert every == (f in rec.instrument_frames)
         assert (g_of_r is not None) == every, f
         assert (row["/metrics/psi6:Scalars:scalars"] == [pytest.approx(m.psi6, rel=1e-12)] if every
                 else row["/metrics/psi6:Scalars:scalars"] is None), f
@@ -126,9 +129,29 @@ def test_partition_colours_and_picked_particle_are_recorded(tmp_path):
     # Same cell, same colour; the partition's grid lines are logged too (one per row and column boundary).
     same = others[cells[others] == cells[others[0]]]
     assert len(set(colors[same])) == 1
-    grid = sim.collision_grid
-    assert len(row["/world/partition:LineStrips2D:strips"]) == grid.ncx + grid.ncy + 2
+    # The partition's lattice: every line of the run's grid is on it (two strips: the vertical lines, the
+    # horizontal ones), and it covers the unit box.
+    ix0, iy0, ncx, ncy, h = sim.collision_grid
+    vertical, horizontal = (np.array(strip) for strip in row["/world/partition:LineStrips2D:strips"])
+    xs, ys = set(np.round(vertical[:, 0] / h).astype(int)), set(np.round(horizontal[:, 1] / h).astype(int))
+    assert set(range(ix0, ix0 + ncx + 1)) <= xs and set(range(iy0, iy0 + ncy + 1)) <= ys
+    assert {0, int(np.ceil(1 / h))} <= xs & ys
+    np.testing.assert_allclose(vertical[:, 0] / h, np.round(vertical[:, 0] / h), atol=1e-9)  # on the lattice
     assert row["/world/drag:LineStrips2D:strips"]
+
+
+def test_costly_instruments_are_logged_less_often(tmp_path):
+    # psi6, the speed distribution and g(r) cost a sort and N x 2,000 pair checks: where that is more than
+    # INSTRUMENTS_SHARE of the stepping they come every few more frames, never every frame.
+    sim = Simulation(Params(grid_size=10))
+    with Recorder(sim, path=tmp_path / "cadence.rrd") as rec:
+        rec.log_frame(sim, force=True)
+        rec.logged_frames.extend(range(1, 100))
+        rec._sim_seconds = 100 * 1e-3                             # 1 ms of stepping a frame...
+        rec._instruments_seconds = 0.3e-3 * len(rec.instrument_frames)  # ...0.3 ms per instruments frame: 10%
+        assert rec._instruments_every() == INSTRUMENTS_EVERY     # cheap enough at every 30th frame
+        rec._instruments_seconds = 3e-3 * len(rec.instrument_frames)   # 3 ms: three frames' stepping
+        assert rec._instruments_every() == 100                   # 3 ms / (3% of 1 ms)
 
 
 def wait_for_growth(path, min_bytes, timeout=120):
