@@ -34,6 +34,8 @@ from sim import INTEGRATORS, Params, matter
 EXIT_USAGE = 2
 EXIT_BLOWUP = 3
 EXIT_INACCURATE = 4  # run --strict: the accuracy watchdog raised a warning
+RECORD_EVERY_FRAME_UP_TO = 200_000  # run --record logs every frame up to this many particles (bench --recording:
+                                    # 16% at 10k, 19% at 100k; README)
 EXIT_RECORDING = 5   # run: the recording stopped early (disk full, write error, viewer gone); the run went on
 MAX_STEPS_PER_FRAME = 10**12
 
@@ -176,7 +178,7 @@ def build_parser():
                      help="stream to a running Rerun viewer (default rerun+http://127.0.0.1:9876/proxy)")
     run.add_argument("--record-budget", type=float, default=None, metavar="FRACTION",
                      help="log only as many frames as keep logging under this fraction of the run time "
-                          "(default: every frame below 5,000 particles, 0.15 above)")
+                          "(default: every frame up to 200,000 particles, 0.15 above)")
     run.add_argument("--max-arrows", type=int, default=2000, help="force arrows logged per frame (thinned)")
     run.add_argument("--flush-timeout", type=float, default=None, metavar="S",
                      help="seconds to wait for the viewer or the disk to take the recording's data before the "
@@ -310,8 +312,8 @@ def cmd_run(args) -> int:
 def _run_and_report(args, session, stop, run_headless) -> int:
     if args.record is not None or args.spawn or args.connect is not None:
         budget = args.record_budget
-        if budget is None and session.sim.n >= 5000:
-            budget = 0.15  # above 5,000 particles logging every frame would cost more than the run (README)
+        if budget is None and session.sim.n > RECORD_EVERY_FRAME_UP_TO:
+            budget = 0.15  # a safety valve for scenes far beyond the seed's 100 x 100 (README: measured costs)
         from .recorder import RecordingError
         try:
             session.start_recording(**_recording_destination(args), max_arrows=args.max_arrows, budget=budget,
