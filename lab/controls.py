@@ -4,7 +4,7 @@ Contract. `Controls(sim)` holds the edits a person makes. `edit(field, text)` pa
 validates it with `Params` (so the message names the field and its allowed range), and either applies it at once
 (time step, gravity, show partition, friction, the spring and the heat bath: `sim.params.LIVE_FIELDS`) or keeps it
 pending until a restart. It returns `(ok, message)`; on a bad value nothing changes, the old value stays in force and in
-`text_of(field)`. `desired` is the params in force with the pending edits: what a restart uses (the panel's model
+`text_of(field)`; `tooltip(field)` is its meaning, unit, range and when it applies. `desired` is the params in force with the pending edits: what a restart uses (the panel's model
 starts a new simulation with them, and a new Controls for it).
 """
 
@@ -24,6 +24,18 @@ LABELS = {
     "show_partition": "Show partition", "integrator": "integrator", "thermostat_on": "Heat bath",
     "thermostat_target": "bath temperature", "thermostat_tau": "bath time constant",
 }
+
+
+def tooltip(field: str) -> str:
+    """What a field's tooltip says: its meaning, unit, range and when it applies (from Params' metadata)."""
+    m = Params.describe(field)
+    lines = [m["doc"]]
+    if m.get("unit"):
+        lines.append(f"unit: {m['unit']}")
+    if field not in BOOL_FIELDS:  # a checkbox's range goes without saying
+        lines.append(m["range"][0].upper() + m["range"][1:])
+    lines.append("Applies at once." if field in LIVE_FIELDS else "Applies on Restart.")
+    return "\n".join(lines)
 
 
 def parse(field: str, text):

@@ -16,8 +16,12 @@ model in canvas pixels.
 
 `Panel.frame()` runs one frame (mouse, simulation steps, drawing, widgets, render); `run(frames, screenshot)`
 loops until the window closes or `frames` frames have been shown, then optionally saves the frame buffer.
-Item tags are stable for tests: `input:<field>`, `msg:<field>`, `check:<field>`, `input:integrator`,
-`input:steps_per_frame`, `input:scene`, `msg:scene`, `button:restart`, `button:pause`, `button:step`,
+Every field's message is in one box of fixed height under the fields (`messages`: a long one wraps there and
+moves nothing), with a mark beside the field (`mark:<field>`: `*` pending, `!` error); each field has a tooltip
+from Params' metadata (lab.controls.tooltip); keys (`press_key`: Space, `.`, `r`, Ctrl+S) act unless a text box
+has the keyboard; the energy and speed plots fit their axes to the data with a margin.
+Item tags are stable for tests: `input:<field>`, `msg:<field>`, `mark:<field>`, `check:<field>`, `input:integrator`,
+`input:steps_per_frame`, `input:scene`, `msg:scene`, `button:restart`, `button:defaults`, `button:pause`, `button:step`,
 `button:heat`, `button:cool`, `button:reverse`, `slider:rewind`, `button:save`, `button:load`,
 `input:snapshot`, `input:snapshot_frame`, `text:snapshot`, `check:record`, `radio:record_to`, `text:record`, `text:stats`, `text:status`,
 `canvas`, `plot:energy`, `plot:speeds` (series `series:speed_density`, `series:rayleigh`), `plot:potential`
@@ -32,7 +36,7 @@ import sys
 
 from sim import INTEGRATORS, Params
 
-from .controls import BOOL_FIELDS, HEAT_BATH_FIELDS, LABELS, NUMERIC_FIELDS
+from .controls import BOOL_FIELDS, HEAT_BATH_FIELDS, LABELS, NUMERIC_FIELDS, tooltip
 from .panel_model import CANVAS_PX, EDIT_FIELDS, PanelModel
 from .raster import blank
 from .renderer import SceneRenderer
@@ -42,10 +46,19 @@ AMBER = (240, 180, 40)
 RED = (255, 90, 90)
 GREY = (170, 170, 170)
 RECORD_TO_LABELS = {"file": "to file", "viewer": "to viewer"}
-SERIES_LABELS = {"conserved": "total + ledger", "kinetic": "kinetic", "potential": "potential + gravity"}
+SERIES_LABELS = {"conserved": "total + ledger", "kinetic": "kinetic", "potential": "U + gravity"}
 # Checkboxes two to a row, the live one first (a restart-only one's "pending" mark then has the end of the row).
 CHECKBOX_ROWS = (("gravity_on", "boundary_on"), ("show_partition", "obstacles_on"))
 PLOT_HEIGHT = 168
+MESSAGE_FIELDS = EDIT_FIELDS + ("steps_per_frame", "scene")
+MESSAGE_LABELS = {**LABELS, "steps_per_frame": "steps per frame", "scene": "scene"}
+MESSAGE_BOX_HEIGHT = 58   # three wrapped lines (more scroll inside the box)
+MESSAGE_WRAP = 470        # px: the control column's width
+BUTTON_TIPS = {"button:restart": "Start the scene again with the pending edits (key r).",
+               "button:pause": "Pause or resume the run (key Space).",
+               "button:step": "One time step while paused (key . pauses and steps).",
+               "button:reverse": "Negate every velocity: velocity Verlet retraces its steps.",
+               "button:defaults": "Start the scene again with every field at its default."}
 
 
 def display_available():
@@ -66,6 +79,8 @@ class Panel:
         self._mouse_was_down = False
         self._shown_run_state = None  # (paused, status) as last copied into the widgets
         self._shown_potential_range = None  # the potential plot's y range as last set
+        self._text_inputs = [f"input:{field}" for field in NUMERIC_FIELDS] + [
+            "input:steps_per_frame", "input:snapshot", "input:snapshot_frame"]
 
     # ----------------------------------------------------------------------------------------------- layout
     def build(self):
@@ -86,6 +101,9 @@ class Panel:
         with dpg.theme(tag="theme:pending"):
             with dpg.theme_component(dpg.mvAll):
                 dpg.add_theme_color(dpg.mvThemeCol_Text, AMBER)
+        with dpg.theme(tag="theme:fit_margin"):  # auto-fit leaves a margin: a flat line is never on the frame
+            with dpg.theme_component(dpg.mvPlot):
+                dpg.add_theme_style(dpg.mvPlotStyleVar_FitPadding, 0.08, 0.15, category=dpg.mvThemeCat_Plots)
         with dpg.theme(tag="theme:error"):
             with dpg.theme_component(dpg.mvAll):
                 dpg.add_theme_color(dpg.mvThemeCol_Text, RED)
@@ -98,6 +116,10 @@ class Panel:
                         self._build_speed_plot()
                 with dpg.child_window(tag="controls", width=-1, height=-1, border=False):
                     self._build_controls()
+        with dpg.handler_registry():
+            for key, name in ((dpg.mvKey_Spacebar, "space"), (dpg.mvKey_Period, "."), (dpg.mvKey_R, "r"),
+                              (dpg.mvKey_S, "s")):
+                dpg.add_key_press_handler(key, callback=lambda s, a, name: self.press_key(name), user_data=name)
         dpg.create_viewport(title="particle-lab", width=CANVAS_PX + 500, height=CANVAS_PX + 190, vsync=self.vsync)
         dpg.setup_dearpygui()
         dpg.show_viewport()
@@ -118,23 +140,32 @@ class Panel:
             dpg.add_text(f"{'integrator':<22}")
             dpg.add_combo(list(INTEGRATORS), tag="input:integrator", default_value=model.shown_value("integrator"),
                           width=160, callback=self._on_edit, user_data="integrator")
-            dpg.add_text("", tag="msg:integrator")
+            self._add_mark("integrator")
+        self._add_tooltip("input:integrator", "integrator")
         with dpg.group(horizontal=True):
             dpg.add_text(f"{'scene':<22}")
             dpg.add_combo(list(SCENE_CHOICES), tag="input:scene", default_value=model.scene, width=160,
                           callback=lambda s, name: self.choose_scene(name))
-            dpg.add_text("", tag="msg:scene")
+            self._add_mark("scene")
         with dpg.group(horizontal=True):
             dpg.add_text(f"{'steps per frame':<22}")
             dpg.add_input_text(tag="input:steps_per_frame", width=110, on_enter=True, callback=self._on_steps,
                                default_value=model.steps_per_frame_text)
-            dpg.add_text("", tag="msg:steps_per_frame")
-        dpg.add_spacer(height=4)
+            self._add_mark("steps_per_frame")
+        # Every field's message in one box of fixed height: a long message wraps inside it and never moves the
+        # controls below (the mark beside the field says which one it is about).
+        with dpg.child_window(tag="messages", height=MESSAGE_BOX_HEIGHT, width=-1, border=False):
+            for field in MESSAGE_FIELDS:
+                dpg.add_text("", tag=f"msg:{field}", wrap=MESSAGE_WRAP, show=False)
         with dpg.group(horizontal=True):
-            dpg.add_button(label="Restart", tag="button:restart", width=90, callback=lambda: self.restart())
-            dpg.add_button(label="Pause", tag="button:pause", width=90, callback=lambda: self.toggle_pause())
-            dpg.add_button(label="Step", tag="button:step", width=90, callback=lambda: self.model.request_step())
-            dpg.add_button(label="Reverse", tag="button:reverse", width=90, callback=lambda: self.reverse())
+            dpg.add_button(label="Restart", tag="button:restart", width=72, callback=lambda: self.restart())
+            dpg.add_button(label="Pause", tag="button:pause", width=72, callback=lambda: self.toggle_pause())
+            dpg.add_button(label="Step", tag="button:step", width=72, callback=lambda: self.model.request_step())
+            dpg.add_button(label="Reverse", tag="button:reverse", width=72, callback=lambda: self.reverse())
+            dpg.add_button(label="Defaults", tag="button:defaults", width=72, callback=lambda: self.defaults())
+        for tag, tip in BUTTON_TIPS.items():
+            with dpg.tooltip(tag):
+                dpg.add_text(tip)
         with dpg.group(horizontal=True):
             dpg.add_text(f"{'rewind':<22}")
             dpg.add_slider_int(tag="slider:rewind", width=240, min_value=0, max_value=0, default_value=0,
@@ -167,7 +198,8 @@ class Panel:
             dpg.add_text(f"{LABELS[field]:<22}")
             dpg.add_input_text(tag=f"input:{field}", default_value=model.shown_value(field), width=110,
                                on_enter=True, callback=self._on_edit, user_data=field)
-            dpg.add_text("", tag=f"msg:{field}", wrap=200)  # what is left of the column
+            self._add_mark(field)
+        self._add_tooltip(f"input:{field}", field)
         with dpg.item_handler_registry(tag=f"handlers:{field}"):
             dpg.add_item_deactivated_after_edit_handler(callback=self._on_deactivated, user_data=field)
         dpg.bind_item_handler_registry(f"input:{field}", f"handlers:{field}")
@@ -177,25 +209,38 @@ class Panel:
         with dpg.group(horizontal=True, width=width):
             dpg.add_checkbox(label=LABELS[field], tag=f"check:{field}", default_value=self.model.shown_value(field),
                              callback=self._on_edit, user_data=field)
-            dpg.add_text("", tag=f"msg:{field}")
+            self._add_mark(field)
+        self._add_tooltip(f"check:{field}", field)
+
+    def _add_mark(self, field):
+        """Beside a field: "*" (amber) while its message is a note such as pending, "!" (red) for an error."""
+        self.dpg.add_text("", tag=f"mark:{field}")
+
+    def _add_tooltip(self, tag, field):
+        with self.dpg.tooltip(tag):
+            self.dpg.add_text(tooltip(field), wrap=360)
 
     def _build_energy_plot(self):
         dpg = self.dpg
         with dpg.plot(tag="plot:energy", height=PLOT_HEIGHT, width=CANVAS_PX // 2 - 4, no_menus=True):
-            dpg.add_plot_legend()
-            dpg.add_plot_axis(dpg.mvXAxis, label="t (s)", tag="axis:x")
-            with dpg.plot_axis(dpg.mvYAxis, label="energy", tag="axis:y"):
+            # Outside, above the axes: inside, the legend hid the conserved line where it runs along the top.
+            dpg.add_plot_legend(outside=True, location=dpg.mvPlot_Location_North, horizontal=True)
+            # auto_fit: the axes follow the data every frame; the data change only at read-outs, so no jitter.
+            dpg.add_plot_axis(dpg.mvXAxis, label="t (s)", tag="axis:x", auto_fit=True)
+            with dpg.plot_axis(dpg.mvYAxis, label="energy", tag="axis:y", auto_fit=True):
                 for name, label in SERIES_LABELS.items():
                     dpg.add_line_series([], [], label=label, tag=f"series:{name}")
+        dpg.bind_item_theme("plot:energy", "theme:fit_margin")
 
     def _build_speed_plot(self):
         dpg = self.dpg
         with dpg.plot(tag="plot:speeds", height=PLOT_HEIGHT, width=CANVAS_PX // 2 - 4, no_menus=True):
             dpg.add_plot_legend(location=dpg.mvPlot_Location_NorthEast)  # the tail of the histogram is low
-            dpg.add_plot_axis(dpg.mvXAxis, label="speed |v - v_cm|", tag="axis:speed_x")
-            with dpg.plot_axis(dpg.mvYAxis, label="density", tag="axis:speed_y"):
+            dpg.add_plot_axis(dpg.mvXAxis, label="speed |v - v_cm|", tag="axis:speed_x", auto_fit=True)
+            with dpg.plot_axis(dpg.mvYAxis, label="density", tag="axis:speed_y", auto_fit=True):
                 dpg.add_bar_series([], [], label="measured", tag="series:speed_density")
                 dpg.add_line_series([], [], label="Maxwell-Boltzmann at T", tag="series:rayleigh")
+        dpg.bind_item_theme("plot:speeds", "theme:fit_margin")
 
     def _build_potential_plot(self):
         dpg = self.dpg
@@ -220,6 +265,31 @@ class Panel:
     def restart(self, params: Params | None = None):
         """Restart button (with the pending edits), or with exactly `params`."""
         self.model.restart(params)
+        self._show_all()
+
+    def typing(self) -> bool:
+        """Whether a text box has the keyboard (keys then type, they do not act)."""
+        dpg = self.dpg
+        return any(dpg.is_item_active(tag) for tag in self._text_inputs)
+
+    def press_key(self, name: str):
+        """A key press (see PanelModel.key): Space, ".", "r", and "s" with Ctrl held; ignored while typing."""
+        dpg = self.dpg
+        if self.typing():
+            return
+        ctrl = any(dpg.is_key_down(k) for k in (dpg.mvKey_LControl, dpg.mvKey_RControl, dpg.mvKey_ModCtrl))
+        if ctrl != (name == "s"):  # Ctrl+S saves; the others go without Ctrl
+            return
+        if ctrl:
+            self.save()  # as the Save button: to the path in the snapshot box
+            return
+        if self.model.key(name) == "restart":
+            self._show_all()
+        self._show_run_state()
+
+    def defaults(self):
+        """Defaults button: the scene with its default params."""
+        self.model.defaults()
         self._show_all()
 
     def choose_scene(self, name: str):
@@ -309,8 +379,14 @@ class Panel:
 
     def _show_message(self, field):
         message = self.model.messages[field]
-        self.dpg.set_value(f"msg:{field}", message.text)
-        self.dpg.bind_item_theme(f"msg:{field}", "theme:error" if message.error else "theme:pending")
+        dpg = self.dpg
+        theme = "theme:error" if message.error else "theme:pending"
+        # An error names its field itself; a note says whose it is.
+        text = message.text if message.error or not message.text else f"{MESSAGE_LABELS[field]}: {message.text}"
+        self._show_text(f"msg:{field}", text)
+        dpg.bind_item_theme(f"msg:{field}", theme)
+        dpg.set_value(f"mark:{field}", ("!" if message.error else "*") if message.text else "")
+        dpg.bind_item_theme(f"mark:{field}", theme)
 
     def _show_recording(self):
         self.dpg.set_value("check:record", self.model.recording)
@@ -347,15 +423,11 @@ class Panel:
         if model.energy_history:
             for name, (times, values) in model.energy_series().items():
                 dpg.set_value(f"series:{name}", [times, values])
-            dpg.fit_axis_data("axis:x")
-            dpg.fit_axis_data("axis:y")
         if model.speeds is not None:
             sp = model.speeds
             dpg.set_value("series:speed_density", [sp.centres.tolist(), sp.density.tolist()])
             dpg.configure_item("series:speed_density", weight=0.9 * sp.width)
             dpg.set_value("series:rayleigh", [sp.centres.tolist(), sp.rayleigh.tolist()])
-            dpg.fit_axis_data("axis:speed_x")
-            dpg.fit_axis_data("axis:speed_y")
         self._show_potential()
         self._show_rewind()
 

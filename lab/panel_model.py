@@ -9,7 +9,8 @@ its values into widgets, so all of it runs and is tested without a display.
   Restart"; a bad value changes nothing and its message names the field and the allowed range.
   `shown_value(field)` is what the field's widget shows (a value pending Restart included), `messages[field]` the
   `Message` next to it (`error` tells an error from a pending mark).
-- Run control: `toggle_pause()`, `request_step()` (one step while paused), `set_steps_per_frame(text)` ("auto"
+- Run control: `toggle_pause()`, `request_step()` (one step while paused), `key(name)` (the keyboard: Space,
+  `.`, `r`, Ctrl+S), `defaults()` (the scene with its default params), `set_steps_per_frame(text)` ("auto"
   or an integer in [1, 100000]). Auto: as many steps as take FRAME_BUDGET_S of stepping, and no more simulated
   time than real time at 60 fps. `advance()` runs one displayed frame's steps: a frame that would take more than
   SLICE_S (0.05 s) is stepped over several displayed frames, so the panel stays responsive (`sliced`); a BlowUp
@@ -43,6 +44,7 @@ its values into widgets, so all of it runs and is tested without a display.
   pauses the run with `pause_on_warning`); the read-out shows its energy error and the collisions' energy gain.
 - Read-outs: `frame_shown()` counts a displayed frame (for `fps` and the steady frame rate `steady_report()`);
   `refresh_readouts()`, every READOUT_EVERY-th frame, samples the energy into `energy_history` (for the plot,
+  the time to the precision of dt: `time_decimals`, and the particles outside the box when there are any),
   `energy_series()`), reads the instruments once (`measurements`: `sim.measure()`, the temperature, T/lambda, the
   virial and wall pressures, psi6; `speeds`: the speed histogram with the Rayleigh curve,
   `lab.instrument_plots.speed_plot`) and rebuilds `stats_lines`. `potential()` is the pair-potential diagram
@@ -55,6 +57,7 @@ from __future__ import annotations
 import collections
 import dataclasses
 import datetime
+import math
 import pathlib
 import time
 from typing import NamedTuple
@@ -101,6 +104,11 @@ REVERSE_NOTES = {
     "rk4": "Reversed: RK4 is not time-symmetric, but its error per step is so small that it retraces its steps "
            "closely for a while.",
 }
+
+
+def time_decimals(dt: float) -> int:
+    """Decimals that show one time step's change of the simulated time (3 at least): 4 for dt = 1e-4."""
+    return max(3, min(12, math.ceil(-math.log10(dt) - 1e-9))) if dt > 0 else 3
 
 
 class Message(NamedTuple):
@@ -179,6 +187,29 @@ class PanelModel:
         """Start the scene again with the pending edits (or exactly `params`); a recording goes on, into a new
         file."""
         self._start(self.scene, self.desired if params is None else params)
+
+    def defaults(self):
+        """Defaults button: the scene again with its own params (every field back to its default, nothing
+        pending)."""
+        self._start(self.scene, scene_params(self.scene) if self.scene in SCENE_CHOICES else Params())
+
+    def key(self, name: str) -> str | None:
+        """A key pressed over the window (not while typing into a field): "space" pauses or resumes, "." steps
+        once (pausing first), "r" restarts, "ctrl+s" saves a snapshot. Returns the action's name, or None."""
+        if name == "space":
+            self.toggle_pause()
+            return "pause" if self.paused else "resume"
+        if name == ".":
+            self.paused = True
+            self.request_step()
+            return "step"
+        if name == "r":
+            self.restart()
+            return "restart"
+        if name == "ctrl+s":
+            self.save()
+            return "save"
+        return None
 
     def choose_scene(self, name: str) -> tuple[bool, str]:
         """Start scene `name` (SCENE_CHOICES) with its own params; returns (ok, message)."""
@@ -526,8 +557,10 @@ class PanelModel:
         steps = self.steps_this_frame() if not self.paused else 0
         p = m.pressure
         # Seven short lines: they share the right column with the controls and the potential diagram.
+        outside = sim.escaped()
         self.stats_lines = [
-            f"FPS {self.fps:6.1f}    t = {sim.time:8.3f} s    frame {sim.frame}",
+            f"FPS {self.fps:6.1f}    t = {sim.time:.{time_decimals(sim.params.dt)}f} s    frame {sim.frame}"
+            + (f"    {outside:,d} outside the box" if outside else ""),
             f"particles {sim.n:,d}   steps/frame {steps}   particle-steps/s {self.steps_per_s * sim.n:,.3g}",
             f"kinetic {e.kinetic:.4g}  potential {e.potential:.4g}  gravity {e.gravity:.4g}  spring {e.spring:.4g}",
             f"total {e.total:.5g}  + ledger {e.total_plus_ledger:.5g}  clamp hits {sim.clamp_hits:,d}  "

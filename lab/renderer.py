@@ -2,7 +2,8 @@
 
 Contract. `SceneRenderer(view).draw(sim, canvas)` paints one frame into `canvas` ((size, size, 3) float32 in
 [0, 1], e.g. `lab.raster.blank(size)`): the static scene (the box outline, the floor, with the boundary on the
-walls and ceiling, the rectangle obstacles filled), then, with show partition, the partition grid, the particles
+walls and ceiling, the rectangle obstacles filled: each surface drawn a disc radius out of its face, so a disc in
+contact touches it, `surface_offset`), then, with show partition, the partition grid, the particles
 (discs of `disc_radius_px` pixels, coloured as `lab.palette.particle_colors` says: by speed, or by cell with show
 partition) and, while a particle is dragged, the spring as a yellow line with the picked particle on top. The
 static scene is drawn once per change of boundary or obstacles and copied in every frame.
@@ -28,8 +29,9 @@ PICKED_MIN_RADIUS_PX = 3.0          # the picked particle stays visible even whe
 
 
 def disc_radius_px(params, view: View) -> float:
-    """The radius a particle is drawn with, in pixels: 0.4 of the block spacing, as the recorder uses."""
-    return 0.4 * params.spacing * view.scale
+    """The radius a particle is drawn with, in pixels (surface_offset: 0.4 of the block spacing, as the recorder
+    uses, at most MAX_DISC_RADIUS)."""
+    return surface_offset(params) * view.scale
 
 
 class SceneRenderer:
@@ -65,24 +67,39 @@ class SceneRenderer:
         return canvas
 
     def _draw_background(self, sim: Simulation) -> np.ndarray:
+        # A particle is a point to the physics: it touches a face when its centre reaches it. Drawn as a disc of
+        # radius a, it would sink a into every face it rests on; so every surface is drawn a farther out (the
+        # floor at y = -a, the walls at x = -a and 1 + a, the ceiling at 1 + a, each obstacle grown by a), and a
+        # disc in contact touches the drawn surface, as it does in the physics. The box outline (grey) is the
+        # region the centres move in.
         v = self.view
+        a = surface_offset(sim.params)
         img = blank(v.size)
         draw_rect_outline(img, v, 0.0, 0.0, 1.0, 1.0, BOX_COLOR)
-        c0, row = v.to_pixel(v.lo, 0.0)
-        c1, _ = v.to_pixel(v.hi, 0.0)
+        c0, row = v.to_pixel(v.lo, -a)
+        c1, _ = v.to_pixel(v.hi, -a)
         draw_line(img, c0, row, c1, row, (*WALL_COLOR, 1.0))  # the floor, across the whole view
         if sim.params.boundary_on:
-            for (xa, ya, xb, yb) in ((0, 0, 0, 1), (1, 0, 1, 1), (0, 1, 1, 1)):
+            for (xa, ya, xb, yb) in ((-a, -a, -a, 1 + a), (1 + a, -a, 1 + a, 1 + a), (-a, 1 + a, 1 + a, 1 + a)):
                 pa, pb = v.to_pixel(xa, ya), v.to_pixel(xb, yb)
                 draw_line(img, pa[0], pa[1], pb[0], pb[1], (*WALL_COLOR, 1.0))
         for shape in sim.obstacles:
             if isinstance(shape, Rect):
-                draw_rect_outline(img, v, shape.xmin, shape.ymin, shape.xmax, shape.ymax, OBSTACLE_EDGE,
-                                  fill=OBSTACLE_FILL)
+                draw_rect_outline(img, v, shape.xmin - a, max(shape.ymin - a, -a), shape.xmax + a, shape.ymax + a,
+                                  OBSTACLE_EDGE, fill=OBSTACLE_FILL)
         return img
 
 
+MAX_DISC_RADIUS = 0.03  # world units: within the view's margin, so the offset floor and walls stay in view
+
+
+def surface_offset(params) -> float:
+    """How far out of the physics' faces the surfaces are drawn (world units): the disc radius, 0.4 of the
+    block spacing (at most MAX_DISC_RADIUS)."""
+    return min(0.4 * params.spacing, MAX_DISC_RADIUS)
+
+
 def _scene_key(sim: Simulation):
-    """What the static scene depends on: the walls and the rectangles (a few numbers, cheap to compare)."""
+    """What the static scene depends on: the walls, the rectangles and the disc radius (a few numbers)."""
     rects = tuple((s.xmin, s.ymin, s.xmax, s.ymax) for s in sim.obstacles if isinstance(s, Rect))
-    return sim.params.boundary_on, rects
+    return sim.params.boundary_on, rects, surface_offset(sim.params)

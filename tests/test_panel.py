@@ -367,3 +367,62 @@ def test_rewind_reverse_save_and_load_from_real_clicks(driver, output_dir, tmp_p
     driver.click("button:load")
     assert model.sim.frame == saved.frame and model.paused and np.array_equal(model.sim.pos, saved.pos)
     assert "loaded" in panel.dpg.get_value("text:snapshot")
+
+
+def test_long_messages_wrap_in_their_box_and_never_move_the_controls(driver, output_dir):
+    panel = driver.panel
+    dpg = panel.dpg
+    restart_y = dpg.get_item_rect_min("button:restart")[1]
+    right = dpg.get_viewport_client_width()
+    driver.type_into("input:gravity", "1e+99")
+    driver.type_into("input:steps_per_frame", "abc")
+    driver.type_into("input:grid_size", "5")
+    msg = dpg.get_value("msg:gravity")
+    assert msg.startswith("gravity = 1e+99") and msg.endswith("]")  # whole: field, value and allowed range
+    assert dpg.get_value("msg:grid_size") == "grid size: pending: applies on Restart"
+    assert dpg.get_value("mark:gravity") == "!" and dpg.get_value("mark:grid_size") == "*"
+    assert dpg.get_item_rect_min("button:restart")[1] == restart_y   # nothing below the fields moved
+    assert dpg.get_item_rect_max("msg:gravity")[0] <= right + 1       # wrapped inside the column
+    panel.screenshot(output_dir / "panel-messages.png")
+    driver.type_into("input:gravity", "1")
+    assert dpg.get_value("msg:gravity") == "" and dpg.get_value("mark:gravity") == ""
+
+
+def test_keys_pause_step_restart_and_save_but_not_while_typing(driver, tmp_path):
+    panel = driver.panel
+    model = panel.model
+    x, y = driver.screen_of("text:stats")  # somewhere that takes no input
+    xdo("mousemove", x, y)
+    driver.frames(2)
+    xdo("key", "space")
+    driver.frames(3)
+    assert model.paused
+    steps = model.sim.steps
+    xdo("key", "period")
+    driver.frames(3)
+    assert model.paused and model.sim.steps == steps + 1
+    xdo("key", "space")
+    driver.frames(3)
+    assert not model.paused
+    panel.dpg.set_value("input:snapshot", str(tmp_path / "by-key.npz"))
+    xdo("key", "ctrl+s")
+    driver.frames(3)
+    assert (tmp_path / "by-key.npz").exists()
+    driver.type_into("input:steps_per_frame", "r")  # an "r" typed into a field is text, not Restart
+    assert model.messages["steps_per_frame"].error and model.sim.steps > 0
+    xdo("mousemove", x, y)
+    driver.frames(2)
+    xdo("key", "r")
+    driver.frames(2)
+    assert model.sim.frame <= 2
+
+
+def test_the_energy_plot_fits_its_lines_with_a_margin(driver):
+    panel = driver.panel
+    driver.frames(40)
+    lo, hi = panel.dpg.get_axis_limits("axis:y")
+    values = [v for name in ("conserved", "kinetic", "potential") for v in panel.dpg.get_value(f"series:{name}")[1]]
+    assert values and lo < min(values) and max(values) < hi          # every line inside, none on the frame
+    t_lo, t_hi = panel.dpg.get_axis_limits("axis:x")
+    times = panel.dpg.get_value("series:conserved")[0]
+    assert t_lo <= min(times) and max(times) <= t_hi

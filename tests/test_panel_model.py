@@ -257,3 +257,57 @@ def test_a_huge_steps_per_frame_is_stepped_in_slices_and_the_panel_stays_respons
     assert model.set_steps_per_frame("10")[0]
     model.advance()
     assert model.sim.steps == 10 and not model.sliced and model.messages["steps_per_frame"].text == ""
+
+
+# ---------------------------------------------------------------------------------------------------- first use
+def test_keys_pause_step_and_restart(model):
+    model.advance()
+    assert model.key("space") == "pause" and model.paused
+    steps = model.sim.steps
+    assert model.advance() == 0 and model.sim.steps == steps
+    assert model.key(".") == "step" and model.advance() == 1 and model.sim.steps == steps + 1 and model.paused
+    assert model.key("space") == "resume" and not model.paused
+    model.edit("grid_size", "4")
+    assert model.key("r") == "restart" and model.sim.n == 16 and model.sim.steps == 0
+    assert model.key("x") is None
+
+
+def test_defaults_start_the_scene_again_with_every_field_at_its_default(model):
+    model.edit("gravity", "3")   # live
+    model.edit("grid_size", "6")  # pending
+    model.defaults()
+    assert model.sim.params == Params() and model.pending == {} and model.shown_value("gravity") == "1"
+    assert model.messages["grid_size"].text == ""
+
+
+def test_time_shows_one_step_and_particles_outside_the_box_are_counted():
+    from lab.panel_model import time_decimals
+    assert [time_decimals(dt) for dt in (1e-4, 2e-4, 5.7e-5, 1e-3, 0.01)] == [4, 4, 5, 3, 3]
+    model = PanelModel(Params(boundary_on=False, obstacles_on=False, gravity_on=False, dt=1e-4))
+    try:
+        model.request_step()
+        model.paused = True
+        model.advance()
+        model.refresh_readouts()
+        assert "t = 0.0001 s" in model.stats_lines[0] and "outside" not in model.stats_lines[0]
+        pos = model.sim.pos.copy()
+        pos[[0, 4]] = [[1.3, 0.5], [-0.2, 0.4]]  # two particles flew out of the open box
+        model.sim.pos = pos
+        model.refresh_readouts()
+        assert "2 outside the box" in model.stats_lines[0]
+    finally:
+        model.close()
+
+
+@pytest.mark.parametrize("field", ["dt", "grid_size", "gravity_on", "integrator", "thermostat_tau", "r0"])
+def test_every_field_has_a_tooltip_with_its_meaning_unit_range_and_when_it_applies(field):
+    from lab.controls import tooltip
+    from sim import LIVE_FIELDS
+    text = tooltip(field)
+    described = Params.describe(field)
+    assert text.startswith(described["doc"])
+    assert ("Applies at once." if field in LIVE_FIELDS else "Applies on Restart.") in text
+    if described.get("unit"):
+        assert f"unit: {described['unit']}" in text
+    if described["kind"] != "bool":
+        assert described["range"][1:] in text

@@ -6,7 +6,7 @@ import pytest
 
 from lab.palette import particle_colors
 from lab.raster import View, blank
-from lab.renderer import OBSTACLE_FILL, SceneRenderer, disc_radius_px, speed_scale
+from lab.renderer import OBSTACLE_FILL, SceneRenderer, disc_radius_px, speed_scale, surface_offset
 from sim import Params, Rect, Simulation
 
 SIZE = 600
@@ -45,10 +45,11 @@ def test_obstacles_are_filled_and_go_when_obstacles_are_off():
     view = renderer.view
     fill = np.all(np.isclose(img, OBSTACLE_FILL, atol=1e-6), axis=2)
     area = 0.0
+    a = surface_offset(sim.params)  # drawn grown by the disc radius (a disc in contact touches the drawing)
     for r in rects(sim):
         col, row = view.to_pixel(0.5 * (r.xmin + r.xmax), 0.5 * (r.ymin + r.ymax))
         assert fill[int(row), int(col)]
-        area += (r.xmax - r.xmin) * (r.ymax - r.ymin) * view.scale ** 2
+        area += (r.xmax - r.xmin + 2 * a) * (r.ymax - max(r.ymin - a, -a) + a) * view.scale ** 2
     assert len(rects(sim)) == 2 and fill.sum() == pytest.approx(area, rel=0.05)
     sim.restart(sim.params.replace(obstacles_on=False))
     img, _ = render(sim, renderer)  # the same renderer: its cached scene must follow the change
@@ -88,3 +89,22 @@ def test_show_partition_draws_the_grid_and_colours_by_cell():
         if k < grid.ncx:
             between = int(col + 0.5 * grid.h * view.scale)
             np.testing.assert_array_equal(parted[int(row), between], plain[int(row), between])
+
+
+def test_a_disc_resting_on_the_floor_touches_the_drawn_floor_and_does_not_sink_into_it():
+    # The physics' contact is at the centre: a particle at rest on the floor has y = 0. Its disc must sit on
+    # the drawn floor line, not half below it.
+    from lab.palette import SPEED_STOPS
+    from lab.renderer import WALL_COLOR
+    sim = Simulation(Params(grid_size=1, obstacles_on=False, gravity_on=False, boundary_on=False),
+                     positions=[[0.5, 0.0]])
+    img, renderer = render(sim)
+    view = renderer.view
+    col, centre_row = (int(round(v)) for v in view.to_pixel(0.5, 0.0))
+    radius = disc_radius_px(sim.params, view)
+    floor = [row for row in range(SIZE) if np.allclose(img[row, 100], WALL_COLOR, atol=0.02)]
+    at_rest = SPEED_STOPS[0] / 255.0
+    disc = [row for row in range(SIZE) if np.allclose(img[row, col], at_rest, atol=0.02)]
+    assert len(floor) >= 1 and len(disc) > radius
+    assert abs(max(disc) - min(floor)) <= 1                  # the disc ends on the floor line (old: 17 px below it)
+    assert min(floor) == pytest.approx(centre_row + radius, abs=1.5)
