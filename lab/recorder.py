@@ -379,8 +379,7 @@ class Recorder:
             self._state_log.log(sim)
             self._sim = sim
         self.logged_frames.append(frame)
-        clock = time.perf_counter()
-        waited = clock - self._flushed_at
+        waited = time.perf_counter() - self._flushed_at
         if (self._slabs.full or self._columns.nbytes >= FLUSH_BYTES or waited >= FLUSH_SECONDS
                 or (self.path is None and waited >= STREAM_SECONDS)):
             self._flush()

@@ -209,6 +209,7 @@ class Engine:
                 copy_pair(self.state.pos, self.state.vel, self.ws.backup.pos, self.ws.backup.vel)
             self.ws.hits.obstacle[:] = -1
             stats = new_call_stats() if stats is None else stats
+            stats[0]["sums_valid"] = 0  # a shared record (a call in pieces) must not keep an earlier piece's sums
             advance(self.state, self.ws, p, bath, nsteps, stats, sums)
         if grow:
             self.grow_list_if_needed()
