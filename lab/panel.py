@@ -21,7 +21,7 @@ moves nothing), with a mark beside the field (`mark:<field>`: `*` pending, `!` e
 from Params' metadata (lab.controls.tooltip); keys (`press_key`: Space, `.`, `r`, Ctrl+S) act unless a text box
 has the keyboard; the energy and speed plots fit their axes to the data with a margin.
 Item tags are stable for tests: `input:<field>`, `msg:<field>`, `mark:<field>`, `check:<field>`, `input:integrator`,
-`input:steps_per_frame`, `input:scene`, `msg:scene`, `button:restart`, `button:defaults`, `button:pause`, `button:step`,
+`input:steps_per_frame`, `input:speed`, `input:scene`, `msg:scene`, `button:restart`, `button:defaults`, `button:pause`, `button:step`,
 `button:heat`, `button:cool`, `button:reverse`, `slider:rewind`, `button:save`, `button:load`,
 `input:snapshot`, `input:snapshot_frame`, `text:snapshot`, `check:record`, `radio:record_to`, `text:record`, `text:stats`, `text:status`,
 `canvas`, `plot:energy`, `plot:speeds` (series `series:speed_density`, `series:rayleigh`), `plot:potential`
@@ -50,8 +50,12 @@ SERIES_LABELS = {"conserved": "total + ledger", "kinetic": "kinetic", "potential
 # Checkboxes two to a row, the live one first (a restart-only one's "pending" mark then has the end of the row).
 CHECKBOX_ROWS = (("gravity_on", "boundary_on"), ("show_partition", "obstacles_on"))
 PLOT_HEIGHT = 168
-MESSAGE_FIELDS = EDIT_FIELDS + ("steps_per_frame", "scene")
-MESSAGE_LABELS = {**LABELS, "steps_per_frame": "steps per frame", "scene": "scene"}
+MESSAGE_FIELDS = EDIT_FIELDS + ("steps_per_frame", "speed", "scene")
+MESSAGE_LABELS = {**LABELS, "steps_per_frame": "steps per frame", "speed": "speed", "scene": "scene"}
+SPEED_TIP = ("Simulated seconds per real second that auto steps per frame aims at, or 'max': as many steps as "
+             "keep the panel above 30 fps. The read-out shows what was achieved.\nApplies at once.")
+STEPS_TIP = ("'auto' (set by the speed) or a fixed number of steps per shown frame, up to 100,000; a frame that "
+             "takes more than 0.05 s is stepped in slices over several shown frames.\nApplies at once.")
 MESSAGE_BOX_HEIGHT = 58   # three wrapped lines (more scroll inside the box)
 MESSAGE_WRAP = 470        # px: the control column's width
 BUTTON_TIPS = {"button:restart": "Start the scene again with the pending edits (key r).",
@@ -80,7 +84,7 @@ class Panel:
         self._shown_run_state = None  # (paused, status) as last copied into the widgets
         self._shown_potential_range = None  # the potential plot's y range as last set
         self._text_inputs = [f"input:{field}" for field in NUMERIC_FIELDS] + [
-            "input:steps_per_frame", "input:snapshot", "input:snapshot_frame"]
+            "input:steps_per_frame", "input:speed", "input:snapshot", "input:snapshot_frame"]
 
     # ----------------------------------------------------------------------------------------------- layout
     def build(self):
@@ -152,6 +156,15 @@ class Panel:
             dpg.add_input_text(tag="input:steps_per_frame", width=110, on_enter=True, callback=self._on_steps,
                                default_value=model.steps_per_frame_text)
             self._add_mark("steps_per_frame")
+        with dpg.group(horizontal=True):
+            dpg.add_text(f"{'speed (sim s per s)':<22}")
+            dpg.add_input_text(tag="input:speed", width=110, on_enter=True, callback=self._on_speed,
+                               default_value=model.speed_text)
+            self._add_mark("speed")
+        with dpg.tooltip("input:speed"):
+            dpg.add_text(SPEED_TIP, wrap=360)
+        with dpg.tooltip("input:steps_per_frame"):
+            dpg.add_text(STEPS_TIP, wrap=360)
         # Every field's message in one box of fixed height: a long message wraps inside it and never moves the
         # controls below (the mark beside the field says which one it is about).
         with dpg.child_window(tag="messages", height=MESSAGE_BOX_HEIGHT, width=-1, border=False):
@@ -348,6 +361,11 @@ class Panel:
         self.model.set_steps_per_frame(text)
         self.dpg.set_value("input:steps_per_frame", self.model.steps_per_frame_text)
         self._show_message("steps_per_frame")
+
+    def _on_speed(self, sender, text):
+        self.model.set_speed(text)
+        self.dpg.set_value("input:speed", self.model.speed_text)
+        self._show_message("speed")
 
     def _on_record_to(self, sender, label):
         self.model.record_to = next(where for where, text in RECORD_TO_LABELS.items() if text == label)

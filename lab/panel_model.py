@@ -11,8 +11,9 @@ its values into widgets, so all of it runs and is tested without a display.
   `Message` next to it (`error` tells an error from a pending mark).
 - Run control: `toggle_pause()`, `request_step()` (one step while paused), `key(name)` (the keyboard: Space,
   `.`, `r`, Ctrl+S), `defaults()` (the scene with its default params), `set_steps_per_frame(text)` ("auto"
-  or an integer in [1, 100000]). Auto: as many steps as take FRAME_BUDGET_S of stepping, and no more simulated
-  time than real time at 60 fps. `advance()` runs one displayed frame's steps: a frame that would take more than
+  or an integer in [1, 100000]), `set_speed(text)` (simulated seconds per real second, or "max"; `speed`,
+  `achieved_speed`). Auto: the steps that run `speed` at the frame rate shown, no more than keep the frame
+  within FRAME_TARGET_S (1/30 s) after its drawing (at least FRAME_BUDGET_S of stepping). `advance()` runs one displayed frame's steps: a frame that would take more than
   SLICE_S (0.05 s) is stepped over several displayed frames, so the panel stays responsive (`sliced`); a BlowUp
   pauses the run and `status` says what happened and what to try.
 - `restart(params=None)`: the scene starts again with the pending edits (or exactly `params`); messages, the
@@ -79,8 +80,12 @@ WARMUP_FRAMES = 20          # frames before the steady frame rate is measured (s
 PICK_PIXELS = 6             # "within a few pixels" of the particle's edge
 SLICE_S = 0.05              # at most this much stepping per displayed frame, whatever the steps per frame
 SLICED_NOTE = "stepped in 0.05 s slices"  # short: the message column is narrow
-FRAME_BUDGET_S = 0.0025     # auto steps per frame: at most this much stepping per frame (keeps 60 fps)...
-REAL_TIME_FRAME_S = 1 / 60  # ...and no more simulated time than real time at 60 fps
+FRAME_BUDGET_S = 0.0025     # auto steps per frame: at least this much stepping per frame may be spent...
+FRAME_TARGET_S = 1 / 30     # ...and up to what keeps the frame within this (the panel stays above 30 fps)...
+REAL_TIME_FRAME_S = 1 / 60  # ...and at most `speed` simulated seconds per real second (a frame at 60 fps)
+DEFAULT_SPEED = 1.0         # simulated seconds per real second (None: as fast as the frame budget allows)
+MAX_SPEED = 1e4
+SPEED_TEXT_MAX = "max"
 MAX_STEPS_PER_FRAME = 100_000
 # Text and plot are read by a person, not a camera: refreshing them every 4th frame (15 Hz at 60 fps) is plenty
 # and saves the energy pass over all pairs in the other frames.
@@ -125,7 +130,7 @@ class PanelModel:
         self._controls = Controls(self.session.sim)
         self.view = View(canvas_px)
         self.messages: dict[str, Message] = {field: Message()
-                                             for field in EDIT_FIELDS + ("steps_per_frame", "scene")}
+                                             for field in EDIT_FIELDS + ("steps_per_frame", "speed", "scene")}
         self._steps_per_frame: int | None = None  # None: automatic
         if steps_per_frame is not None:
             ok, msg = self.set_steps_per_frame(steps_per_frame)
@@ -142,8 +147,13 @@ class PanelModel:
         self.speeds: SpeedPlot | None = None
         self.frames_shown = 0
         self._frame_times = collections.deque(maxlen=FPS_WINDOW)
-        self._steady_start = None  # (time, frames shown) once the warm-up is over
+        self._steady_start = None  # (time, frames shown, steps) once the warm-up is over
         self._step_cost = 1e-6 * max(self.sim.n, 1) / 5.0  # seconds per step, refined as it runs
+        self._speed: float | None = DEFAULT_SPEED  # simulated seconds per real second (None: max)
+        self._other_cost = 0.0       # a displayed frame's time outside stepping (drawing, widgets), smoothed
+        self._frame_interval = REAL_TIME_FRAME_S  # real time between displayed frames, smoothed
+        self._stepped_s = 0.0        # stepping time since the last displayed frame
+        self._sim_times = collections.deque(maxlen=FPS_WINDOW)  # (wall, sim.time) of the frames shown
         self._left = 0              # steps of the current frame still to do (a frame stepped in slices)
         self._slicing = None        # (simulation, its steps) after the last slice: a change drops the rest
         self.sliced = False         # whether the last displayed frame was a slice of a longer frame
@@ -244,6 +254,7 @@ class PanelModel:
         self.paused = False
         self.status = Message()
         self.energy_history.clear()
+        self._sim_times.clear()  # a new run's clock starts again
         self.measurements = None
         self.speeds = None
         for field in EDIT_FIELDS + ("scene",):
@@ -397,12 +408,53 @@ class PanelModel:
     def steps_per_frame_text(self) -> str:
         return "auto" if self.steps_per_frame is None else str(self.steps_per_frame)
 
+    def set_speed(self, text) -> tuple[bool, str]:
+        """Simulated seconds per real second: a number in (0, MAX_SPEED], or "max" (as fast as the frame budget
+        allows); a bad value keeps the old one. It sets the auto steps per frame."""
+        raw = str(text).strip().lower()
+        msg = ""
+        if raw in ("", SPEED_TEXT_MAX):
+            self._speed = None
+        else:
+            try:
+                value = float(raw)
+            except ValueError:
+                value = math.nan
+            if 0 < value <= MAX_SPEED:
+                self._speed = value
+            else:
+                msg = f"speed = {text!r}: must be a number in (0, {MAX_SPEED:g}] (simulated s per real s) or 'max'"
+        self.messages["speed"] = Message(msg, error=bool(msg))
+        return not msg, msg
+
+    @property
+    def speed(self) -> float | None:
+        return self._speed
+
+    @property
+    def speed_text(self) -> str:
+        return SPEED_TEXT_MAX if self._speed is None else f"{self._speed:g}"
+
+    @property
+    def achieved_speed(self) -> float:
+        """Simulated seconds per real second over the last FPS_WINDOW frames shown (0 before two)."""
+        if len(self._sim_times) < 2:
+            return 0.0
+        (w0, t0), (w1, t1) = self._sim_times[0], self._sim_times[-1]
+        return max(t1 - t0, 0.0) / max(w1 - w0, 1e-9)
+
     def steps_this_frame(self) -> int:
+        """Fixed steps per frame, or auto: the steps that run `speed` simulated seconds per real second at the
+        frame rate shown (at most 2 x 1/60 s of simulated time a frame), no more than fit in the frame budget
+        (what keeps a frame within FRAME_TARGET_S after its drawing, and at least FRAME_BUDGET_S of stepping)."""
         if self.steps_per_frame is not None:
             return self.steps_per_frame
-        by_budget = FRAME_BUDGET_S / max(self._step_cost, 1e-9)
-        by_real_time = REAL_TIME_FRAME_S / self.sim.params.dt
-        return max(1, int(min(by_budget, by_real_time)))
+        budget = max(FRAME_BUDGET_S, FRAME_TARGET_S - self._other_cost)
+        steps = budget / max(self._step_cost, 1e-9)
+        if self._speed is not None:
+            interval = min(max(self._frame_interval, REAL_TIME_FRAME_S), 2 * REAL_TIME_FRAME_S)
+            steps = min(steps, self._speed * interval / self.sim.params.dt)
+        return max(1, int(steps))
 
     def advance(self) -> int:
         """One displayed frame's stepping (none while paused, one after `request_step`); returns the steps taken.
@@ -433,6 +485,7 @@ class PanelModel:
             return 0
         # Timed apart from the recording (logged in end_frame), so recording does not shrink the auto steps.
         elapsed = time.perf_counter() - t0
+        self._stepped_s += elapsed
         self._step_cost = 0.8 * self._step_cost + 0.2 * elapsed / max(done, 1)
         self.steps_per_s = done / max(elapsed, 1e-9)
         if not self.paused:
@@ -518,10 +571,16 @@ class PanelModel:
     def frame_shown(self, now: float | None = None):
         """Count a displayed frame, shown at `now` (perf_counter seconds; default: now)."""
         now = time.perf_counter() if now is None else now
+        if self._frame_times:
+            interval = now - self._frame_times[-1]
+            self._frame_interval = 0.8 * self._frame_interval + 0.2 * interval
+            self._other_cost = 0.8 * self._other_cost + 0.2 * max(interval - self._stepped_s, 0.0)
+        self._stepped_s = 0.0
         self.frames_shown += 1
         self._frame_times.append(now)
+        self._sim_times.append((now, self.sim.time))
         if self.frames_shown == WARMUP_FRAMES:
-            self._steady_start = (now, self.frames_shown)
+            self._steady_start = (now, self.frames_shown, self.sim.steps)
 
     @property
     def fps(self) -> float:
@@ -534,11 +593,13 @@ class PanelModel:
         """The frame rate after the warm-up, as one line (None before WARMUP_FRAMES frames were shown)."""
         if self._steady_start is None:
             return None
-        t0, f0 = self._steady_start
+        t0, f0, s0 = self._steady_start
         wall = max(self._frame_times[-1] - t0, 1e-9)
         shown = self.frames_shown - f0
+        steps = max(self.sim.steps - s0, 0)  # a restart since begins the count again
         return (f"{shown} frames after {f0} of warm-up in {wall:.2f} s: {shown / wall:.1f} frames/s with "
-                f"{self.sim.n:,d} particles, {self.sim.steps} steps in all")
+                f"{self.sim.n:,d} particles, {steps / wall:,.0f} steps/s ({self.sim.n * steps / wall:,.3g} "
+                f"particle-steps/s) at speed {self.speed_text}, {self.sim.steps} steps in all")
 
     def refresh_readouts(self) -> bool:
         """Every READOUT_EVERY-th frame (and the first two): sample the energy and rebuild `stats_lines`.
@@ -556,7 +617,7 @@ class PanelModel:
         bath = f"bath at {sim.params.thermostat_target:.4g}" if sim.params.thermostat_on else "bath off"
         steps = self.steps_this_frame() if not self.paused else 0
         p = m.pressure
-        # Seven short lines: they share the right column with the controls and the potential diagram.
+        # Eight short lines: they share the right column with the controls and the potential diagram.
         outside = sim.escaped()
         self.stats_lines = [
             f"FPS {self.fps:6.1f}    t = {sim.time:.{time_decimals(sim.params.dt)}f} s    frame {sim.frame}"
@@ -569,6 +630,8 @@ class PanelModel:
             f"pressure: virial {p.virial:.4g}   wall {p.wall:.4g} (over the last {p.window:.3g} s)",
             f"energy error {self.watchdog.energy_error:.2g}   collision gain {self.watchdog.collision_gain:.2g}   "
             f"picked {sim.picked if sim.picked is not None else '-'}" + ("   PAUSED" if self.paused else ""),
+            f"speed {self.speed_text} sim s per s (achieved {self.achieved_speed:.3g})   "
+            f"steps/s {self.achieved_speed / sim.params.dt:,.0f}",
         ]
         return True
 

@@ -311,3 +311,32 @@ def test_every_field_has_a_tooltip_with_its_meaning_unit_range_and_when_it_appli
         assert f"unit: {described['unit']}" in text
     if described["kind"] != "bool":
         assert described["range"][1:] in text
+
+
+def test_speed_sets_the_auto_steps_within_the_frame_budget(model):
+    from lab.panel_model import FRAME_TARGET_S
+    dt = model.sim.params.dt
+    model._step_cost = 1e-6           # cheap steps: the speed decides
+    assert model.speed == 1.0 and model.steps_this_frame() == int(REAL_TIME_FRAME_S / dt)
+    assert model.set_speed("0.25") == (True, "") and model.steps_this_frame() == int(0.25 * REAL_TIME_FRAME_S / dt)
+    for bad in ("0", "-1", "fast", "1e9"):
+        ok, msg = model.set_speed(bad)
+        assert not ok and msg.startswith("speed =") and "'max'" in msg and model.speed == 0.25
+    model._step_cost = 1e-3           # 1 ms a step, 10 ms a frame of drawing: 23 steps keep the frame in 1/30 s
+    model._other_cost = 0.010
+    assert model.set_speed("max")[0] and model.speed is None and model.speed_text == "max"
+    assert model.steps_this_frame() == int((FRAME_TARGET_S - 0.010) / 1e-3)
+    model.set_speed("1")
+    assert model.steps_this_frame() == int((FRAME_TARGET_S - 0.010) / 1e-3)  # the budget binds before the speed
+    # The achieved speed: simulated seconds per real second over the frames shown.
+    model.set_speed("max")
+    for k in range(10):
+        model.sim.step(10)
+        model.frame_shown(now=100.0 + 0.1 * k)
+    assert model.achieved_speed == pytest.approx(10 * dt / 0.1, rel=1e-9)
+    k = 10
+    while not model.refresh_readouts():  # the read-outs come every few frames
+        model.sim.step(10)
+        model.frame_shown(now=100.0 + 0.1 * k)
+        k += 1
+    assert any(line.startswith("speed max sim s per s (achieved 0.01)") for line in model.stats_lines)
