@@ -268,16 +268,12 @@ def main(argv=None) -> int:
 
 
 def _note_if_compiling():
-    """On the first run after an install numba compiles the physics kernels (about half a minute on two cores):
+    """On the first run after an install numba compiles the physics kernels (72 s headless on two cores, README):
     say so, so the wait is not taken for a hang. Silent when the cache is there, or when it cannot be inspected
     (the cache locator is numba's private API, hence the guard)."""
-    try:
-        from sim.engine import advance
-        index = advance._cache._cache_file._index_path
-    except Exception:
-        return
-    if not os.path.exists(index):
-        sys.stderr.write("particle-lab: first run: numba is compiling the physics kernels (about half a minute; "
+    from .warmup import kernels_cached
+    if kernels_cached() is False:
+        sys.stderr.write("particle-lab: first run: numba is compiling the physics kernels (about a minute on two cores; "
                          "later runs load them from its cache in under a second)\n")
         sys.stderr.flush()
 

@@ -15,7 +15,10 @@ call a model method and copy the model's values and messages back into the widge
 model in canvas pixels.
 
 `Panel.frame()` runs one frame (mouse, simulation steps, drawing, widgets, render); `run(frames, screenshot)`
-loops until the window closes or `frames` frames have been shown, then optionally saves the frame buffer.
+loops until the window closes or `frames` frames have been shown, then optionally saves the frame buffer. On a
+first start (numba's cache empty) `run` compiles the kernels in the background (`start_warm_up`, lab.warmup):
+the window opens at once with a progress window (`window:starting`) and the scene runs when they are ready;
+`warm_up_seconds` and `first_frame_seconds` (since the process started) say how long that took.
 Every field's message is in one box of fixed height under the fields (`messages`: a long one wraps there and
 moves nothing), with a mark beside the field (`mark:<field>`: `*` pending, `!` error); each field has a tooltip
 from Params' metadata (lab.controls.tooltip); keys (`press_key`: Space, `.`, `r`, Ctrl+S) act unless a text box
@@ -33,6 +36,7 @@ from __future__ import annotations
 import os
 import pathlib
 import sys
+import time
 
 from sim import INTEGRATORS, Params
 
@@ -83,6 +87,10 @@ class Panel:
         self._mouse_was_down = False
         self._shown_run_state = None  # (paused, status) as last copied into the widgets
         self._shown_potential_range = None  # the potential plot's y range as last set
+        self._warm_up = None  # lab.warmup.WarmUp while the kernels compile on a first start
+        self.warm_up_seconds = None   # how long that took (None: the kernels were in the cache)
+        self.first_frame_seconds = None  # from the process's start (else run()'s) to the first frame drawn
+        self._run_started = None
         self._text_inputs = [f"input:{field}" for field in NUMERIC_FIELDS] + [
             "input:steps_per_frame", "input:speed", "input:snapshot", "input:snapshot_frame"]
 
@@ -488,15 +496,58 @@ class Panel:
             self.model.release()
         self._mouse_was_down = down
 
+    def start_warm_up(self, warm_up=None):
+        """On a first start (no kernels in numba's cache) compile them in the background (lab.warmup) while the
+        window shows how long it has been; the scene runs when they are ready."""
+        from .warmup import WarmUp, kernels_cached
+        if warm_up is None and kernels_cached() is not False:
+            return
+        self._warm_up = WarmUp() if warm_up is None else WarmUp(warm_up)
+        dpg = self.dpg
+        with dpg.window(tag="window:starting", label="particle-lab is starting", no_close=True, no_collapse=True,
+                        no_move=True, modal=False, width=430, height=90, pos=(CANVAS_PX // 2 - 215, CANVAS_PX // 2)):
+            dpg.add_text("", tag="text:starting", wrap=410)
+        self._show_warm_up()
+
+    def _show_warm_up(self):
+        w = self._warm_up
+        self.dpg.set_value("text:starting", f"First start after an install: numba is compiling the physics kernels "
+                                            f"(once; later starts take under a second). {w.seconds:.0f} s so far.")
+
+    def _warming(self) -> bool:
+        """While the kernels compile: show the progress, render, and nothing else (no kernel may run)."""
+        w = self._warm_up
+        if w is None:
+            return False
+        if not w.done:
+            self._show_warm_up()
+            self.dpg.render_dearpygui_frame()
+            self.dpg.run_callbacks(self.dpg.get_callback_queue())
+            time.sleep(0.1)  # ten frames a second are enough for a progress line; the compiler needs the GIL
+            return True
+        self.dpg.delete_item("window:starting")
+        self.warm_up_seconds = w.seconds
+        if w.error:
+            self.model.status = self.model.status._replace(text=f"Warm-up failed ({w.error}); starting anyway.")
+        self._warm_up = None
+        return False
+
     def frame(self):
         if self.dpg is None:
             self.build()
+        if self._warming():
+            return
         self._handle_mouse()
         note = self.model.messages["steps_per_frame"]
         self.model.advance()
         if self.model.messages["steps_per_frame"] is not note:  # slicing began or ended: said by the field
             self._show_message("steps_per_frame")
         self.renderer.draw(self.model.sim, self._canvas)
+        if self.first_frame_seconds is None and self._run_started is not None:
+            from .warmup import seconds_since_process_start
+            since_start = seconds_since_process_start()
+            self.first_frame_seconds = (since_start if since_start is not None
+                                        else time.perf_counter() - self._run_started)
         if self.model.refresh_readouts():
             self._show_readouts()
         self._show_run_state()
@@ -526,7 +577,9 @@ class Panel:
             self.dpg = None
 
     def run(self, frames: int | None = None, screenshot=None) -> int:
+        self._run_started = time.perf_counter()
         self.build()
+        self.start_warm_up()
         try:
             while self.running() and (frames is None or self.model.frames_shown < frames):
                 self.frame()
@@ -543,4 +596,8 @@ def run_panel(frames=None, screenshot=None, params: Params | None = None, steps_
     code = panel.run(frames=frames, screenshot=screenshot)
     if report and panel.model.steady_report() is not None:
         print(panel.model.steady_report())
+    if report and panel.first_frame_seconds is not None:
+        compiled = ("with the kernels in numba's cache" if panel.warm_up_seconds is None else
+                    f"after compiling the kernels ({panel.warm_up_seconds:.1f} s, first start)")
+        print(f"first frame drawn {panel.first_frame_seconds:.1f} s after the process started, {compiled}")
     return code

@@ -426,3 +426,37 @@ def test_the_energy_plot_fits_its_lines_with_a_margin(driver):
     t_lo, t_hi = panel.dpg.get_axis_limits("axis:x")
     times = panel.dpg.get_value("series:conserved")[0]
     assert t_lo <= min(times) and max(times) <= t_hi
+
+
+def test_a_first_start_shows_its_progress_and_runs_nothing_until_the_kernels_are_compiled(driver, output_dir):
+    # A cold numba cache: the kernels compile in the background (here a stand-in that takes 1.5 s) while the
+    # window says so; no step, no drawing kernel runs until they are ready, then the scene starts.
+    panel = driver.panel
+    dpg = panel.dpg
+    steps = panel.model.sim.steps
+    panel.start_warm_up(warm_up=lambda: time.sleep(1.5))
+    driver.frames(3)
+    assert dpg.does_item_exist("window:starting") and "compiling the physics kernels" in dpg.get_value(
+        "text:starting")
+    assert panel.model.sim.steps == steps
+    panel.screenshot(output_dir / "panel-first-start.png")
+    deadline = time.time() + 30
+    while dpg.does_item_exist("window:starting") and time.time() < deadline:
+        driver.frames(1)
+    assert not dpg.does_item_exist("window:starting") and panel.warm_up_seconds >= 1.5
+    driver.frames(3)
+    assert panel.model.sim.steps > steps
+
+
+def test_the_kernel_cache_check_and_the_warm_up_itself():
+    from lab.warmup import WarmUp, kernels_cached, warm_up
+    assert kernels_cached() is True  # this process has run the kernels, so numba's cache holds them
+    w = WarmUp(warm_up)
+    deadline = time.time() + 300
+    while not w.done and time.time() < deadline:
+        time.sleep(0.05)
+    assert w.done and w.error is None and w.seconds > 0
+    failing = WarmUp(lambda: 1 / 0)
+    while not failing.done:
+        time.sleep(0.01)
+    assert "ZeroDivisionError" in failing.error
