@@ -221,3 +221,25 @@ def test_viewer_opens_the_recording_and_shows_it(tmp_path, output_dir):
     w, h, distinct, std = image_stats(shot)
     assert w >= 1280 and h >= 800
     assert distinct > 50 and std > 5  # a real picture (panels, plots, particles), not a blank frame
+
+
+def test_spawn_finds_this_environments_viewer_when_path_lacks_it(tmp_path):
+    # A venv that is not activated: its bin/ is not on PATH, and Rerun spawns the viewer by name from PATH. The
+    # recorder puts this interpreter's scripts folder first; the spawn is replaced by a probe (a real spawned
+    # viewer would listen on all interfaces), which reports what PATH resolves `rerun` to at that moment.
+    venv_bin = str(pathlib.Path(sys.executable).parent)
+    probe = (
+        "import os, shutil, rerun as rr\n"
+        "from sim import Params, Simulation\n"
+        "from lab.recorder import Recorder\n"
+        "seen = []\n"
+        "rr.RecordingStream.spawn = lambda self, **kw: seen.append(shutil.which('rerun'))\n"
+        "rr.RecordingStream.flush = lambda self, **kw: None\n"
+        "assert shutil.which('rerun') is None or not shutil.which('rerun').startswith(" + repr(venv_bin) + ")\n"
+        "rec = Recorder(Simulation(Params(grid_size=3)), spawn=True)\n"
+        "print(seen[0])\n")
+    path = os.pathsep.join(p for p in os.environ.get("PATH", "").split(os.pathsep) if p != venv_bin)
+    r = subprocess.run([sys.executable, "-c", probe], cwd=ROOT, env={**os.environ, "PATH": path},
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert r.stdout.strip() == os.path.join(venv_bin, "rerun")
