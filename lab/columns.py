@@ -6,9 +6,12 @@ of rows each), `columns_of` the archetype's `columns` (rr.Points2D.columns, rr.S
 the fields, concatenated over the frames, into component columns; `key` (default the entity) tells apart two
 archetypes logged to one entity. `flush()` sends each buffer as one call on the timelines `frame` (sequence) and
 `sim_time` (seconds) and empties them, the keys named in `last` after all others (so a file cut between two
-sends has a frame's marker only if its other parts are there); `nbytes` is what the buffers hold, `frames` how many frames the fullest
-holds; `add_list` is the quick form for a few numbers. Why: one `log` call costs tens of microseconds of Python whatever it carries, which at 1,000 particles is
-more than a whole frame's steps; a column of ten frames costs about what one frame did.
+sends has a frame's marker only if its other parts are there); `nbytes` is what the buffers hold, `frames` how
+many frames the fullest holds; `add_list` is the quick form for a few numbers. `component_columns` builds the
+columns from Rerun's component batches where it can (its archetypes' `columns` check element by element);
+`time_indexes` gives a batch's two timelines as arrays. Why: one `log` call costs tens of microseconds of Python
+whatever it carries, which at 1,000 particles is more than a whole frame's steps; a column of many frames costs
+about what one frame did.
 """
 
 from __future__ import annotations

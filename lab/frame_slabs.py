@@ -6,8 +6,8 @@ particle, at most `max_arrows`) for a run of `n` particles. `add(sim, frame, tim
 cells)` fills the next frame in place: the positions and the colours (lab.palette.packed_colors) and the arrows,
 each in one compiled pass: the force scaled by r0^2 / lambda and clipped at 2 r0, so one clamped pair does not
 hide the rest. `full` says the slabs hold `capacity` frames; `flush(rec)` sends what they hold (two
-`send_columns` calls, on the timelines `frame` and `sim_time`) and empties them; `nbytes` is a frame's size; a flush hands its arrays to Rerun and
-allocates new ones.
+`send_columns` calls, on the timelines `frame` and `sim_time`) and empties them; `nbytes` is a frame's size.
+A flush hands its arrays to Rerun, which reads them later on its own threads, and allocates new ones.
 `capacity_for(n, max_arrows, nbytes)` is the number of frames that fit in `nbytes` (at least 1).
 Why: at 1,000 particles a frame's steps take well under a millisecond, and each numpy operation or Rerun call per
 frame costs microseconds of Python; here a frame costs two compiled calls, and Rerun one call per batch.

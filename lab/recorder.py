@@ -9,8 +9,9 @@ Contract.
   `world/particles` (Points2D: positions and colours by speed or by partition cell, the picked one yellow, every
   frame; radii when the picked particle changes), `world/forces` (Arrows2D of the net force, scaled by
   r0^2/lambda and thinned to at most `max_arrows`), `world/partition` (LineStrips2D of the partition's lattice,
-  cells of 2 r0, over the box and wherever the run's grid reaches: logged when that grows), `world/collisions` (Points2D at the contacts of the
-  frame with `particle` and `obstacle` ids, an empty batch once after the last contact) with
+  cells of 2 r0, over the box and wherever the run's grid reaches: logged when that grows), `world/collisions`
+  (Points2D at the contacts of the frame with `particle` and `obstacle` ids, an empty batch once after the last
+  contact) with
   `world/collisions/normals` (Arrows2D), `world/drag` (the spring while a particle is dragged, cleared after),
   and `metrics/...` Scalars. The particles and forces are packed into preallocated slabs by compiled passes
   (lab.frame_slabs); they, the contacts, the scalars and the state's per-frame parts go to Rerun as columns
@@ -352,6 +353,8 @@ class Recorder:
         self._time_set = False  # Rerun's clock is set only if this frame logs something itself (self._at)
         cells = sim.cell_of() if p.show_partition else None  # a sort into cells: only when the colours need it
         if self._slabs is None or self._slabs.n != sim.n:
+            if self._slabs is not None:  # another simulation's frames: sent before they are replaced
+                self._slabs.flush(self.rec)
             self._slabs = ParticleSlabs(sim.n, self.max_arrows, min(FLUSH_FRAMES, capacity_for(
                 sim.n, self.max_arrows, FLUSH_BYTES)))
         self._slabs.add(sim, frame, now, p.show_partition, speed_scale(p), cells)

@@ -575,6 +575,7 @@ class Simulation:
         `pair_sums` (over the neighbour list when it can); psi6 needs a sort into cells (psi6=False: left out,
         nan), which then serves the pair sums too."""
         if psi6:
+            self._sums_wanted = True  # the energy is read every frame: the next call's pass takes the sums
             grid, spos, scell, cell_start = self._cell_order()
             pair_energy, pair_virial = F.grid_pair_sums(spos, scell, cell_start, grid, self._law)
             order = I.psi6_cells(spos, scell, cell_start, grid, I.PSI6_SHELL * self.params.spacing)
