@@ -326,9 +326,12 @@ def test_the_gas_scene_and_a_bad_time_constant(driver, output_dir):
 
 
 def block_row(shot, panel):
-    """The mean canvas row of the particles' (blue) pixels: smaller is higher up."""
+    """The mean canvas row of the particles' pixels (whatever their speed's colour: what differs from the static
+    scene): smaller is higher up."""
     canvas = canvas_pixels(shot, panel)
-    rows, _ = np.nonzero((canvas[..., 2] > 150) & (canvas[..., 0] < 120))
+    scene = np.rint(panel.renderer._background * 255.0)
+    rows, _ = np.nonzero(np.abs(canvas - scene).max(axis=2) > 60)
+    assert rows.size > 0, "no particle in the picture"
     return rows.mean()
 
 
