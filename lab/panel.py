@@ -21,10 +21,14 @@ the window opens at once with a progress window (`window:starting`) and the scen
 `warm_up_seconds` and `first_frame_seconds` (since the process started) say how long that took.
 Every field's message is in one box of fixed height under the fields (`messages`: a long one wraps there and
 moves nothing), with a mark beside the field (`mark:<field>`: `*` pending, `!` error); each field has a tooltip
-from Params' metadata (lab.controls.tooltip); keys (`press_key`: Space, `.`, `r`, Ctrl+S) act unless a text box
+from Params' metadata (lab.controls.tooltip); keys (`press_key`: Space, `.`, `r`, Ctrl+S, `f`, `h`) act unless a text box
 has the keyboard; the energy and speed plots fit their axes to the data with a margin.
+The canvas grows and shrinks with the window (`follow_window`: what is left beside CONTROLS_PX and above
+BELOW_CANVAS_PX); the wheel over it zooms about the pointer, a drag that starts on empty space pans, "Fit all"
+(key f) shows every particle and "Box" (key h) the box again (PanelModel's view).
 Item tags are stable for tests: `input:<field>`, `msg:<field>`, `mark:<field>`, `check:<field>`, `input:integrator`,
-`input:steps_per_frame`, `input:speed`, `input:scene`, `msg:scene`, `button:restart`, `button:defaults`, `button:pause`, `button:step`,
+`input:steps_per_frame`, `input:speed`, `input:scene`, `msg:scene`, `button:restart`, `button:defaults`,
+`button:pause`, `button:step`, `button:fit`, `button:home`,
 `button:heat`, `button:cool`, `button:reverse`, `slider:rewind`, `button:save`, `button:load`,
 `input:snapshot`, `input:snapshot_frame`, `text:snapshot`, `check:record`, `radio:record_to`, `text:record`, `text:stats`, `text:status`,
 `canvas`, `plot:energy`, `plot:speeds` (series `series:speed_density`, `series:rayleigh`), `plot:potential`
@@ -66,7 +70,15 @@ BUTTON_TIPS = {"button:restart": "Start the scene again with the pending edits (
                "button:pause": "Pause or resume the run (key Space).",
                "button:step": "One time step while paused (key . pauses and steps).",
                "button:reverse": "Negate every velocity: velocity Verlet retraces its steps.",
-               "button:defaults": "Start the scene again with every field at its default."}
+               "button:defaults": "Start the scene again with every field at its default.",
+               "button:fit": "Zoom and pan so that every particle is in view, those outside the box too (key f).\n"
+                             "The wheel over the picture zooms about the pointer; a drag that starts on empty "
+                             "space pans.",
+               "button:home": "Show the box as at the start (key h). The wheel over the picture zooms about the "
+                              "pointer; a drag that starts on empty space pans."}
+CONTROLS_PX = 500         # the control column's share of the window's width...
+BELOW_CANVAS_PX = 190     # ...and the plots' share of its height: the canvas has the rest
+MIN_CANVAS_PX = 200
 
 
 def display_available():
@@ -85,6 +97,7 @@ class Panel:
         self.dpg = None
         self._canvas = None
         self._mouse_was_down = False
+        self._retired = None  # (texture, buffer) replaced by a resize, deleted after the next frame
         self._shown_run_state = None  # (paused, status) as last copied into the widgets
         self._shown_potential_range = None  # the potential plot's y range as last set
         self._warm_up = None  # lab.warmup.WarmUp while the kernels compile on a first start
@@ -104,12 +117,8 @@ class Panel:
         # Callbacks run on this thread, between frames (Dear PyGui would otherwise run them on a thread of its
         # own, racing the simulation step).
         dpg.configure_app(manual_callback_management=True)
-        self._canvas = blank(CANVAS_PX)
-        with dpg.texture_registry():
-            # A raw texture reads our float32 buffer in place: drawing into self._canvas is all a frame needs, no
-            # copy through set_value (which cost ~4.5 ms a frame at 600 x 600).
-            dpg.add_raw_texture(CANVAS_PX, CANVAS_PX, self._canvas.reshape(-1), format=dpg.mvFormat_Float_rgb,
-                                tag="canvas_texture")
+        dpg.add_texture_registry(tag="textures")
+        self._new_canvas_texture()
         with dpg.theme(tag="theme:pending"):
             with dpg.theme_component(dpg.mvAll):
                 dpg.add_theme_color(dpg.mvThemeCol_Text, AMBER)
@@ -122,7 +131,7 @@ class Panel:
         with dpg.window(tag="main", label="particle-lab"):
             with dpg.group(horizontal=True):
                 with dpg.group():
-                    dpg.add_image("canvas_texture", tag="canvas")
+                    dpg.add_image(self._texture, tag="canvas")
                     with dpg.group(horizontal=True):
                         self._build_energy_plot()
                         self._build_speed_plot()
@@ -130,9 +139,11 @@ class Panel:
                     self._build_controls()
         with dpg.handler_registry():
             for key, name in ((dpg.mvKey_Spacebar, "space"), (dpg.mvKey_Period, "."), (dpg.mvKey_R, "r"),
-                              (dpg.mvKey_S, "s")):
+                              (dpg.mvKey_S, "s"), (dpg.mvKey_F, "f"), (dpg.mvKey_H, "h")):
                 dpg.add_key_press_handler(key, callback=lambda s, a, name: self.press_key(name), user_data=name)
-        dpg.create_viewport(title="particle-lab", width=CANVAS_PX + 500, height=CANVAS_PX + 190, vsync=self.vsync)
+            dpg.add_mouse_wheel_handler(callback=lambda s, clicks: self.wheel(clicks))
+        dpg.create_viewport(title="particle-lab", width=CANVAS_PX + CONTROLS_PX, height=CANVAS_PX + BELOW_CANVAS_PX,
+                            vsync=self.vsync)
         dpg.setup_dearpygui()
         dpg.show_viewport()
         dpg.set_primary_window("main", True)
@@ -179,11 +190,15 @@ class Panel:
             for field in MESSAGE_FIELDS:
                 dpg.add_text("", tag=f"msg:{field}", wrap=MESSAGE_WRAP, show=False)
         with dpg.group(horizontal=True):
-            dpg.add_button(label="Restart", tag="button:restart", width=72, callback=lambda: self.restart())
-            dpg.add_button(label="Pause", tag="button:pause", width=72, callback=lambda: self.toggle_pause())
-            dpg.add_button(label="Step", tag="button:step", width=72, callback=lambda: self.model.request_step())
-            dpg.add_button(label="Reverse", tag="button:reverse", width=72, callback=lambda: self.reverse())
-            dpg.add_button(label="Defaults", tag="button:defaults", width=72, callback=lambda: self.defaults())
+            # One row for the run and the view (the column has no height to spare: the diagram takes the rest).
+            dpg.add_button(label="Restart", tag="button:restart", width=60, callback=lambda: self.restart())
+            dpg.add_button(label="Pause", tag="button:pause", width=56, callback=lambda: self.toggle_pause())
+            dpg.add_button(label="Step", tag="button:step", width=44, callback=lambda: self.model.request_step())
+            dpg.add_button(label="Reverse", tag="button:reverse", width=60, callback=lambda: self.reverse())
+            dpg.add_button(label="Defaults", tag="button:defaults", width=66, callback=lambda: self.defaults())
+            dpg.add_spacer(width=6)
+            dpg.add_button(label="Fit all", tag="button:fit", width=60, callback=lambda: self.fit_particles())
+            dpg.add_button(label="Box", tag="button:home", width=36, callback=lambda: self.home_view())
         for tag, tip in BUTTON_TIPS.items():
             with dpg.tooltip(tag):
                 dpg.add_text(tip)
@@ -243,7 +258,7 @@ class Panel:
 
     def _build_energy_plot(self):
         dpg = self.dpg
-        with dpg.plot(tag="plot:energy", height=PLOT_HEIGHT, width=CANVAS_PX // 2 - 4, no_menus=True):
+        with dpg.plot(tag="plot:energy", height=PLOT_HEIGHT, width=self.model.view.width // 2 - 4, no_menus=True):
             # Outside, above the axes: inside, the legend hid the conserved line where it runs along the top.
             dpg.add_plot_legend(outside=True, location=dpg.mvPlot_Location_North, horizontal=True)
             # auto_fit: the axes follow the data every frame; the data change only at read-outs, so no jitter.
@@ -255,7 +270,7 @@ class Panel:
 
     def _build_speed_plot(self):
         dpg = self.dpg
-        with dpg.plot(tag="plot:speeds", height=PLOT_HEIGHT, width=CANVAS_PX // 2 - 4, no_menus=True):
+        with dpg.plot(tag="plot:speeds", height=PLOT_HEIGHT, width=self.model.view.width // 2 - 4, no_menus=True):
             dpg.add_plot_legend(location=dpg.mvPlot_Location_NorthEast)  # the tail of the histogram is low
             dpg.add_plot_axis(dpg.mvXAxis, label="speed |v - v_cm|", tag="axis:speed_x", auto_fit=True)
             with dpg.plot_axis(dpg.mvYAxis, label="density", tag="axis:speed_y", auto_fit=True):
@@ -307,6 +322,44 @@ class Panel:
         if self.model.key(name) == "restart":
             self._show_all()
         self._show_run_state()
+
+    def wheel(self, clicks):
+        """The mouse wheel: zooms about the pointer when it is over the picture (PanelModel.zoom)."""
+        col, row = self.canvas_pixel()
+        self.model.zoom(col, row, clicks)
+
+    def fit_particles(self):
+        self.model.fit_particles()
+
+    def home_view(self):
+        self.model.home_view()
+
+    def _new_canvas_texture(self):
+        """A canvas buffer and a raw texture of the view's size: the texture reads the buffer in place, so drawing
+        into self._canvas is all a frame needs, no copy through set_value (which cost ~4.5 ms a frame at 600 x 600)."""
+        dpg, v = self.dpg, self.model.view
+        self._texture_count = getattr(self, "_texture_count", 0) + 1
+        self._texture = f"canvas_texture:{self._texture_count}"
+        self._canvas = blank(v.width, v.height)
+        dpg.add_raw_texture(v.width, v.height, self._canvas.reshape(-1), format=dpg.mvFormat_Float_rgb,
+                            tag=self._texture, parent="textures")
+
+    def follow_window(self):
+        """The canvas takes what the window has beside the controls and above the plots: after a resize, a new
+        buffer and texture of that size (the old texture is deleted once the image shows the new one)."""
+        dpg, v = self.dpg, self.model.view
+        width = max(MIN_CANVAS_PX, dpg.get_viewport_client_width() - CONTROLS_PX)
+        height = max(MIN_CANVAS_PX, dpg.get_viewport_client_height() - BELOW_CANVAS_PX)
+        if (width, height) == (v.width, v.height):
+            return False
+        old_texture, old_canvas = self._texture, self._canvas
+        self.model.resize_canvas(width, height)
+        self._new_canvas_texture()
+        dpg.configure_item("canvas", texture_tag=self._texture, width=width, height=height)
+        for plot in ("plot:energy", "plot:speeds"):
+            dpg.configure_item(plot, width=width // 2 - 4)
+        self._retired = (old_texture, old_canvas)  # the buffer lives as long as its texture
+        return True
 
     def defaults(self):
         """Defaults button: the scene with its default params."""
@@ -478,7 +531,7 @@ class Panel:
 
     # ----------------------------------------------------------------------------------------------- frame loop
     def canvas_pixel(self):
-        """The mouse in canvas pixels (col, row); outside the canvas when not within [0, CANVAS_PX)."""
+        """The mouse in canvas pixels (col, row); outside the canvas unless `model.view.contains` it."""
         dpg = self.dpg
         mx, my = dpg.get_mouse_pos(local=False)
         x0, y0 = dpg.get_item_rect_min("canvas")
@@ -537,6 +590,10 @@ class Panel:
             self.build()
         if self._warming():
             return
+        if self._retired is not None:  # the image showed the new texture in the last frame
+            self.dpg.delete_item(self._retired[0])
+            self._retired = None
+        self.follow_window()
         self._handle_mouse()
         note = self.model.messages["steps_per_frame"]
         self.model.advance()

@@ -27,9 +27,12 @@ its values into widgets, so all of it runs and is tested without a display.
   HEAT_FACTOR. Heat starts from no less than HEAT_FLOOR_OVER_LAMBDA * lambda (a state at rest, T = 0, would
   otherwise stay at rest: 1.25 x 0 = 0). Both go through `edit`, so a target out of range is refused with the
   field's message.
-- Picking, in canvas pixels (col, row) of a `canvas_px` square canvas (`view` maps them to the world):
-  `press(col, row)` picks the particle nearest the pointer if one is within PICK_PIXELS of its drawn disc,
-  `move(col, row)` drags the picked one's spring target there, `release()` lets go.
+- Picking and the view, in canvas pixels (col, row) (`view`, lab.raster.View, maps them to the world; it starts
+  on the box as a `canvas_px` square): `press(col, row)` picks the particle nearest the pointer if one is within
+  PICK_PIXELS of its drawn disc, `move(col, row)` drags the picked one's spring target there, `release()` lets
+  go; a press on empty space pans the view as the pointer moves instead. `zoom(col, row, clicks)` (the wheel)
+  zooms by ZOOM_STEP a click about the pointer, `fit_particles()` shows every particle (key f), `home_view()`
+  the box again (key h), `resize_canvas(width, height)` follows the window.
 - Recording: `set_recording(on)`, to `recordings/<timestamp>.rrd` (`record_to = "file"`) or to a spawned Rerun
   viewer (`record_to = "viewer"`); a recorder that cannot start leaves recording off and `record_text` says why.
 - Time control. `reverse()` negates every velocity (`Simulation.reverse`) and `status` says in one line what to
@@ -71,13 +74,15 @@ from .controls import BOOL_FIELDS, NUMERIC_FIELDS, Controls
 from .history import History
 from .instrument_plots import PotentialPlot, SpeedPlot, potential_plot, speed_plot
 from .raster import View
-from .renderer import disc_radius_px
+from .renderer import disc_radius_px, surface_offset
 from .scene_choice import SCENE_CHOICES, SEED_DEMO, build_simulation, scene_params
 from .session import Session
 
 CANVAS_PX = 600
 WARMUP_FRAMES = 20          # frames before the steady frame rate is measured (start-up, first compiles)
 PICK_PIXELS = 6             # "within a few pixels" of the particle's edge
+ZOOM_STEP = 1.2             # the view's magnification per wheel click
+FIT_MARGIN = 0.05           # "fit all" leaves this share of the particles' extent around them
 SLICE_S = 0.05              # at most this much stepping per displayed frame, whatever the steps per frame
 SLICED_NOTE = "stepped in 0.05 s slices"  # short: the message column is narrow
 FRAME_BUDGET_S = 0.0025     # auto steps per frame: at least this much stepping per frame may be spent...
@@ -129,6 +134,7 @@ class PanelModel:
         self.session = Session(build_simulation(scene, params if params is not None else scene_params(scene)))
         self._controls = Controls(self.session.sim)
         self.view = View(canvas_px)
+        self._pan_from = None  # the pointer's last canvas pixel while a press on empty space pans the view
         self.messages: dict[str, Message] = {field: Message()
                                              for field in EDIT_FIELDS + ("steps_per_frame", "speed", "scene")}
         self._steps_per_frame: int | None = None  # None: automatic
@@ -205,7 +211,8 @@ class PanelModel:
 
     def key(self, name: str) -> str | None:
         """A key pressed over the window (not while typing into a field): "space" pauses or resumes, "." steps
-        once (pausing first), "r" restarts, "ctrl+s" saves a snapshot. Returns the action's name, or None."""
+        once (pausing first), "r" restarts, "ctrl+s" saves a snapshot, "f" fits all particles into the view, "h"
+        shows the box again. Returns the action's name, or None."""
         if name == "space":
             self.toggle_pause()
             return "pause" if self.paused else "resume"
@@ -219,6 +226,12 @@ class PanelModel:
         if name == "ctrl+s":
             self.save()
             return "save"
+        if name == "f":
+            self.fit_particles()
+            return "fit"
+        if name == "h":
+            self.home_view()
+            return "home"
         return None
 
     def choose_scene(self, name: str) -> tuple[bool, str]:
@@ -503,24 +516,54 @@ class PanelModel:
         self.history.offer(self.sim)
         return steps
 
-    # ------------------------------------------------------------------------------------------- picking
+    # ------------------------------------------------------------------------------------------- picking, view
     def press(self, col: float, row: float) -> int | None:
-        """Pointer pressed at canvas pixel (col, row): pick the nearest particle within PICK_PIXELS of its disc."""
+        """Pointer pressed at canvas pixel (col, row): pick the nearest particle within PICK_PIXELS of its disc;
+        on empty space, start panning the view instead. Returns the particle picked (None: none)."""
         v = self.view
-        if not (0 <= col < v.size and 0 <= row < v.size):
+        if not v.contains(col, row):
             return None
         x, y = v.to_world(col, row)
         radius_px = PICK_PIXELS + disc_radius_px(self.sim.params, v)
-        return self.sim.pick(x, y, radius=radius_px / v.scale)
+        picked = self.sim.pick(x, y, radius=radius_px / v.scale)
+        self._pan_from = None if picked is not None else (col, row)
+        return picked
 
     def move(self, col: float, row: float):
-        """Pointer held at canvas pixel (col, row): the picked particle's spring pulls towards it."""
+        """Pointer held at canvas pixel (col, row): the picked particle's spring pulls towards it, or, when the
+        press was on empty space, the picture follows the pointer."""
         if self.sim.picked is not None:
             self.sim.drag_to(*self.view.to_world(col, row))
+        elif self._pan_from is not None:
+            self.view.pan(col - self._pan_from[0], row - self._pan_from[1])
+            self._pan_from = (col, row)
 
     def release(self):
+        self._pan_from = None
         if self.sim.picked is not None:
             self.sim.release()
+
+    def zoom(self, col: float, row: float, clicks: float):
+        """Mouse wheel at canvas pixel (col, row): ZOOM_STEP per click in (positive) or out, about that point; a
+        wheel outside the canvas does nothing (it scrolls the controls)."""
+        if self.view.contains(col, row):
+            self.view.zoom_at(col, row, ZOOM_STEP ** clicks)
+
+    def fit_particles(self):
+        """"Fit all": the view shows every particle (those flung outside the box too), with a margin."""
+        pos = self.sim.pos  # finite: a blow-up leaves the last good state (sim.guard)
+        lo, hi = pos.min(axis=0), pos.max(axis=0)
+        margin = max(FIT_MARGIN * float((hi - lo).max()), 3 * surface_offset(self.sim.params))
+        self.view.fit(lo[0] - margin, lo[1] - margin, hi[0] + margin, hi[1] + margin)
+
+    def home_view(self):
+        """The box, as at the start."""
+        self.view.home()
+
+    def resize_canvas(self, width: int, height: int):
+        """The canvas has grown or shrunk to width x height pixels: the view keeps its centre and what its
+        shorter side shows."""
+        self.view.resize(width, height)
 
     # ------------------------------------------------------------------------------------------- recording
     @property

@@ -1,6 +1,7 @@
 """Drawing primitives for the panel's canvas, in compiled batches (`lab.renderer` draws the scene with them).
 
-Contract: the canvas maps world (x, y) to pixel (col, row) = ((x - x0) * scale, (y_top - y) * scale), y up.
+Contract: the canvas maps world (x, y) to pixel (col, row) = ((x - x0) * scale, (y_top - y) * scale), y up
+(`View`: the window onto the world, zoomed, panned and resized by the panel).
 `draw_discs` paints every particle in one compiled call (no draw item per particle); `draw_line` and
 `draw_rect_outline` paint the static scene, the partition grid and the drag spring. All functions write into an
 existing (H, W, 3) float32 RGB image with values in [0, 1] and clip at its edges.
@@ -18,31 +19,82 @@ from sim.kernel_cache import use_source_keyed_cache
 use_source_keyed_cache()  # before the kernels below are defined (sim.kernel_cache)
 
 
-class View:
-    """The world window shown on a canvas of `size` x `size` pixels."""
+HOME = (-0.04, -0.04, 1.04, 1.04)  # the box and a margin that holds the surfaces drawn a disc radius out of it
+MIN_SPAN = 1e-3                   # world units: the narrowest window a zoom or a fit may show...
+MAX_SPAN = 1e4                    # ...and the widest
 
-    def __init__(self, size: int, lo: float = -0.04, hi: float = 1.04):
-        self.size = int(size)
-        self.lo = lo
-        self.hi = hi
-        self.scale = self.size / (hi - lo)
+
+class View:
+    """The world window shown on a canvas of `width` x `height` pixels (square if `height` is None), y up:
+    pixel (col, row) = ((x - x0) * scale, (y_top - y) * scale), one scale for both axes (discs stay round).
+
+    It starts on HOME; `fit(rect)` shows a world rectangle whole and centred, `zoom_at(col, row, factor)` keeps
+    the world point under that pixel where it is, `pan(dcol, drow)` moves the picture with the pointer, and
+    `resize(width, height)` keeps the centre and what the shorter side shows."""
+
+    def __init__(self, width: int, height: int | None = None, lo: float = HOME[0], hi: float = HOME[2]):
+        self.width = int(width)
+        self.height = int(self.width if height is None else height)
+        self.fit(lo, lo, hi, hi)
 
     def to_pixel(self, x, y):
-        return (x - self.lo) * self.scale, (self.hi - y) * self.scale
+        return (x - self.x0) * self.scale, (self.y_top - y) * self.scale
 
     def to_world(self, col, row):
-        return self.lo + col / self.scale, self.hi - row / self.scale
+        return self.x0 + col / self.scale, self.y_top - row / self.scale
+
+    def contains(self, col, row) -> bool:
+        return 0 <= col < self.width and 0 <= row < self.height
+
+    def world_rect(self):
+        """(xmin, ymin, xmax, ymax) of what the canvas shows."""
+        xmax, ymin = self.to_world(self.width, self.height)
+        return self.x0, ymin, xmax, self.y_top
+
+    def fit(self, xmin, ymin, xmax, ymax):
+        span_x = min(max(xmax - xmin, MIN_SPAN), MAX_SPAN)
+        span_y = min(max(ymax - ymin, MIN_SPAN), MAX_SPAN)
+        self.scale = min(self.width / span_x, self.height / span_y)
+        self._centre_on(0.5 * (xmin + xmax), 0.5 * (ymin + ymax))
+
+    def home(self):
+        self.fit(*HOME)
+
+    def zoom_at(self, col, row, factor):
+        x, y = self.to_world(col, row)
+        short = min(self.width, self.height)
+        self.scale = min(max(self.scale * factor, short / MAX_SPAN), short / MIN_SPAN)
+        self.x0 = x - col / self.scale
+        self.y_top = y + row / self.scale
+
+    def pan(self, dcol, drow):
+        self.x0 -= dcol / self.scale
+        self.y_top += drow / self.scale
+
+    def resize(self, width: int, height: int):
+        xmin, ymin, xmax, ymax = self.world_rect()
+        self.scale *= min(width, height) / min(self.width, self.height)
+        self.width, self.height = int(width), int(height)
+        self._centre_on(0.5 * (xmin + xmax), 0.5 * (ymin + ymax))
+
+    def state(self):
+        """What a picture drawn through this view depends on (the renderer redraws its static scene on a change)."""
+        return self.width, self.height, self.x0, self.y_top, self.scale
+
+    def _centre_on(self, x, y):
+        self.x0 = x - 0.5 * self.width / self.scale
+        self.y_top = y + 0.5 * self.height / self.scale
 
 
 @njit(cache=True, parallel=True)
-def draw_discs(img, pos, colors, radius_px, lo, hi, scale):
+def draw_discs(img, pos, colors, radius_px, x0, y_top, scale):
     h, w = img.shape[0], img.shape[1]
     r = max(radius_px, 0.5)
     r2 = r * r
     reach = int(math.ceil(r))
     for i in prange(pos.shape[0]):
-        cx = (pos[i, 0] - lo) * scale
-        cy = (hi - pos[i, 1]) * scale
+        cx = (pos[i, 0] - x0) * scale
+        cy = (y_top - pos[i, 1]) * scale
         if not (cx > -reach - 1 and cx < w + reach + 1 and cy > -reach - 1 and cy < h + reach + 1):
             continue
         c0 = colors[i, 0] / 255.0
@@ -101,8 +153,8 @@ def draw_rect_outline(img, view: View, xmin, ymin, xmax, ymax, color, fill=None)
         draw_line(img, xa, ya, xb, yb, (*color, 1.0))
 
 
-def blank(size: int, background=(0.08, 0.08, 0.1)) -> np.ndarray:
-    """An opaque RGB canvas (no alpha channel: a quarter less to upload every frame)."""
-    img = np.empty((size, size, 3), np.float32)
+def blank(width: int, height: int | None = None, background=(0.08, 0.08, 0.1)) -> np.ndarray:
+    """An opaque RGB canvas (no alpha channel: a quarter less to upload every frame), square if height is None."""
+    img = np.empty((width if height is None else height, width, 3), np.float32)
     img[...] = background
     return img

@@ -1,12 +1,13 @@
 """The panel's picture of a simulation, drawn into a float32 RGB canvas without any GUI (`lab.raster` primitives).
 
-Contract. `SceneRenderer(view).draw(sim, canvas)` paints one frame into `canvas` ((size, size, 3) float32 in
-[0, 1], e.g. `lab.raster.blank(size)`): the static scene (the box outline, the floor, with the boundary on the
+Contract. `SceneRenderer(view).draw(sim, canvas)` paints one frame into `canvas` ((height, width, 3) float32 in
+[0, 1], e.g. `lab.raster.blank(width, height)`) through the `view` it was given (zoomed, panned and resized by
+the panel, `lab.raster.View`): the static scene (the box outline, the floor, with the boundary on the
 walls and ceiling, the rectangle obstacles filled: each surface drawn a disc radius out of its face, so a disc in
 contact touches it, `surface_offset`), then, with show partition, the partition grid, the particles
 (discs of `disc_radius_px` pixels, coloured as `lab.palette.particle_colors` says: by speed, or by cell with show
 partition) and, while a particle is dragged, the spring as a yellow line with the picked particle on top. The
-static scene is drawn once per change of boundary or obstacles and copied in every frame.
+static scene is drawn once per change of boundary, obstacles or view and copied in every frame.
 """
 
 from __future__ import annotations
@@ -41,7 +42,7 @@ class SceneRenderer:
         self._background_key = None
 
     def draw(self, sim: Simulation, canvas: np.ndarray) -> np.ndarray:
-        key = _scene_key(sim)
+        key = (_scene_key(sim), self.view.state())
         if key != self._background_key:
             self._background = self._draw_background(sim)
             self._background_key = key
@@ -56,14 +57,14 @@ class SceneRenderer:
             draw_grid(canvas, x_start, y_start, grid.h * v.scale, grid.ncx, grid.ncy, GRID_COLOR)
         colors = particle_colors(sim, p.show_partition, speed_scale=speed_scale(p), cells=cells)
         radius = disc_radius_px(p, v)
-        draw_discs(canvas, sim.pos, colors, radius, v.lo, v.hi, v.scale)
+        draw_discs(canvas, sim.pos, colors, radius, v.x0, v.y_top, v.scale)
         if sim.picked is not None:
             i = sim.picked
             a = v.to_pixel(*sim.pos[i])
             b = v.to_pixel(*sim.target)
             draw_line(canvas, a[0], a[1], b[0], b[1], (*SPRING_COLOR, 1.0))
             draw_discs(canvas, sim.pos[i:i + 1], colors[i:i + 1], max(radius, PICKED_MIN_RADIUS_PX),
-                       v.lo, v.hi, v.scale)
+                       v.x0, v.y_top, v.scale)
         return canvas
 
     def _draw_background(self, sim: Simulation) -> np.ndarray:
@@ -74,11 +75,10 @@ class SceneRenderer:
         # region the centres move in.
         v = self.view
         a = surface_offset(sim.params)
-        img = blank(v.size)
+        img = blank(v.width, v.height)
         draw_rect_outline(img, v, 0.0, 0.0, 1.0, 1.0, BOX_COLOR)
-        c0, row = v.to_pixel(v.lo, -a)
-        c1, _ = v.to_pixel(v.hi, -a)
-        draw_line(img, c0, row, c1, row, (*WALL_COLOR, 1.0))  # the floor, across the whole view
+        _, row = v.to_pixel(0.0, -a)
+        draw_line(img, 0.0, row, v.width - 1.0, row, (*WALL_COLOR, 1.0))  # the floor, across the whole view
         if sim.params.boundary_on:
             for (xa, ya, xb, yb) in ((-a, -a, -a, 1 + a), (1 + a, -a, 1 + a, 1 + a), (-a, 1 + a, 1 + a, 1 + a)):
                 pa, pb = v.to_pixel(xa, ya), v.to_pixel(xb, yb)

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from conftest import ROOT
+from lab.panel_model import ZOOM_STEP
 from xvfb import image_stats, xvfb_display
 
 pytestmark = [
@@ -101,6 +102,7 @@ def reset(d, **changes):
     from sim import Params
     panel = d.panel
     panel.model.release()
+    panel.home_view()
     if panel.model.scene != SEED_DEMO:
         panel.choose_scene(SEED_DEMO)
     panel.restart(Params(**changes))
@@ -118,8 +120,8 @@ def canvas_pixels(path, panel):
     from PIL import Image
     img = np.asarray(Image.open(path).convert("RGB")).astype(int)
     x0, y0 = (int(v) for v in panel.dpg.get_item_rect_min("canvas"))
-    size = panel.model.view.size
-    return img[y0:y0 + size, x0:x0 + size]
+    view = panel.model.view
+    return img[y0:y0 + view.height, x0:x0 + view.width]
 
 
 def test_starts_with_the_demo_and_shows_particles_and_obstacles(driver, output_dir):
@@ -463,3 +465,64 @@ def test_the_kernel_cache_check_and_the_warm_up_itself():
     while not failing.done:
         time.sleep(0.01)
     assert "ZeroDivisionError" in failing.error
+
+
+def test_the_canvas_grows_with_the_window_and_the_wheel_a_drag_and_fit_all_move_the_view(driver, output_dir):
+    panel = driver.panel
+    model, dpg = panel.model, panel.dpg
+    wid = xdo("search", "--name", "particle-lab").split()[0]
+    origin = driver.origin
+    try:
+        xdo("windowmove", wid, 0, 0)  # the whole of a bigger window on the 1280 x 800 screen
+        driver.origin = (0, 0)
+        xdo("windowsize", wid, 1260, 800)  # 160 px wider, 10 px taller: all of it goes to the canvas
+        driver.frames(6)
+        assert (model.view.width, model.view.height) == (760, 610)
+        assert tuple(dpg.get_item_rect_size("canvas")) == (760, 610)
+        panel.toggle_pause()
+        i = 4
+        world = model.sim.pos[i].copy()
+        sx, sy = driver.world_to_screen(*world)
+        xdo("mousemove", sx, sy)
+        driver.frames(2)
+        scale = model.view.scale
+        for _ in range(3):
+            xdo("click", 4)  # the wheel, one click up: zoom in about the pointer
+            driver.frames(2)
+        assert model.view.scale == pytest.approx(scale * ZOOM_STEP ** 3)
+        assert driver.world_to_screen(*world) == pytest.approx((sx, sy), abs=2)  # still under the pointer
+        # A drag that starts on empty space (the top left of the canvas, above the box) pans the picture.
+        cx, cy = (int(v) for v in dpg.get_item_rect_min("canvas"))
+        px, py = driver.origin[0] + cx + 20, driver.origin[1] + cy + 20
+        xdo("mousemove", px, py)
+        driver.frames(2)
+        xdo("mousedown", 1)
+        driver.frames(2)
+        assert model.sim.picked is None
+        for k in range(1, 5):
+            xdo("mousemove", px + 30 * k, py + 15 * k)
+            driver.frames(2)
+        xdo("mouseup", 1)
+        driver.frames(2)
+        assert driver.world_to_screen(*world) == pytest.approx((sx + 120, sy + 60), abs=2)
+        # Fit all: a particle far outside the box comes into view with the others.
+        pos = model.sim.pos.copy()
+        pos[0] = (2.5, 0.5)
+        model.sim.pos = pos
+        assert not model.view.contains(*model.view.to_pixel(2.5, 0.5))
+        driver.click("button:fit")
+        assert all(model.view.contains(*model.view.to_pixel(*p)) for p in model.sim.pos)
+        canvas = canvas_pixels(panel.screenshot(output_dir / "panel-fit-all.png"), panel)
+        assert canvas.shape[:2] == (610, 760)
+        col, row = (int(v) for v in model.view.to_pixel(2.5, 0.5))
+        assert canvas[row - 1:row + 2, col - 1:col + 2].max() > 120  # the far particle is drawn where it is
+        driver.click("button:home")
+        assert model.view.world_rect()[1::2] == pytest.approx((-0.04, 1.04))
+    finally:
+        if model.paused:
+            panel.toggle_pause()
+        xdo("windowsize", wid, 1100, 790)
+        xdo("windowmove", wid, *origin)
+        driver.origin = origin
+        driver.frames(6)
+    assert (model.view.width, model.view.height) == (600, 600)

@@ -1,5 +1,5 @@
 """The panel's model without a display: edits, restart, pause and step, steps per frame, picking in canvas
-pixels, blow-ups, the read-outs and the record toggle, all through PanelModel's public members."""
+pixels, zoom, pan and fit, blow-ups, the read-outs and the record toggle, all through PanelModel's public members."""
 
 import pathlib
 import subprocess
@@ -9,7 +9,9 @@ import time
 import numpy as np
 import pytest
 
-from lab.panel_model import FPS_WINDOW, PICK_PIXELS, READOUT_EVERY, REAL_TIME_FRAME_S, WARMUP_FRAMES, PanelModel
+from lab.panel_model import (FIT_MARGIN, FPS_WINDOW, PICK_PIXELS, READOUT_EVERY, REAL_TIME_FRAME_S, WARMUP_FRAMES,
+                             ZOOM_STEP, PanelModel)
+from lab.raster import View
 from lab.renderer import disc_radius_px
 from sim import Params
 
@@ -151,6 +153,57 @@ def test_picking_in_a_100x100_block_gets_the_particle_under_the_pointer():
     assert picked is not None
     # The nearest particle to the pointer: within a pixel of the one aimed at.
     assert np.linalg.norm(model.sim.pos[picked] - model.sim.pos[i]) <= 1.5 / model.view.scale
+
+
+def test_the_wheel_zooms_about_the_pointer_and_a_drag_on_empty_space_pans(model):
+    model.toggle_pause()
+    col, row = pixel_of(model, 4)
+    world = model.sim.pos[4].copy()
+    before = model.view.scale
+    model.zoom(col, row, 3)  # three clicks in: the particle under the pointer stays under it
+    assert model.view.scale == pytest.approx(before * ZOOM_STEP ** 3)
+    assert model.view.to_pixel(*world) == pytest.approx((col, row), abs=1e-9)
+    assert disc_radius_px(model.sim.params, model.view) == pytest.approx(
+        ZOOM_STEP ** 3 * disc_radius_px(model.sim.params, View(model.view.width)))  # discs are world-sized
+    model.zoom(-5, row, 1)  # outside the canvas: the wheel scrolls the controls, the view stays
+    assert model.view.scale == pytest.approx(before * ZOOM_STEP ** 3)
+    model.zoom(col, row, -3)
+    assert model.view.scale == pytest.approx(before)
+    # A press on empty space picks nothing and drags the picture along with the pointer.
+    assert model.press(20, 20) is None and model.sim.picked is None
+    model.move(60, 50)
+    model.move(120, 80)
+    model.release()
+    assert model.view.to_pixel(*world) == pytest.approx((col + 100, row + 60), abs=1e-9)
+    model.move(300, 300)  # released: moving no longer pans
+    assert model.view.to_pixel(*world) == pytest.approx((col + 100, row + 60), abs=1e-9)
+    # A press on a particle still picks it, and its drag moves the spring, not the view.
+    col, row = pixel_of(model, 4)
+    assert model.press(col, row) == 4
+    model.move(col + 50, row)
+    assert model.view.to_pixel(*world) == pytest.approx((col, row), abs=1e-9)
+    model.release()
+    assert model.key("h") == "home"
+    assert model.view.state() == View(model.view.width).state()
+
+
+def test_fit_all_shows_every_particle_those_flung_out_of_the_box_too():
+    model = PanelModel(Params(grid_size=10, boundary_on=False, obstacles_on=False))
+    try:
+        pos = model.sim.pos.copy()
+        pos[[0, 7]] = [[3.5, 0.2], [-1.0, 2.0]]
+        model.sim.pos = pos
+        assert not all(model.view.contains(*pixel_of(model, i)) for i in (0, 7))
+        assert model.key("f") == "fit"
+        assert all(model.view.contains(*pixel_of(model, i)) for i in range(model.sim.n))
+        xmin, ymin, xmax, ymax = model.view.world_rect()
+        assert xmax - xmin == pytest.approx((3.5 + 1.0) * (1 + 2 * FIT_MARGIN), rel=1e-9)  # fitted, not loose
+        model.key("h")
+        model.resize_canvas(900, 600)  # a wider window: the same centre, the shorter side shows the same
+        assert model.view.world_rect()[1::2] == pytest.approx(View(600).world_rect()[1::2])
+        assert model.view.world_rect()[2] - model.view.world_rect()[0] == pytest.approx(1.08 * 1.5)
+    finally:
+        model.close()
 
 
 # ---------------------------------------------------------------------------------------------------- blow-up
