@@ -2,7 +2,8 @@
 
 Contract: every function is vectorised or compiled over particles (no Python loop per particle) and returns uint8
 RGBA arrays of shape (N, 4), but `packed_colors`, which writes the same colours as Rerun's packed 0xRRGGBBAA
-uint32 into a given array (the recorder's frame buffers, lab.frame_slabs: by speed in one compiled pass).
+uint32 into a given array (the recorder's frame buffers, lab.frame_slabs: by speed in one compiled pass through
+the lookup table PACKED_RAMP, which the panel's canvas reads as float RGB, SPEED_RGB).
 """
 
 from __future__ import annotations
@@ -74,6 +75,10 @@ def _packed_ramp_table(size: int) -> np.ndarray:
 # 16,384 entries: within 4 levels of the exact ramp below 1% of the top speed, within 1 above 10% (a test), and
 # 30 us at 10k particles against the exact ramp's 180 (the recorder colours every frame).
 PACKED_RAMP = _packed_ramp_table(1 << 14)
+# The same table as float RGB rows in [0, 1], for the panel's canvas (lab.raster.draw_speed_discs): the panel
+# shows the colours the recorder logs.
+SPEED_RGB = np.ascontiguousarray(PACKED_RAMP.astype(">u4").view(np.uint8).reshape(-1, 4)[:, :3] / 255.0,
+                                 dtype=np.float32)
 
 
 @njit(cache=True)

@@ -14,7 +14,8 @@ edited). What the controls do, and every text the window shows, is the model's (
 call a model method and copy the model's values and messages back into the widgets; the mouse is handed to the
 model in canvas pixels.
 
-`Panel.frame()` runs one frame (mouse, simulation steps, drawing, widgets, render); `run(frames, screenshot)`
+`Panel.frame()` runs one frame (mouse, simulation steps, drawing, widgets, render; where one step takes longer
+than a frame may, the steps run in the background and the canvas keeps its last picture until one ends); `run(frames, screenshot)`
 loops until the window closes or `frames` frames have been shown, then optionally saves the frame buffer. On a
 first start (numba's cache empty) `run` compiles the kernels in the background (`start_warm_up`, lab.warmup):
 the window opens at once with a progress window (`window:starting`) and the scene runs when they are ready;
@@ -79,6 +80,7 @@ BUTTON_TIPS = {"button:restart": "Start the scene again with the pending edits (
 CONTROLS_PX = 500         # the control column's share of the window's width...
 BELOW_CANVAS_PX = 190     # ...and the plots' share of its height: the canvas has the rest
 MIN_CANVAS_PX = 200
+BACKGROUND_FRAME_S = 1 / 12  # a frame's length while a step outlasts frames (model.stepping): 12 fps
 
 
 def display_available():
@@ -590,6 +592,7 @@ class Panel:
             self.build()
         if self._warming():
             return
+        started = time.perf_counter()
         if self._retired is not None:  # the image showed the new texture in the last frame
             self.dpg.delete_item(self._retired[0])
             self._retired = None
@@ -599,7 +602,8 @@ class Panel:
         self.model.advance()
         if self.model.messages["steps_per_frame"] is not note:  # slicing began or ended: said by the field
             self._show_message("steps_per_frame")
-        self.renderer.draw(self.model.sim, self._canvas)
+        if not self.model.stepping:  # else the last picture stays: a step is running in the background (1M)
+            self.renderer.draw(self.model.sim, self._canvas)
         if self.first_frame_seconds is None and self._run_started is not None:
             from .warmup import seconds_since_process_start
             since_start = seconds_since_process_start()
@@ -607,9 +611,13 @@ class Panel:
                                         else time.perf_counter() - self._run_started)
         if self.model.refresh_readouts():
             self._show_readouts()
+        self.model.step_in_background()  # (if a step outlasts a frame) it runs while the window renders
         self._show_run_state()
         self.dpg.render_dearpygui_frame()
         self.dpg.run_callbacks(self.dpg.get_callback_queue())
+        # While a step runs in the background, a frame takes BACKGROUND_FRAME_S: the window stays responsive
+        # and the step has the cores (a free-running loop on 2 cores cut 1M particles from 6 to 4 steps/s).
+        self.model.wait_for_step(BACKGROUND_FRAME_S - (time.perf_counter() - started))
         self.model.frame_shown()
 
     def running(self) -> bool:

@@ -47,7 +47,8 @@ its values into widgets, so all of it runs and is tested without a display.
 - Accuracy: every read-out feeds `watchdog` (sim.watchdog); a warning it raises becomes the `status` line (and
   pauses the run with `pause_on_warning`); the read-out shows its energy error and the collisions' energy gain.
 - Read-outs: `frame_shown()` counts a displayed frame (for `fps` and the steady frame rate `steady_report()`);
-  `refresh_readouts()`, every READOUT_EVERY-th frame, samples the energy into `energy_history` (for the plot,
+  `refresh_readouts()`, every READOUT_EVERY-th frame (one dearer than READOUT_FREE_S waits until its cost is
+  at most READOUT_SHARE of the wall time since the last: 1M particles), samples the energy into `energy_history` (for the plot,
   the time to the precision of dt: `time_decimals`, and the particles outside the box when there are any),
   `energy_series()`), reads the instruments once (`measurements`: `sim.measure()`, the temperature, T/lambda, the
   virial and wall pressures, psi6; `speeds`: the speed histogram with the Rayleigh curve,
@@ -59,6 +60,7 @@ its values into widgets, so all of it runs and is tested without a display.
 from __future__ import annotations
 
 import collections
+import concurrent.futures
 import dataclasses
 import datetime
 import math
@@ -95,6 +97,8 @@ MAX_STEPS_PER_FRAME = 100_000
 # Text and plot are read by a person, not a camera: refreshing them every 4th frame (15 Hz at 60 fps) is plenty
 # and saves the energy pass over all pairs in the other frames.
 READOUT_EVERY = 4
+READOUT_FREE_S = 0.02       # a read-out dearer than this (psi6 and the pair sums at large N)...
+READOUT_SHARE = 0.1         # ...waits until it is at most this share of the wall time since the last one
 ENERGY_HISTORY = 600        # samples kept for the plot (40 s at 15 Hz)
 FPS_WINDOW = 60             # frames the fps is averaged over
 EDIT_FIELDS = NUMERIC_FIELDS + BOOL_FIELDS + ("integrator",)
@@ -135,6 +139,10 @@ class PanelModel:
         self._controls = Controls(self.session.sim)
         self.view = View(canvas_px)
         self._pan_from = None  # the pointer's last canvas pixel while a press on empty space pans the view
+        self._holding = False  # a press picked a particle (release lets it go)
+        self._stepper = None   # the stepping thread (concurrent.futures), made on the first background step...
+        self._stepping = None  # ...the step it runs (a Future of (steps done, seconds)) and its (steps, last)
+        self._stepping_plan = (0, False)
         self.messages: dict[str, Message] = {field: Message()
                                              for field in EDIT_FIELDS + ("steps_per_frame", "speed", "scene")}
         self._steps_per_frame: int | None = None  # None: automatic
@@ -170,15 +178,26 @@ class PanelModel:
         self.scrub_index: int | None = None  # the history state shown while scrubbing
         self._record_on_resume = False       # recording was on when the scrub began
         self.snapshot_text = ""
+        self._readout_started = 0.0  # perf_counter at the last read-out, and what it cost
+        self._readout_seconds = 0.0
 
     @property
     def sim(self) -> Simulation:
+        """The running simulation; while a step runs in the background, reading it waits for that step."""
+        if self._stepping is not None:
+            self.settle()
         return self.session.sim
+
+    @property
+    def stepping(self) -> bool:
+        """Whether a step is running in the background now (the panel then shows the last picture again)."""
+        return self._stepping is not None and not self._stepping.done()
 
     # ------------------------------------------------------------------------------------------- edits
     def edit(self, field: str, value) -> tuple[bool, str]:
         """One edit as a person makes it: text for the numeric fields, a bool for the checkboxes, a name for the
         integrator. Returns (ok, message) and keeps the message in `messages[field]`."""
+        self.settle()  # a live edit changes the simulation: never under a background step
         ok, msg = self._controls.edit(field, value)
         self.messages[field] = Message(msg, error=not ok)
         return ok, msg
@@ -254,6 +273,7 @@ class PanelModel:
 
     def _adopt(self, sim: Simulation, scene: str):
         """Make `sim` the running simulation (a new session: a recording goes on, into a new file)."""
+        self.settle()
         recording = self.recording or self._record_on_resume  # a scrub had paused it
         self._record_on_resume = False
         if recording:
@@ -473,32 +493,65 @@ class PanelModel:
         """One displayed frame's stepping (none while paused, one after `request_step`); returns the steps taken.
         A frame of more steps than take SLICE_S is stepped in slices, one per displayed frame, so the panel
         answers input whatever the steps per frame; the frame ends (is counted, recorded, kept for rewind) with
-        its last slice. A restart, a load or a rewind drops the slices left."""
+        its last slice. A restart, a load or a rewind drops the slices left. When one step costs more than
+        FRAME_TARGET_S (1M particles), the slices run in the background instead (`step_in_background` starts one,
+        a later `advance` collects it: `stepping` says whether it runs), so that frames do not wait for steps."""
+        if self._stepping is not None:
+            return self.settle() if self._stepping.done() else 0
         if self.paused and not self._step_requested:
             return 0
-        self.resume_if_scrubbing()
-        sim = self.sim
-        if self._slicing != (id(sim), sim.steps):
-            self._left = 0  # the run changed under a sliced frame: begin a new one
-        if self.paused:
-            steps, last = 1, True
-        else:
-            if self._left == 0:
-                self._left = self.steps_this_frame()
-            steps = min(self._left, max(1, int(SLICE_S / max(self._step_cost, 1e-9))))
-            last = steps == self._left
-        self._step_requested = False
+        steps, last = self._plan()
         t0 = time.perf_counter()
         try:
-            done = sim.step(steps, count_frame=last).steps
+            done = self.session.sim.step(steps, count_frame=last).steps
         except BlowUp as exc:
-            self.paused = True
-            self._left = 0
-            self.status = Message(f"Paused: {exc}. Press Restart after changing them.", error=True)
-            return 0
+            return self._blown_up(exc)
         # Timed apart from the recording (logged in end_frame), so recording does not shrink the auto steps.
         elapsed = time.perf_counter() - t0
         self._stepped_s += elapsed
+        return self._finish(steps, last, done, elapsed)
+
+    def settle(self) -> int:
+        """Wait for the step running in the background, if any, and end it as `advance` ends its own; returns
+        its steps (0: none ran)."""
+        future, self._stepping = self._stepping, None
+        if future is None:
+            return 0
+        steps, last = self._stepping_plan
+        try:
+            done, elapsed = future.result()
+        except BlowUp as exc:
+            return self._blown_up(exc)
+        return self._finish(steps, last, done, elapsed)
+
+    def wait_for_step(self, seconds: float):
+        """Wait up to `seconds` for the background step, if one runs (the window's loop then leaves the cores to
+        it instead of drawing the same picture again and again)."""
+        if self._stepping is not None:
+            concurrent.futures.wait([self._stepping], timeout=max(seconds, 0.0))
+
+    def _plan(self) -> tuple[int, bool]:
+        """This call's steps and whether they end the displayed frame (see advance)."""
+        self.resume_if_scrubbing()
+        sim = self.session.sim
+        if self._slicing != (id(sim), sim.steps):
+            self._left = 0  # the run changed under a sliced frame: begin a new one
+        self._step_requested = False
+        if self.paused:
+            return 1, True
+        if self._left == 0:
+            self._left = self.steps_this_frame()
+        steps = min(self._left, max(1, int(SLICE_S / max(self._step_cost, 1e-9))))
+        return steps, steps == self._left
+
+    def _blown_up(self, exc: BlowUp) -> int:
+        self.paused = True
+        self._left = 0
+        self.status = Message(f"Paused: {exc}. Press Restart after changing them.", error=True)
+        return 0
+
+    def _finish(self, steps: int, last: bool, done: int, elapsed: float) -> int:
+        sim = self.session.sim
         self._step_cost = 0.8 * self._step_cost + 0.2 * elapsed / max(done, 1)
         self.steps_per_s = done / max(elapsed, 1e-9)
         if not self.paused:
@@ -513,8 +566,26 @@ class PanelModel:
             self.record_text = self.session.recording_failure
             self.status = Message(self.session.recording_failure, error=True)
             self.session.recording_failure = None
-        self.history.offer(self.sim)
+        self.history.offer(sim)
         return steps
+
+    def step_in_background(self):
+        """After a frame's drawing and read-outs (or in `frame_shown`): if a step costs more than a frame may (FRAME_TARGET_S) and the run goes on, the
+        next slice runs on the stepping thread while the window draws its next frames."""
+        if (self._stepping is not None or self.paused or self.scrub_index is not None
+                or self._step_cost <= FRAME_TARGET_S):
+            return
+        self._stepping_plan = steps, last = self._plan()
+        sim = self.session.sim
+
+        def run():
+            t0 = time.perf_counter()
+            done = sim.step(steps, count_frame=last).steps
+            return done, time.perf_counter() - t0
+
+        if self._stepper is None:
+            self._stepper = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="particle-lab step")
+        self._stepping = self._stepper.submit(run)
 
     # ------------------------------------------------------------------------------------------- picking, view
     def press(self, col: float, row: float) -> int | None:
@@ -527,6 +598,7 @@ class PanelModel:
         radius_px = PICK_PIXELS + disc_radius_px(self.sim.params, v)
         picked = self.sim.pick(x, y, radius=radius_px / v.scale)
         self._pan_from = None if picked is not None else (col, row)
+        self._holding = picked is not None
         return picked
 
     def move(self, col: float, row: float):
@@ -540,8 +612,10 @@ class PanelModel:
 
     def release(self):
         self._pan_from = None
-        if self.sim.picked is not None:
-            self.sim.release()
+        if self._holding:  # (the panel calls this every frame the button is up: no wait for a background step)
+            self._holding = False
+            if self.sim.picked is not None:
+                self.sim.release()
 
     def zoom(self, col: float, row: float, clicks: float):
         """Mouse wheel at canvas pixel (col, row): ZOOM_STEP per click in (positive) or out, about that point; a
@@ -588,6 +662,7 @@ class PanelModel:
 
     def set_recording(self, on: bool) -> bool:
         """Start or stop recording; returns whether it is recording now (`record_text` says where, or why not)."""
+        self.settle()
         if not on:
             self._record_on_resume = False
         if on and not self.recording:
@@ -621,9 +696,11 @@ class PanelModel:
         self._stepped_s = 0.0
         self.frames_shown += 1
         self._frame_times.append(now)
-        self._sim_times.append((now, self.sim.time))
+        sim = self.session.sim  # not self.sim: a background step's time and count are read as they are, unwaited
+        self._sim_times.append((now, sim.time))
         if self.frames_shown == WARMUP_FRAMES:
-            self._steady_start = (now, self.frames_shown, self.sim.steps)
+            self._steady_start = (now, self.frames_shown, sim.steps)
+        self.step_in_background()
 
     @property
     def fps(self) -> float:
@@ -647,8 +724,13 @@ class PanelModel:
     def refresh_readouts(self) -> bool:
         """Every READOUT_EVERY-th frame (and the first two): sample the energy and rebuild `stats_lines`.
         Returns whether it did (the panel then copies them into its widgets)."""
-        if self.frames_shown % READOUT_EVERY != 0 and self.frames_shown > 1:
-            return False
+        if self.stepping or (self.frames_shown % READOUT_EVERY != 0 and self.frames_shown > 1):
+            return False  # (a read-out waits for a background step to end: it would read a state half stepped)
+        started = time.perf_counter()
+        if (self.frames_shown > 1 and self._readout_seconds > READOUT_FREE_S
+                and started - self._readout_started < self._readout_seconds / READOUT_SHARE):
+            return False  # a dear read-out (1M particles: 0.3 s) waits, so that the frames stay quick
+        self._readout_started = started
         sim = self.sim
         m = self.measurements = sim.measure()
         e = m.energy
@@ -676,6 +758,7 @@ class PanelModel:
             f"speed {self.speed_text} sim s per s (achieved {self.achieved_speed:.3g})   "
             f"steps/s {self.achieved_speed / sim.params.dt:,.0f}",
         ]
+        self._readout_seconds = time.perf_counter() - started
         return True
 
     def energy_series(self) -> dict[str, tuple[list, list]]:
@@ -689,5 +772,9 @@ class PanelModel:
         return potential_plot(self.desired, t)
 
     def close(self):
-        """Stop recording (the file is complete)."""
+        """Stop recording (the file is complete), after the step running in the background if any."""
+        self.settle()
+        if self._stepper is not None:
+            self._stepper.shutdown()
+            self._stepper = None
         self.session.close()

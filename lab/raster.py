@@ -2,7 +2,8 @@
 
 Contract: the canvas maps world (x, y) to pixel (col, row) = ((x - x0) * scale, (y_top - y) * scale), y up
 (`View`: the window onto the world, zoomed, panned and resized by the panel).
-`draw_discs` paints every particle in one compiled call (no draw item per particle); `draw_line` and
+`draw_discs` paints every particle in one compiled call (no draw item per particle), `draw_speed_discs` the same with
+the colour by speed looked up in the same pass; `draw_line` and
 `draw_rect_outline` paint the static scene, the partition grid and the drag spring. All functions write into an
 existing (H, W, 3) float32 RGB image with values in [0, 1] and clip at its edges.
 """
@@ -12,7 +13,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit, prange
+from numba import njit
 
 from sim.kernel_cache import use_source_keyed_cache
 
@@ -86,30 +87,69 @@ class View:
         self.y_top = y + 0.5 * self.height / self.scale
 
 
-@njit(cache=True, parallel=True)
-def draw_discs(img, pos, colors, radius_px, x0, y_top, scale):
+@njit(cache=True, inline="always")
+def _paint_disc(img, cx, cy, r, c0, c1, c2):
+    """The pixels whose centres are within r of (cx, cy), and always the pixel that holds (cx, cy) (a disc
+    smaller than a pixel is that one pixel)."""
     h, w = img.shape[0], img.shape[1]
-    r = max(radius_px, 0.5)
-    r2 = r * r
+    ix = int(math.floor(cx))
+    iy = int(math.floor(cy))
+    if r <= 0.5:  # no other pixel's centre is within half a pixel: the holding pixel alone (1M at 600 px)
+        if 0 <= ix < w and 0 <= iy < h:
+            img[iy, ix, 0] = c0
+            img[iy, ix, 1] = c1
+            img[iy, ix, 2] = c2
+        return
     reach = int(math.ceil(r))
-    for i in prange(pos.shape[0]):
+    r2 = r * r
+    for yy in range(max(iy - reach, 0), min(iy + reach + 1, h)):
+        dy = yy + 0.5 - cy
+        for xx in range(max(ix - reach, 0), min(ix + reach + 1, w)):
+            dx = xx + 0.5 - cx
+            if dx * dx + dy * dy <= r2 or (xx == ix and yy == iy):
+                img[yy, xx, 0] = c0
+                img[yy, xx, 1] = c1
+                img[yy, xx, 2] = c2
+
+
+# Serial on purpose: overlapping discs drawn by two threads would interleave their channels in a pixel, and one
+# thread draws a million sub-pixel discs in about 10 ms.
+@njit(cache=True)
+def draw_discs(img, pos, colors, radius_px, x0, y_top, scale):
+    """Discs of radius_px pixels in the (N, 4) uint8 `colors`, later particles on top."""
+    h, w = img.shape[0], img.shape[1]
+    reach = math.ceil(radius_px) + 1
+    for i in range(pos.shape[0]):
         cx = (pos[i, 0] - x0) * scale
         cy = (y_top - pos[i, 1]) * scale
-        if not (cx > -reach - 1 and cx < w + reach + 1 and cy > -reach - 1 and cy < h + reach + 1):
-            continue
-        c0 = colors[i, 0] / 255.0
-        c1 = colors[i, 1] / 255.0
-        c2 = colors[i, 2] / 255.0
-        ix = int(cx)
-        iy = int(cy)
-        for yy in range(max(iy - reach, 0), min(iy + reach + 1, h)):
-            dy = yy + 0.5 - cy
-            for xx in range(max(ix - reach, 0), min(ix + reach + 1, w)):
-                dx = xx + 0.5 - cx
-                if dx * dx + dy * dy <= r2 or reach <= 1:
-                    img[yy, xx, 0] = c0
-                    img[yy, xx, 1] = c1
-                    img[yy, xx, 2] = c2
+        if cx > -reach and cx < w + reach and cy > -reach and cy < h + reach:
+            _paint_disc(img, cx, cy, radius_px, colors[i, 0] / 255.0, colors[i, 1] / 255.0, colors[i, 2] / 255.0)
+
+
+@njit(cache=True)
+def draw_speed_discs(img, pos, vel, inv_scale2, rgb_table, radius_px, x0, y_top, scale):
+    """draw_discs with each particle's colour looked up by speed in the same pass: `rgb_table` is lab.palette's
+    ramp as float RGB rows by |v|^2 * inv_scale2 in [0, 1] (SPEED_RGB), so no colour array is made; sub-pixel
+    discs (1M particles at 600 px) take a loop of their own, one pixel each (13 ms at 1M, against 26)."""
+    h, w = img.shape[0], img.shape[1]
+    top = rgb_table.shape[0] - 1
+    if radius_px <= 0.5:
+        for i in range(pos.shape[0]):
+            ix = int(math.floor((pos[i, 0] - x0) * scale))
+            iy = int(math.floor((y_top - pos[i, 1]) * scale))
+            if 0 <= ix < w and 0 <= iy < h:
+                k = min(int((vel[i, 0] * vel[i, 0] + vel[i, 1] * vel[i, 1]) * inv_scale2 * top + 0.5), top)
+                img[iy, ix, 0] = rgb_table[k, 0]
+                img[iy, ix, 1] = rgb_table[k, 1]
+                img[iy, ix, 2] = rgb_table[k, 2]
+        return
+    reach = math.ceil(radius_px) + 1
+    for i in range(pos.shape[0]):
+        cx = (pos[i, 0] - x0) * scale
+        cy = (y_top - pos[i, 1]) * scale
+        if cx > -reach and cx < w + reach and cy > -reach and cy < h + reach:
+            k = min(int((vel[i, 0] * vel[i, 0] + vel[i, 1] * vel[i, 1]) * inv_scale2 * top + 0.5), top)
+            _paint_disc(img, cx, cy, radius_px, rgb_table[k, 0], rgb_table[k, 1], rgb_table[k, 2])
 
 
 @njit(cache=True)

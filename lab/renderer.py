@@ -5,8 +5,8 @@ Contract. `SceneRenderer(view).draw(sim, canvas)` paints one frame into `canvas`
 the panel, `lab.raster.View`): the static scene (the box outline, the floor, with the boundary on the
 walls and ceiling, the rectangle obstacles filled: each surface drawn a disc radius out of its face, so a disc in
 contact touches it, `surface_offset`), then, with show partition, the partition grid, the particles
-(discs of `disc_radius_px` pixels, coloured as `lab.palette.particle_colors` says: by speed, or by cell with show
-partition) and, while a particle is dragged, the spring as a yellow line with the picked particle on top. The
+(discs of `disc_radius_px` pixels, coloured as `lab.palette` says: by speed through its packed ramp, as the
+recorder colours them, or by cell with show partition) and, while a particle is dragged, the spring as a yellow line with the picked particle on top. The
 static scene is drawn once per change of boundary, obstacles or view and copied in every frame.
 """
 
@@ -17,8 +17,8 @@ import numpy as np
 
 from sim import Rect, Simulation
 
-from .palette import particle_colors, speed_scale
-from .raster import View, blank, draw_discs, draw_grid, draw_line, draw_rect_outline
+from .palette import PICKED, SPEED_RGB, cell_colors, speed_scale
+from .raster import View, blank, draw_discs, draw_grid, draw_line, draw_rect_outline, draw_speed_discs
 
 BOX_COLOR = (0.35, 0.35, 0.4)
 WALL_COLOR = (0.8, 0.8, 0.8)
@@ -49,21 +49,22 @@ class SceneRenderer:
         np.copyto(canvas, self._background)
         v = self.view
         p = sim.params
-        cells = None
+        radius = disc_radius_px(p, v)
         if p.show_partition:
-            cells = sim.cell_of()
+            cells = sim.cell_of()  # first: it brings sim.grid up to date
             grid = sim.grid
             x_start, y_start = v.to_pixel(grid.ix0 * grid.h, grid.iy0 * grid.h)
             draw_grid(canvas, x_start, y_start, grid.h * v.scale, grid.ncx, grid.ncy, GRID_COLOR)
-        colors = particle_colors(sim, p.show_partition, speed_scale=speed_scale(p), cells=cells)
-        radius = disc_radius_px(p, v)
-        draw_discs(canvas, sim.pos, colors, radius, v.x0, v.y_top, v.scale)
+            draw_discs(canvas, sim.pos, cell_colors(cells, grid.ncx), radius, v.x0, v.y_top, v.scale)
+        else:  # by speed, the colour looked up as each disc is drawn (1M particles: no colour array a frame)
+            draw_speed_discs(canvas, sim.pos, sim.vel, 1.0 / speed_scale(p) ** 2, SPEED_RGB, radius,
+                             v.x0, v.y_top, v.scale)
         if sim.picked is not None:
             i = sim.picked
             a = v.to_pixel(*sim.pos[i])
             b = v.to_pixel(*sim.target)
             draw_line(canvas, a[0], a[1], b[0], b[1], (*SPRING_COLOR, 1.0))
-            draw_discs(canvas, sim.pos[i:i + 1], colors[i:i + 1], max(radius, PICKED_MIN_RADIUS_PX),
+            draw_discs(canvas, sim.pos[i:i + 1], PICKED[None, :], max(radius, PICKED_MIN_RADIUS_PX),
                        v.x0, v.y_top, v.scale)
         return canvas
 

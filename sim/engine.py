@@ -75,7 +75,9 @@ class EngineState(NamedTuple):
     force_current: bool = False       # the force is the one the next call would start from (see `capture`)
 
 
-@njit(cache=True)
+# nogil: the panel steps a scene whose step outlasts a frame (1M particles) on a thread of its own, and its window
+# draws meanwhile only if the step lets go of the GIL.
+@njit(cache=True, nogil=True)
 def advance(s, ws, p, bath, nsteps, stats, sums=False):
     """See the module docstring."""
     if p.integrator == Integrator.VERLET and p.path == ForcePath.NEIGHBOR_LIST:

@@ -89,13 +89,67 @@ def rayleigh_cdf(v, temperature: float):
 
 
 def speed_histogram(vel: np.ndarray, bins: int = 40, v_max: float | None = None):
-    """(bin edges, density of the thermal speeds, the Rayleigh density at the bin centres at the measured T)."""
-    speeds = thermal_speeds(vel)
+    """(bin edges, density of the thermal speeds, the Rayleigh density at the bin centres at the measured T).
+    The range is [0, v_max], by default [0, max(4 sqrt(T), the top speed)]; binned as numpy.histogram bins."""
+    vel = np.ascontiguousarray(vel, np.float64)
+    n = vel.shape[0]
     t = kinetic_temperature(vel)
-    top = v_max if v_max is not None else max(4.0 * math.sqrt(max(t, 1e-300)), float(speeds.max(initial=0.0)))
-    density, edges = np.histogram(speeds, bins=bins, range=(0.0, max(top, 1e-12)), density=True)
+    top = v_max if v_max is not None else max(4.0 * math.sqrt(max(t, 1e-300)), _top_thermal_speed(vel))
+    edges = np.linspace(0.0, max(top, 1e-12), bins + 1)
+    counts = _thermal_speed_counts(vel, edges)
+    inside = counts.sum()
+    density = counts / (max(inside, 1) * np.diff(edges)) if n else np.full(bins, np.nan)
     centres = 0.5 * (edges[1:] + edges[:-1])
     return edges, density, (rayleigh_pdf(centres, t) if t > 0 else np.zeros_like(centres))
+
+
+# Compiled, without the speeds' array: numpy's thermal_speeds and histogram took 82 ms a read-out at 1M
+# particles, more than a panel frame's own drawing.
+@njit(cache=True)
+def _mean_velocity(vel):
+    n = max(vel.shape[0], 1)
+    mx = 0.0
+    my = 0.0
+    for i in range(vel.shape[0]):
+        mx += vel[i, 0]
+        my += vel[i, 1]
+    return mx / n, my / n
+
+
+@njit(cache=True)
+def _top_thermal_speed(vel):
+    mx, my = _mean_velocity(vel)
+    top2 = 0.0
+    for i in range(vel.shape[0]):
+        dx = vel[i, 0] - mx
+        dy = vel[i, 1] - my
+        top2 = max(top2, dx * dx + dy * dy)
+    return math.sqrt(top2)
+
+
+@njit(cache=True)
+def _thermal_speed_counts(vel, edges):
+    """Counts of |v_i - v_cm| in the bins of the evenly spaced `edges`, as numpy.histogram counts them (the last
+    bin holds its right edge; a speed outside the edges is not counted)."""
+    bins = edges.shape[0] - 1
+    counts = np.zeros(bins, np.int64)
+    mx, my = _mean_velocity(vel)
+    lo = edges[0]
+    hi = edges[bins]
+    norm = bins / (hi - lo)
+    for i in range(vel.shape[0]):
+        dx = vel[i, 0] - mx
+        dy = vel[i, 1] - my
+        v = math.sqrt(dx * dx + dy * dy)
+        if v < lo or v > hi:
+            continue
+        k = min(int((v - lo) * norm), bins - 1)
+        if v < edges[k]:  # rounding put it one bin high or low: the edges decide, as in numpy
+            k -= 1
+        elif k + 1 < bins and v >= edges[k + 1]:
+            k += 1
+        counts[k] += 1
+    return counts
 
 
 def ks_test(samples: np.ndarray, cdf) -> tuple[float, float]:

@@ -192,3 +192,21 @@ def test_g_of_r_counts_every_pair_within_range_as_all_against_all_does():
         np.add.at(want, np.minimum((d / (r_max / bins)).astype(int), bins - 1), 1)
     np.testing.assert_array_equal(got, want)
     assert want.sum() > 1000
+
+
+def test_the_compiled_speed_histogram_bins_as_numpy_does():
+    rng = np.random.default_rng(11)
+    vel = rng.normal(0.3, 1.7, (50_001, 2))
+    edges, density, _ = I.speed_histogram(vel, bins=37)
+    speeds = I.thermal_speeds(vel)
+    want, want_edges = np.histogram(speeds, bins=37, range=(0.0, edges[-1]), density=True)
+    np.testing.assert_allclose(edges, want_edges, rtol=0, atol=0)
+    np.testing.assert_allclose(density, want, rtol=1e-12)
+    assert edges[-1] == max(4 * np.sqrt(I.kinetic_temperature(vel)), speeds.max())
+    # Speeds on the edges themselves, and beyond a given top: counted where numpy counts them.
+    on_edges = np.column_stack([np.r_[edges, edges[-1] * 1.5], np.zeros(39)])
+    on_edges[:, 0] -= on_edges[:, 0].mean()  # thermal speed = |v - v_cm|: shift so that v_cm = 0
+    top = float(np.abs(on_edges[:, 0]).max()) * 0.9
+    e, d, _ = I.speed_histogram(on_edges, bins=10, v_max=top)
+    w, _ = np.histogram(I.thermal_speeds(on_edges), bins=10, range=(0.0, top), density=True)
+    np.testing.assert_allclose(d, w, rtol=1e-12)

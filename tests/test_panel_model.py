@@ -4,6 +4,7 @@ pixels, zoom, pan and fit, blow-ups, the read-outs and the record toggle, all th
 import pathlib
 import subprocess
 import sys
+import threading
 import time
 
 import numpy as np
@@ -331,6 +332,78 @@ def test_defaults_start_the_scene_again_with_every_field_at_its_default(model):
     model.defaults()
     assert model.sim.params == Params() and model.pending == {} and model.shown_value("gravity") == "1"
     assert model.messages["grid_size"].text == ""
+
+
+def test_a_dear_read_out_waits_until_it_is_a_small_share_of_the_time(model, monkeypatch):
+    # As psi6 and the pair sums are at 1M particles (0.3 s): here a read-out made to take 60 ms.
+    from lab.panel_model import READOUT_SHARE
+    measure = model.sim.measure
+
+    def dear_measure(*args, **kwargs):
+        time.sleep(0.06)
+        return measure(*args, **kwargs)
+
+    monkeypatch.setattr(model.sim, "measure", dear_measure)
+    refreshed = []
+    started = time.perf_counter()
+    while time.perf_counter() - started < 2.0:
+        model.advance()
+        if model.refresh_readouts():
+            refreshed.append(time.perf_counter())
+        model.frame_shown()
+    wall = time.perf_counter() - started
+    assert model.frames_shown > 40  # the frames went on between the read-outs
+    # Frames 0 and 1, then one each 0.06 s / READOUT_SHARE (0.6 s) at most: 4 or 5, not one every 4th frame.
+    assert 3 <= len(refreshed) <= 2 + wall * READOUT_SHARE / 0.06 + 1
+    assert min(np.diff(refreshed[1:])) >= 0.06 / READOUT_SHARE - 0.01
+
+
+def test_a_step_that_outlasts_a_frame_runs_in_the_background_and_nothing_reads_it_half_done(model, monkeypatch):
+    # As a step of 1M particles does (80 ms here): a step made to take 0.12 s, four frames' worth at 1/30 s.
+    model.set_steps_per_frame("1")
+    model.advance()  # (compiled before the clock starts)
+    sim = model.sim
+    step = sim.step
+    inside = threading.Event()
+    events = []
+
+    def slow_step(n, **kwargs):
+        inside.set()
+        time.sleep(0.12 * n)  # lets go of the GIL, as the compiled step does (nogil)
+        events.append("step")
+        inside.clear()
+        return step(n, **kwargs)
+
+    monkeypatch.setattr(sim, "step", slow_step)
+    original_measure = sim.measure
+
+    def measure(*args, **kwargs):
+        assert not inside.is_set(), "a read-out ran during a step"
+        return original_measure(*args, **kwargs)
+
+    monkeypatch.setattr(sim, "measure", measure)
+    frames, drawn, started = 0, 0, time.perf_counter()
+    while time.perf_counter() - started < 2.0:
+        model.advance()
+        if not model.stepping:
+            assert not inside.is_set()
+            drawn += 1  # the panel draws only now
+        model.refresh_readouts()
+        time.sleep(0.01)  # the window's own frame
+        model.frame_shown()
+        frames += 1
+    wall = time.perf_counter() - started
+    assert frames / wall > 30  # the frames did not wait for the steps
+    assert model.sim.steps >= 0.8 * wall / 0.12  # and the steps ran back to back meanwhile
+    assert drawn < frames / 2  # most frames showed the last picture again
+    # An edit waits for the step under way and applies after it, never during it.
+    model.advance()
+    model.frame_shown()  # starts the next background step
+    assert model.stepping
+    assert model.edit("gravity", "2.5")[0]
+    assert not inside.is_set() and model.sim.params.gravity == 2.5 and not model.stepping
+    model.close()  # waits for any step and ends the stepping thread
+    assert not inside.is_set()
 
 
 def test_time_shows_one_step_and_particles_outside_the_box_are_counted():

@@ -4,7 +4,7 @@ filled where they are, the drag spring in yellow, and the static scene redrawn w
 import numpy as np
 import pytest
 
-from lab.palette import particle_colors
+from lab.palette import packed_colors
 from lab.raster import View, blank
 from lab.renderer import OBSTACLE_FILL, SceneRenderer, disc_radius_px, speed_scale, surface_offset
 from sim import Params, Rect, Simulation
@@ -17,6 +17,12 @@ def render(sim, renderer=None):
     return renderer.draw(sim, blank(SIZE)), renderer
 
 
+def recorded_colors(sim):
+    packed = np.empty(sim.n, np.uint32)
+    packed_colors(sim, False, speed_scale(sim.params), packed)
+    return packed.astype(">u4").view(np.uint8).reshape(-1, 4)
+
+
 def rects(sim):
     return [s for s in sim.obstacles if isinstance(s, Rect)]
 
@@ -26,7 +32,7 @@ def test_particles_are_drawn_in_their_colours_where_they_are():
     sim.step(300)  # moving, so the speed colours differ from the background and from each other
     img, renderer = render(sim)
     view = renderer.view
-    colors = particle_colors(sim, False, speed_scale(sim.params))[:, :3] / 255.0
+    colors = recorded_colors(sim)[:, :3] / 255.0  # the panel shows the colours the recorder logs
     radius = disc_radius_px(sim.params, view)
     assert radius > 2
     for i in range(sim.n):
@@ -108,3 +114,28 @@ def test_a_disc_resting_on_the_floor_touches_the_drawn_floor_and_does_not_sink_i
     assert len(floor) >= 1 and len(disc) > radius
     assert abs(max(disc) - min(floor)) <= 1                  # the disc ends on the floor line (old: 17 px below it)
     assert min(floor) == pytest.approx(centre_row + radius, abs=1.5)
+
+
+def test_a_million_sub_pixel_discs_are_one_pixel_each_in_their_recorded_colours():
+    # 1M particles on a 600 px canvas: a disc of 0.2 px is the pixel that holds its centre (no 3 x 3 blots that
+    # paint the neighbours' pixels), coloured as the recorder colours it.
+    from lab.raster import draw_discs
+    sim = Simulation(Params(grid_size=1000, gravity_on=False, obstacles_on=False))
+    rng = np.random.default_rng(3)
+    sim.vel = rng.normal(0.0, 0.5, (sim.n, 2))
+    view = View(SIZE, lo=0.1, hi=0.9)  # zoomed in a little: the discs cover a fraction of the pixels
+    renderer = SceneRenderer(view)
+    img = renderer.draw(sim, blank(SIZE))
+    radius = disc_radius_px(sim.params, view)
+    assert radius < 0.5
+    want = renderer.draw(sim.__class__(sim.params.replace(grid_size=1)), blank(SIZE))  # the scene without them
+    draw_discs(want, sim.pos, recorded_colors(sim), radius, view.x0, view.y_top, view.scale)
+    np.testing.assert_array_equal(img, want)  # the one-pass lookup draws what the colour array does
+    cols, rows = view.to_pixel(sim.pos[:, 0], sim.pos[:, 1])
+    shown = (cols >= 0) & (cols < SIZE) & (rows >= 0) & (rows < SIZE)
+    covered = np.zeros((SIZE, SIZE), bool)
+    covered[np.floor(rows[shown]).astype(int), np.floor(cols[shown]).astype(int)] = True
+    empty = renderer.draw(sim.__class__(sim.params.replace(grid_size=1)), blank(SIZE))
+    changed = np.any(img != empty, axis=2)
+    assert not np.any(changed & ~covered)  # nothing outside the centres' pixels
+    assert changed.sum() >= 0.95 * covered.sum()  # (a colour equal to the background's changes nothing)
