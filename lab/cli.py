@@ -5,6 +5,8 @@
     particle-lab measure --scene solid --frames N --out DIR   g(r) and the speed distribution, as CSV and PNG
     particle-lab bench [--json]      particle-steps/s at 1k, 10k, 100k, 1M particles
     particle-lab replay FILE.rrd     open a recording in the Rerun viewer
+    particle-lab export-lammps --out DIR ...    the scene as a LAMMPS run; import-lammps DUMP: its dump as a
+                                     recording; run --engine lammps --ranks N: both, with LAMMPS in between
 
 Contract: bad arguments or parameter values print ONE line naming the field and its allowed range to stderr and
 exit with code 2. A blow-up in `run` prints what happened and exits with code 3 (the JSON, if asked for, is still
@@ -78,6 +80,12 @@ def _add_param_args(p):
     p.add_argument("--thermostat", type=_thermostat_arg, metavar="T[,TAU]",
                    help="heat bath on at temperature T (energy units), time constant TAU s (default 0.05)")
     p.add_argument("--seed", type=int, help="seed of the heat bath and of a scene's velocities (default 0)")
+
+
+def _add_lammps_args(p):
+    p.add_argument("--approximate", action="store_true",
+                   help="map what LAMMPS cannot reproduce exactly (the collision rule at the floor and walls, "
+                        "friction, obstacles, spring, heat bath) to its nearest feature, listed in the script")
 
 
 def _thermostat_arg(text):
@@ -189,7 +197,31 @@ def build_parser():
     run.add_argument("--from", dest="from_recording", metavar="FILE.rrd",
                      help="continue a recorded run from its frame --frame K (live parameter flags applied)")
     run.add_argument("--frame", type=int, metavar="K", help="with --from: the recorded frame to continue from")
+    run.add_argument("--engine", choices=("lab", "lammps"), default="lab",
+                     help="lammps: export the scene, run it with LAMMPS under MPI (the [bench] extra), import it "
+                          "(default lab)")
+    run.add_argument("--ranks", type=int, default=2, help="--engine lammps: MPI ranks (default 2)")
+    _add_lammps_args(run)
+    run.add_argument("--lammps-dir", metavar="DIR", help="--engine lammps: keep LAMMPS' files in DIR")
     _add_param_args(run)
+
+    export = sub.add_parser("export-lammps", help="write the scene as a LAMMPS run (script, data, pair table)")
+    export.error = parser.error
+    export.add_argument("--out", required=True, metavar="DIR", help="the folder to write into")
+    export.add_argument("--steps", type=int, default=1000, help="time steps LAMMPS runs (default 1000)")
+    export.add_argument("--dump-every", type=int, default=10, metavar="K",
+                        help="a frame in the dump every K steps (default 10)")
+    export.add_argument("--load", metavar="FILE", help="export the state saved in FILE (a snapshot) instead")
+    _add_lammps_args(export)
+    _add_param_args(export)
+    export.set_defaults(from_recording=None, frame=None)  # the state, as `run` finds it (_run_simulation)
+
+    imp = sub.add_parser("import-lammps", help="write a LAMMPS dump (id x y vx vy) as a lab recording")
+    imp.error = parser.error
+    imp.add_argument("dump", help="a text dump of dump custom with id x y vx vy")
+    imp.add_argument("--out", default=None, metavar="FILE.rrd",
+                     help="the recording (default recordings/<timestamp>.rrd)")
+    _add_param_args(imp)
 
     measure = sub.add_parser("measure", help="run a scene, then write g(r) and the speed distribution (CSV, PNG)")
     measure.error = parser.error
@@ -254,6 +286,9 @@ def main(argv=None) -> int:
         return cmd_measure(args)
     if args.command == "bench":
         return cmd_bench(args)
+    if args.command in ("export-lammps", "import-lammps"):
+        from .lammps_cli import cmd_export_lammps, cmd_import_lammps
+        return (cmd_export_lammps if args.command == "export-lammps" else cmd_import_lammps)(args)
     if args.command == "replay":
         return cmd_replay(args)
     if args.command == "repair":
@@ -291,6 +326,9 @@ def cmd_run(args) -> int:
         _usage_error(f"--verify = {args.verify}: must be an integer >= 0 (0 = off)")
     if args.record_budget is not None and not (0 < args.record_budget <= 1):
         _usage_error(f"--record-budget = {args.record_budget}: must be in (0, 1]")
+    if args.engine == "lammps":
+        from .lammps_cli import cmd_run_lammps
+        return cmd_run_lammps(args)
     _note_if_compiling()
     from .headless import run_headless
     from .session import Session

@@ -471,6 +471,10 @@ class Recorder:
             self._at(sim).log("world/drag", rr.Clear(recursive=False))
             self._dragging = False
 
+    def log_scalars(self, sim, entity: str, values):
+        """Scalars of the caller's own at `sim`'s frame and time (e.g. LAMMPS' thermo, lab.lammps_import)."""
+        self._columns.add_list(entity, rr.Scalars.columns, sim.frame, sim.time, "scalars", [float(v) for v in values])
+
     def _buffer_scalars(self, sim, m, fps, rate, full):
         """This frame's scalars into the column buffers (lab.columns)."""
         stats = sim.last_step_stats
