@@ -181,7 +181,7 @@ class Engine:
     def refresh_forces(self, p: StepParams) -> int:
         """The forces at the current state (their damping part becomes the next step's start)."""
         with threads_for(self.n):
-            clamps, _ = compute_forces(self.state, self.ws, p)
+            clamps, _ = compute_forces(self.state, self.ws, p, 0.0)  # (explicit: see sim.integrators)
         self.state.damping[0] = self.state.damping[1]
         self._ended_with = None
         return clamps

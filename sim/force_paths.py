@@ -13,6 +13,7 @@ forces to rounding (tests hold them to 1e-10 relative).
 
 from __future__ import annotations
 
+import numpy as np
 from numba import njit, prange
 
 from .codes import ForcePath
@@ -81,7 +82,7 @@ def compute_forces(s, ws, p, kick=0.0):
             fresh = gather_and_check(s.pos, ws.sort.order, ws.nlist.ref_pos, ws.slots.pos) <= half * half
         if not fresh:
             rebuild_list(s.pos, ws, p)
-        clamps, _, _, _ = listed_pair_forces(ws, p.law)
+        clamps, _, _, _ = listed_pair_forces(ws, p.law, np.bool_(False))  # a bool, not a literal: sim.integrators
         scatter_and_kick(ws.slots.force, ws.sort.order, p.gravity, s.force, s.vel, kick)
         kicked = True
     else:

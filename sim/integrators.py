@@ -47,12 +47,16 @@ def save(s):
     copy_pair(s.pos, s.vel, s.old_pos, s.old_vel)
 
 
+# Every call of compute_forces passes its kick (0.0: none), and sim.force_paths passes listed_pair_forces its sums
+# as np.bool_(False): an omitted argument, or a literal False, is a type of its own to numba and compiled a second
+# copy of the callee (half_list_forces twice: 21.4 s against 12.4 s once, in a first start's warm-up of 133 s
+# against 121 s, the two measured back to back by benchmarks/compile_times.py).
 @njit(cache=True)
 def euler(s, ws, p):
     save(s)
     move(s.pos, s.old_vel, p.dt)
     move(s.vel, s.force, p.dt)
-    clamps, _ = compute_forces(s, ws, p)
+    clamps, _ = compute_forces(s, ws, p, 0.0)
     return clamps, 0.0
 
 
@@ -61,7 +65,7 @@ def symplectic_euler(s, ws, p):
     save(s)
     move(s.vel, s.force, p.dt)
     move(s.pos, s.vel, p.dt)
-    clamps, _ = compute_forces(s, ws, p)
+    clamps, _ = compute_forces(s, ws, p, 0.0)
     return clamps, 0.0
 
 
@@ -109,13 +113,13 @@ def rk4(s, ws, p):
     dt = p.dt
     save(s)
     _rk_stage(s, ws.rk, dt / 6.0, 0.5 * dt, True)
-    compute_forces(s, ws, p)
+    compute_forces(s, ws, p, 0.0)
     _rk_stage(s, ws.rk, dt / 3.0, 0.5 * dt, False)
-    compute_forces(s, ws, p)
+    compute_forces(s, ws, p, 0.0)
     _rk_stage(s, ws.rk, dt / 3.0, dt, False)
-    compute_forces(s, ws, p)
+    compute_forces(s, ws, p, 0.0)
     _rk_stage(s, ws.rk, dt / 6.0, -1.0, False)
-    clamps, _ = compute_forces(s, ws, p)
+    clamps, _ = compute_forces(s, ws, p, 0.0)
     return clamps, 0.0
 
 
