@@ -34,6 +34,8 @@ def cmd_export_lammps(args) -> int:
         info = export(sim, args.out, args.steps, args.dump_every, approximate=args.approximate)
     except Unsupported as exc:
         return _refuse(exc)
+    except ValueError as exc:
+        _usage_error(str(exc))
     except OSError as exc:
         _usage_error(f"--out {args.out}: {exc.strerror or exc}")
     print(f"wrote {', '.join(info['files'])} to {info['dir']}")
@@ -49,13 +51,15 @@ def cmd_import_lammps(args) -> int:
     dump = pathlib.Path(args.dump)
     if not dump.is_file():
         _usage_error(f"{dump}: no such dump file")
-    found = exported_run(dump.parent)
-    run = found if found is not None else (scene_from_args(args)[1], 0.0, 0)
     out = args.out or default_recording_path()
     try:
+        found = exported_run(dump.parent)
+        run = found if found is not None else (scene_from_args(args)[1], 0.0, 0)
         frames = import_dump(dump, out, *run)
-    except (DumpError, RecordingError, ValueError) as exc:
-        _usage_error(str(exc))
+    except (DumpError, RecordingError, ValueError, KeyError, TypeError) as exc:
+        _usage_error(f"{dump.parent / 'lab.json'}: {exc!r}" if isinstance(exc, (KeyError, TypeError)) else str(exc))
+    except OSError as exc:
+        _usage_error(f"{out}: {exc.strerror or exc}")
     print(f"recorded {frames} frames of {dump} to {out}")
     return 0
 
@@ -84,6 +88,8 @@ def cmd_run_lammps(args) -> int:
     except LammpsError as exc:
         sys.stderr.write(f"particle-lab: error: {exc}\n")
         return 1
+    except (ValueError, OSError) as exc:  # a bad --lammps-dir, a run too long for LAMMPS, a cut dump
+        _usage_error(getattr(exc, "strerror", None) or str(exc))
     if args.json:
         print(json.dumps(report))
     else:

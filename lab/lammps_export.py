@@ -43,6 +43,7 @@ TABLE_INNER = 0.02       # r0: the nearest distance tabulated (LAMMPS stops a ru
 TABLE_NAME = "LAB"
 OBSTACLE_WALL_STIFFNESS = 1e4  # lambda / r0^2: the harmonic wall/region standing in for a box obstacle
 SKIN = 0.3               # r0: the neighbour list's skin
+MAX_RUN = 2**31 - 1      # steps: LAMMPS' run command takes no more
 
 
 def _f(x) -> str:
@@ -132,11 +133,9 @@ def script(sim: Simulation, steps: int, dump_every: int, approximations: list[st
     _, boundary = _box(sim)
     header = [f"# particle-lab export: {sim.n} particles, dt {_f(p.dt)} s, {steps} steps (lab units: mass 1, "
               "lengths in box widths, energies in lambda's units, time in seconds)"]
-    if approximations:
-        header.append("# Approximations (--approximate): what LAMMPS does differently from the lab")
-        header += [f"#  - {line}" for line in approximations]
-    else:
-        header.append("# Exact: the pair law (tabulated), gravity and velocity Verlet are the lab's")
+    header.append("# Exact: the pair law (tabulated), gravity and velocity Verlet are the lab's. Approximations "
+                  "(--approximate): what LAMMPS does differently from the lab")
+    header += [f"#  - {line}" for line in approximations]
     header.append("# LAMMPS warns that some of the table's forces are inconsistent with -dE/dr: they lie where U_L is "
                   "linear (the force limit's band), where its secant check meets rounding")
     lines = header + [
@@ -187,8 +186,8 @@ def command(ranks: int = 2) -> list[str]:
 def export(sim: Simulation, out_dir, steps: int, dump_every: int, approximate: bool = False) -> dict:
     """Write the run (see module); returns {"dir", "files", "approximations", "command"}. Raises Unsupported
     (nothing written) for a feature LAMMPS cannot reproduce, unless `approximate`."""
-    if not 1 <= steps <= 10**12:
-        raise ValueError(f"steps = {steps}: must be an integer in [1, 1e12]")
+    if not 1 <= steps <= MAX_RUN:
+        raise ValueError(f"steps = {steps}: must be an integer in [1, {MAX_RUN}] (LAMMPS' run takes a 32-bit count)")
     if not 1 <= dump_every <= steps:
         raise ValueError(f"dump every = {dump_every}: must be an integer in [1, steps = {steps}]")
     approximations = unsupported(sim.params, sim.picked)

@@ -55,6 +55,16 @@ def read_frames(path) -> Iterator[DumpFrame]:
                 raise DumpError(f"{path}:{line_no}: expected {item!r}, found {line.strip()[:60]!r}")
             return line
 
+        def number(item):
+            nonlocal line_no
+            line = f.readline()
+            line_no += 1
+            try:
+                return int(line)
+            except ValueError:
+                raise DumpError(f"{path}:{line_no}: expected the {item} (a whole number), found "
+                                f"{line.strip()[:60]!r}") from None
+
         while True:
             first = f.readline()
             line_no += 1
@@ -62,10 +72,9 @@ def read_frames(path) -> Iterator[DumpFrame]:
                 return  # the end of the dump
             if not first.startswith("ITEM: TIMESTEP"):
                 raise DumpError(f"{path}:{line_no}: expected 'ITEM: TIMESTEP', found {first.strip()[:60]!r}")
-            step = int(f.readline())
+            step = number("time step")
             expect("ITEM: NUMBER OF ATOMS")
-            n = int(f.readline())
-            line_no += 2
+            n = number("number of atoms")
             expect("ITEM: BOX BOUNDS")
             for _ in range(3):
                 f.readline()
@@ -76,7 +85,10 @@ def read_frames(path) -> Iterator[DumpFrame]:
                 raise DumpError(f"{path}:{line_no}: the dump has no column {', '.join(missing)} (dump custom with "
                                 f"{' '.join(COLUMNS)})")
             cols = [header.index(c) for c in COLUMNS]
-            rows = np.loadtxt(itertools.islice(f, n), ndmin=2, usecols=cols)
+            try:
+                rows = np.loadtxt(itertools.islice(f, n), ndmin=2, usecols=cols)
+            except ValueError as exc:
+                raise DumpError(f"{path}: the atoms after line {line_no}: {exc}") from None
             line_no += n
             if rows.shape[0] != n:
                 raise DumpError(f"{path}:{line_no}: the frame at step {step} has {rows.shape[0]} of its {n} atoms")

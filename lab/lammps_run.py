@@ -49,7 +49,7 @@ def run_with_lammps(sim: Simulation, frames: int, steps_per_frame: int, ranks: i
             errors = [line for line in (r.stdout + r.stderr).splitlines() if line.startswith("ERROR")]
             raise LammpsError(f"LAMMPS failed (exit {r.returncode}): {errors[0] if errors else r.stderr[-300:]}")
         loop = re.search(r"Loop time of ([0-9.eE+-]+) on (\d+) procs for (\d+) steps", r.stdout)
-        wall = float(loop.group(1)) if loop else float("nan")
+        wall = float(loop.group(1)) if loop else None
         dump = f"{folder}/dump.lammpstrj"
         last = None
         for last in read_frames(dump):
@@ -69,7 +69,7 @@ def run_with_lammps(sim: Simulation, frames: int, steps_per_frame: int, ranks: i
         "lammps_dir": str(workdir) if workdir else None,
         "particles": sim.n, "frames": sim.frame, "steps": sim.steps, "sim_time": sim.time,
         "wall_s": wall, "compile_s": None,
-        "particle_steps_per_s": sim.n * steps / wall if wall > 0 else 0.0,
+        "particle_steps_per_s": sim.n * steps / wall if wall else None,
         "energy_initial": e0.total, "energy_final": e1.total,
         "energy_final_plus_ledger": e1.total, "energy_terms_final": e1._asdict(),
         "max_verify_error": None, "clamp_hits": None, "collisions": None, "max_penetration": None,

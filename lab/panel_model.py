@@ -13,9 +13,11 @@ its values into widgets, so all of it runs and is tested without a display.
   `.`, `r`, Ctrl+S), `defaults()` (the scene with its default params), `set_steps_per_frame(text)` ("auto"
   or an integer in [1, 100000]), `set_speed(text)` (simulated seconds per real second, or "max"; `speed`,
   `achieved_speed`). Auto: the steps that run `speed` at the frame rate shown, no more than keep the frame
-  within FRAME_TARGET_S (1/30 s) after its drawing (at least FRAME_BUDGET_S of stepping). `advance()` runs one displayed frame's steps: a frame that would take more than
-  SLICE_S (0.05 s) is stepped over several displayed frames, so the panel stays responsive (`sliced`); a BlowUp
-  pauses the run and `status` says what happened and what to try.
+  within FRAME_TARGET_S (1/30 s) after its drawing (at least FRAME_BUDGET_S of stepping, and STEP_SHARE of the
+  frame's own time where drawing alone nearly fills 1/30 s). `advance()` runs one displayed frame's steps: a
+  frame that would take more than SLICE_S (0.05 s) is stepped over several displayed frames, so the panel stays
+  responsive (`sliced`); a step longer than FRAME_TARGET_S runs in the background (`stepping`, see advance); a
+  BlowUp pauses the run and `status` says what happened and what to try.
 - `restart(params=None)`: the scene starts again with the pending edits (or exactly `params`); messages, the
   energy history and the instruments are cleared; a recording goes on, into a new file.
 - Scenes (`lab.scene_choice`): `choose_scene(name)` starts `name` ("seed demo", "solid", "liquid", "gas") with
@@ -89,6 +91,8 @@ SLICE_S = 0.05              # at most this much stepping per displayed frame, wh
 SLICED_NOTE = "stepped in 0.05 s slices"  # short: the message column is narrow
 FRAME_BUDGET_S = 0.0025     # auto steps per frame: at least this much stepping per frame may be spent...
 FRAME_TARGET_S = 1 / 30     # ...and up to what keeps the frame within this (the panel stays above 30 fps)...
+STEP_SHARE = 0.5            # ...or half the frame's own time, where drawing alone nearly fills 1/30 s (Xvfb's
+                            # software rendering: 27 ms, which left 2.5 ms and 362 steps/s at 900 particles)...
 REAL_TIME_FRAME_S = 1 / 60  # ...and at most `speed` simulated seconds per real second (a frame at 60 fps)
 DEFAULT_SPEED = 1.0         # simulated seconds per real second (None: as fast as the frame budget allows)
 MAX_SPEED = 1e4
@@ -142,7 +146,7 @@ class PanelModel:
         self._holding = False  # a press picked a particle (release lets it go)
         self._stepper = None   # the stepping thread (concurrent.futures), made on the first background step...
         self._stepping = None  # ...the step it runs (a Future of (steps done, seconds)) and its (steps, last)
-        self._stepping_plan = (0, False)
+        self._stepping_plan = (0, False, False)
         self.messages: dict[str, Message] = {field: Message()
                                              for field in EDIT_FIELDS + ("steps_per_frame", "speed", "scene")}
         self._steps_per_frame: int | None = None  # None: automatic
@@ -263,6 +267,7 @@ class PanelModel:
         return True, ""
 
     def _start(self, scene: str, params: Params):
+        self.settle()  # (a new simulation's first forces are parallel kernels: never beside a background step)
         if scene == LOADED_RUN:
             sim = self.sim
             sim.restart(params)
@@ -274,6 +279,9 @@ class PanelModel:
     def _adopt(self, sim: Simulation, scene: str):
         """Make `sim` the running simulation (a new session: a recording goes on, into a new file)."""
         self.settle()
+        # A step's cost grows with the particles: from 900 to 1M, the old cost would plan minutes of steps inline.
+        self._step_cost *= sim.n / max(self.session.sim.n, 1)
+        self._readout_seconds = 0.0
         recording = self.recording or self._record_on_resume  # a scrub had paused it
         self._record_on_resume = False
         if recording:
@@ -324,6 +332,7 @@ class PanelModel:
 
     def scrub(self, index: int) -> bool:
         """Pause and show history state `index` (0 the oldest; clipped to the states kept)."""
+        self.settle()  # a background step's end adds a state: the index counts the states kept after it
         if len(self.history) == 0:
             return False
         index = max(0, min(int(index), len(self.history) - 1))
@@ -374,6 +383,7 @@ class PanelModel:
 
     def load(self, path, frame: int | None = None) -> tuple[bool, str]:
         """Continue the run saved in `path`, or a recording's frame `frame`; returns (ok, message)."""
+        self.settle()
         path = pathlib.Path(str(path).strip())
         try:
             if path.suffix == ".rrd":
@@ -479,10 +489,11 @@ class PanelModel:
     def steps_this_frame(self) -> int:
         """Fixed steps per frame, or auto: the steps that run `speed` simulated seconds per real second at the
         frame rate shown (at most 2 x 1/60 s of simulated time a frame), no more than fit in the frame budget
-        (what keeps a frame within FRAME_TARGET_S after its drawing, and at least FRAME_BUDGET_S of stepping)."""
+        (what keeps a frame within FRAME_TARGET_S after its drawing, and at least FRAME_BUDGET_S of stepping, and
+        at least STEP_SHARE of the frame's own time where the window alone takes most of 1/30 s)."""
         if self.steps_per_frame is not None:
             return self.steps_per_frame
-        budget = max(FRAME_BUDGET_S, FRAME_TARGET_S - self._other_cost)
+        budget = max(FRAME_BUDGET_S, FRAME_TARGET_S - self._other_cost, STEP_SHARE * self._other_cost)
         steps = budget / max(self._step_cost, 1e-9)
         if self._speed is not None:
             interval = min(max(self._frame_interval, REAL_TIME_FRAME_S), 2 * REAL_TIME_FRAME_S)
@@ -500,16 +511,16 @@ class PanelModel:
             return self.settle() if self._stepping.done() else 0
         if self.paused and not self._step_requested:
             return 0
-        steps, last = self._plan()
+        plan = self._plan()
         t0 = time.perf_counter()
         try:
-            done = self.session.sim.step(steps, count_frame=last).steps
+            done = self.session.sim.step(plan[0], count_frame=plan[1]).steps
         except BlowUp as exc:
             return self._blown_up(exc)
         # Timed apart from the recording (logged in end_frame), so recording does not shrink the auto steps.
         elapsed = time.perf_counter() - t0
         self._stepped_s += elapsed
-        return self._finish(steps, last, done, elapsed)
+        return self._finish(plan, done, elapsed)
 
     def settle(self) -> int:
         """Wait for the step running in the background, if any, and end it as `advance` ends its own; returns
@@ -517,12 +528,11 @@ class PanelModel:
         future, self._stepping = self._stepping, None
         if future is None:
             return 0
-        steps, last = self._stepping_plan
         try:
             done, elapsed = future.result()
         except BlowUp as exc:
             return self._blown_up(exc)
-        return self._finish(steps, last, done, elapsed)
+        return self._finish(self._stepping_plan, done, elapsed)
 
     def wait_for_step(self, seconds: float):
         """Wait up to `seconds` for the background step, if one runs (the window's loop then leaves the cores to
@@ -530,19 +540,20 @@ class PanelModel:
         if self._stepping is not None:
             concurrent.futures.wait([self._stepping], timeout=max(seconds, 0.0))
 
-    def _plan(self) -> tuple[int, bool]:
-        """This call's steps and whether they end the displayed frame (see advance)."""
+    def _plan(self) -> tuple[int, bool, bool]:
+        """This call's steps, whether they end the displayed frame (see advance) and whether they are the frame's
+        (False: the one step asked for while paused)."""
         self.resume_if_scrubbing()
         sim = self.session.sim
         if self._slicing != (id(sim), sim.steps):
             self._left = 0  # the run changed under a sliced frame: begin a new one
         self._step_requested = False
         if self.paused:
-            return 1, True
+            return 1, True, False
         if self._left == 0:
             self._left = self.steps_this_frame()
         steps = min(self._left, max(1, int(SLICE_S / max(self._step_cost, 1e-9))))
-        return steps, steps == self._left
+        return steps, steps == self._left, True
 
     def _blown_up(self, exc: BlowUp) -> int:
         self.paused = True
@@ -550,11 +561,12 @@ class PanelModel:
         self.status = Message(f"Paused: {exc}. Press Restart after changing them.", error=True)
         return 0
 
-    def _finish(self, steps: int, last: bool, done: int, elapsed: float) -> int:
+    def _finish(self, plan: tuple[int, bool, bool], done: int, elapsed: float) -> int:
+        steps, last, counted = plan
         sim = self.session.sim
         self._step_cost = 0.8 * self._step_cost + 0.2 * elapsed / max(done, 1)
         self.steps_per_s = done / max(elapsed, 1e-9)
-        if not self.paused:
+        if counted:  # (a pause while a background slice ran does not undo the slice)
             self._left -= done
         self._slicing = (id(sim), sim.steps)
         self._note_slicing(not last)
@@ -575,7 +587,7 @@ class PanelModel:
         if (self._stepping is not None or self.paused or self.scrub_index is not None
                 or self._step_cost <= FRAME_TARGET_S):
             return
-        self._stepping_plan = steps, last = self._plan()
+        self._stepping_plan = steps, last, _ = self._plan()
         sim = self.session.sim
 
         def run():
@@ -604,7 +616,7 @@ class PanelModel:
     def move(self, col: float, row: float):
         """Pointer held at canvas pixel (col, row): the picked particle's spring pulls towards it, or, when the
         press was on empty space, the picture follows the pointer."""
-        if self.sim.picked is not None:
+        if self._holding:  # (only then: a held button elsewhere must not wait for a background step)
             self.sim.drag_to(*self.view.to_world(col, row))
         elif self._pan_from is not None:
             self.view.pan(col - self._pan_from[0], row - self._pan_from[1])
@@ -612,10 +624,11 @@ class PanelModel:
 
     def release(self):
         self._pan_from = None
-        if self._holding:  # (the panel calls this every frame the button is up: no wait for a background step)
-            self._holding = False
-            if self.sim.picked is not None:
-                self.sim.release()
+        self._holding = False
+        # Read unwaited (the panel calls this every frame the button is up); a pick that came back with a
+        # rewound or loaded state is let go too.
+        if self.session.sim.picked is not None:
+            self.sim.release()
 
     def zoom(self, col: float, row: float, clicks: float):
         """Mouse wheel at canvas pixel (col, row): ZOOM_STEP per click in (positive) or out, about that point; a

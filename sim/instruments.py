@@ -141,7 +141,7 @@ def _thermal_speed_counts(vel, edges):
         dx = vel[i, 0] - mx
         dy = vel[i, 1] - my
         v = math.sqrt(dx * dx + dy * dy)
-        if v < lo or v > hi:
+        if not (lo <= v <= hi):  # (NaN too: numpy.histogram drops it)
             continue
         k = min(int((v - lo) * norm), bins - 1)
         if v < edges[k]:  # rounding put it one bin high or low: the edges decide, as in numpy

@@ -361,7 +361,8 @@ def test_a_dear_read_out_waits_until_it_is_a_small_share_of_the_time(model, monk
 def test_a_step_that_outlasts_a_frame_runs_in_the_background_and_nothing_reads_it_half_done(model, monkeypatch):
     # As a step of 1M particles does (80 ms here): a step made to take 0.12 s, four frames' worth at 1/30 s.
     model.set_steps_per_frame("1")
-    model.advance()  # (compiled before the clock starts)
+    model.advance()  # (compiled before the clock starts: the step and the read-outs)
+    model.refresh_readouts()
     sim = model.sim
     step = sim.step
     inside = threading.Event()
@@ -404,6 +405,42 @@ def test_a_step_that_outlasts_a_frame_runs_in_the_background_and_nothing_reads_i
     assert not inside.is_set() and model.sim.params.gravity == 2.5 and not model.stepping
     model.close()  # waits for any step and ends the stepping thread
     assert not inside.is_set()
+
+
+def test_a_pause_during_a_background_slice_keeps_the_slice_and_a_restored_pick_is_let_go(model, monkeypatch):
+    model.set_steps_per_frame("3")
+    model.advance()
+    model.frame_shown()
+    monkeypatch.setattr(model, "_step_cost", 0.2)  # a step dearer than a frame: the next slice (1 step) runs beside
+    steps = model.sim.steps
+    model.step_in_background()
+    assert model.stepping or model._stepping is not None
+    model.toggle_pause()  # paused while the slice runs
+    model.settle()
+    model.toggle_pause()
+    assert model.sim.steps == steps + 1
+    while model.sim.frame == 1:  # the frame ends after its three steps, not four: the paused slice counted
+        model.advance()
+        model.step_in_background()
+    assert model.sim.steps == steps + 3
+    # A state captured while a particle was dragged comes back with its pick: the button is up, so it is let go.
+    model.settle()
+    sim = model.sim
+    sim.pick(*sim.pos[4], radius=0.01)
+    model.history.offer(sim, now=1e6)
+    sim.release()
+    model.scrub(len(model.history) - 1)
+    assert model.sim.picked == 4
+    model.release()  # the panel's frame with the button up
+    assert model.sim.picked is None
+
+
+def test_when_drawing_nearly_fills_a_frame_the_steps_keep_half_its_time(model):
+    from lab.panel_model import STEP_SHARE
+    model.set_speed("max")
+    model._step_cost = 1e-3
+    model._other_cost = 0.030  # Xvfb's software rendering: 27-29 ms a frame of its own
+    assert model.steps_this_frame() == int(STEP_SHARE * 0.030 / 1e-3)  # 15, not the 2.5 ms floor's 2
 
 
 def test_time_shows_one_step_and_particles_outside_the_box_are_counted():
