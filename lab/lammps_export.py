@@ -31,12 +31,13 @@ from __future__ import annotations
 
 import json
 import pathlib
+import re
 import shlex
 
 import numpy as np
 
 from sim import Rect, Simulation
-from sim.forces import limited_energy, limited_force
+from sim.forces import limited_energy, limited_force, pair_law
 
 TABLE_POINTS = 20_000    # the table's distances, evenly spaced in r^2 as LAMMPS' internal table is (see pair_table)
 TABLE_INNER = 0.02       # r0: the nearest distance tabulated (LAMMPS stops a run with a pair nearer than this)
@@ -85,7 +86,6 @@ def unsupported(params, picked=None) -> list[str]:
 def pair_table(params) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(r, U_L(r), F_L(r)) at the TABLE_POINTS distances evenly spaced in r^2 from TABLE_INNER r0 to the cutoff
     2 r0."""
-    from sim.forces import pair_law
     r0 = params.spacing
     law = pair_law(params.lambda_, r0, params.force_limit)
     r = np.sqrt(np.linspace((TABLE_INNER * r0) ** 2, (2.0 * r0) ** 2, TABLE_POINTS))
@@ -103,18 +103,26 @@ def write_table(path, params):
         np.savetxt(out, np.column_stack([np.arange(1, len(r) + 1), r, u, f]), fmt=["%d", "%.17g", "%.17g", "%.17g"])
 
 
-def write_data(path, sim: Simulation, box):
-    n = sim.n
+def write_data(path, title: str, pos, vel, box):
+    """A LAMMPS data file (atom_style atomic, one type of mass 1, 2D) of positions and velocities in the box
+    ((xlo, xhi), (ylo, yhi)), every number to the last bit (also bench --vs-lammps', in its LJ units)."""
+    n = len(pos)
     (xlo, xhi), (ylo, yhi) = box
     ids = np.arange(1, n + 1)
     with open(path, "w") as out:
-        out.write(f"particle-lab state at t = {_f(sim.time)} s, step {sim.steps}\n\n{n} atoms\n1 atom types\n\n"
+        out.write(f"{title}\n\n{n} atoms\n1 atom types\n\n"
                   f"{_f(xlo)} {_f(xhi)} xlo xhi\n{_f(ylo)} {_f(yhi)} ylo yhi\n-0.5 0.5 zlo zhi\n\nMasses\n\n1 1.0\n\n"
                   "Atoms # atomic\n\n")
-        np.savetxt(out, np.column_stack([ids, np.ones(n), sim.pos, np.zeros(n)]),
+        np.savetxt(out, np.column_stack([ids, np.ones(n), pos, np.zeros(n)]),
                    fmt=["%d", "%d", "%.17g", "%.17g", "%.1f"])
         out.write("\nVelocities\n\n")
-        np.savetxt(out, np.column_stack([ids, sim.vel, np.zeros(n)]), fmt=["%d", "%.17g", "%.17g", "%.1f"])
+        np.savetxt(out, np.column_stack([ids, vel, np.zeros(n)]), fmt=["%d", "%.17g", "%.17g", "%.1f"])
+
+
+def loop_time(stdout: str):
+    """(seconds, ranks, steps, atoms) of LAMMPS' "Loop time of ..." line in a run's output, or None."""
+    m = re.search(r"Loop time of ([0-9.eE+-]+) on (\d+) procs for (\d+) steps with (\d+) atoms", stdout)
+    return None if m is None else (float(m.group(1)), int(m.group(2)), int(m.group(3)), int(m.group(4)))
 
 
 def _box(sim: Simulation):
@@ -196,7 +204,8 @@ def export(sim: Simulation, out_dir, steps: int, dump_every: int, approximate: b
     out = pathlib.Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     box, _ = _box(sim)
-    write_data(out / "lab.data", sim, box)
+    write_data(out / "lab.data", f"particle-lab state at t = {_f(sim.time)} s, step {sim.steps}", sim.pos, sim.vel,
+               box)
     write_table(out / "pair.table", sim.params)
     (out / "in.lab").write_text(script(sim, steps, dump_every, approximations))
     # What import-lammps needs to make the dump a lab recording: the params (the law, the scene) and dt.

@@ -14,7 +14,6 @@ failing raises LammpsError with its first ERROR line.
 
 from __future__ import annotations
 
-import re
 import shutil
 import subprocess
 import tempfile
@@ -23,7 +22,7 @@ from sim import Simulation
 from sim.watchdog import Watchdog
 
 from .headless import _finite_or_none
-from .lammps_export import command, export
+from .lammps_export import command, export, loop_time
 from .lammps_import import import_dump, read_frames
 
 
@@ -48,8 +47,8 @@ def run_with_lammps(sim: Simulation, frames: int, steps_per_frame: int, ranks: i
         if r.returncode != 0:
             errors = [line for line in (r.stdout + r.stderr).splitlines() if line.startswith("ERROR")]
             raise LammpsError(f"LAMMPS failed (exit {r.returncode}): {errors[0] if errors else r.stderr[-300:]}")
-        loop = re.search(r"Loop time of ([0-9.eE+-]+) on (\d+) procs for (\d+) steps", r.stdout)
-        wall = float(loop.group(1)) if loop else None
+        loop = loop_time(r.stdout)
+        wall = loop[0] if loop else None
         dump = f"{folder}/dump.lammpstrj"
         last = None
         for last in read_frames(dump):

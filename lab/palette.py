@@ -101,22 +101,15 @@ def cell_colors(cells: np.ndarray, ncx: int) -> np.ndarray:
     return out
 
 
-def particle_colors(sim, show_partition: bool, speed_scale: float, cells=None) -> np.ndarray:
-    """The colours a person sees: by cell with show partition, else by speed; the picked particle yellow."""
+def packed_colors(sim, show_partition: bool, speed_scale: float, out: np.ndarray, cells=None):
+    """The colours a person sees, by cell with show partition, else by speed (PACKED_RAMP), the picked particle
+    yellow, as packed 0xRRGGBBAA into `out` (uint32, (N,)); Rerun's own conversion of (N, 4) bytes costs 2 ms per
+    1,000 particles."""
     if show_partition:
         colors = cell_colors(sim.cell_of() if cells is None else cells, sim.grid[2])
-    else:
-        colors = speed_colors(sim.vel, speed_scale)
-    if sim.picked is not None:
-        colors[sim.picked] = PICKED
-    return colors
-
-
-def packed_colors(sim, show_partition: bool, speed_scale: float, out: np.ndarray, cells=None):
-    """`particle_colors` as packed 0xRRGGBBAA into `out` (uint32, (N,)); Rerun's own conversion of (N, 4) bytes
-    costs 2 ms per 1,000 particles."""
-    if show_partition:
-        out[:] = particle_colors(sim, True, speed_scale, cells).view(">u4").reshape(-1)
+        if sim.picked is not None:
+            colors[sim.picked] = PICKED
+        out[:] = colors.view(">u4").reshape(-1)
         return
     _speed_lookup_packed(sim.vel, 1.0 / max(speed_scale, 1e-150) ** 2, PACKED_RAMP, out)
     if sim.picked is not None:

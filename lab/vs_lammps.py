@@ -32,6 +32,7 @@ import numpy as np
 from sim import Params, Simulation
 
 from .bench import lj_time_step
+from .lammps_export import loop_time, write_data as lammps_data
 
 TEMPERATURE = 0.01
 SIGMA_PER_R0 = 2 ** (-1 / 6)
@@ -59,18 +60,11 @@ def scene(n: int, seed: int = 7):
 
 
 def write_data(path, sim):
+    """The scene in LJ units (sigma, epsilon = lambda, mass 1), through lab.lammps_export's writer."""
     sigma = sim.params.spacing * SIGMA_PER_R0
     vel_unit = math.sqrt(sim.params.lambda_)  # sigma / tau
-    n = sim.n
     box = 1.0 / sigma
-    ids = np.arange(1, n + 1)
-    with open(path, "w") as f:
-        f.write(f"particle-lab scene\n\n{n} atoms\n1 atom types\n\n0 {box:.12g} xlo xhi\n0 {box:.12g} ylo yhi\n"
-                f"-0.5 0.5 zlo zhi\n\nMasses\n\n1 1.0\n\nAtoms # atomic\n\n")
-        np.savetxt(f, np.column_stack([ids, np.ones(n), sim.pos / sigma, np.zeros(n)]),
-                   fmt=["%d", "%d", "%.15g", "%.15g", "%.1f"])
-        f.write("\nVelocities\n\n")
-        np.savetxt(f, np.column_stack([ids, sim.vel / vel_unit, np.zeros(n)]), fmt=["%d", "%.15g", "%.15g", "%.1f"])
+    lammps_data(path, "particle-lab scene", sim.pos / sigma, sim.vel / vel_unit, ((0.0, box), (0.0, box)))
 
 
 INPUT = """units lj
@@ -102,14 +96,13 @@ def run_lammps(sim, steps, ranks, workdir):
                        text=True, timeout=3600)
     if r.returncode != 0:
         raise RuntimeError(f"LAMMPS failed: {r.stderr[-2000:] or r.stdout[-2000:]}")
-    loop = re.search(r"Loop time of ([0-9.eE+-]+) on (\d+) procs for (\d+) steps with (\d+) atoms", r.stdout)
+    loop = loop_time(r.stdout)
     if not loop:
         raise RuntimeError("could not find LAMMPS' loop time in its output")
-    wall = float(loop.group(1))
+    wall, _, _, atoms = loop
     thermo = re.findall(r"^\s*(\d+)\s+([-0-9.eE+]+)\s+([-0-9.eE+]+)\s+([-0-9.eE+]+)\s+([-0-9.eE+]+)\s*$",
                         r.stdout, re.M)
     last = thermo[-1]
-    atoms = int(loop.group(4))
     return {"wall_s": wall, "particle_steps_per_s": atoms * steps / wall, "atoms": atoms,
             "temp": float(last[1]), "pe_per_particle": float(last[2]), "ke_per_particle": float(last[3])}
 

@@ -94,9 +94,10 @@ def speed_histogram(vel: np.ndarray, bins: int = 40, v_max: float | None = None)
     vel = np.ascontiguousarray(vel, np.float64)
     n = vel.shape[0]
     t = kinetic_temperature(vel)
-    top = v_max if v_max is not None else max(4.0 * math.sqrt(max(t, 1e-300)), _top_thermal_speed(vel))
+    mx, my = _mean_velocity(vel)
+    top = v_max if v_max is not None else max(4.0 * math.sqrt(max(t, 1e-300)), _top_thermal_speed(vel, mx, my))
     edges = np.linspace(0.0, max(top, 1e-12), bins + 1)
-    counts = _thermal_speed_counts(vel, edges)
+    counts = _thermal_speed_counts(vel, edges, mx, my)
     inside = counts.sum()
     density = counts / (max(inside, 1) * np.diff(edges)) if n else np.full(bins, np.nan)
     centres = 0.5 * (edges[1:] + edges[:-1])
@@ -117,8 +118,7 @@ def _mean_velocity(vel):
 
 
 @njit(cache=True)
-def _top_thermal_speed(vel):
-    mx, my = _mean_velocity(vel)
+def _top_thermal_speed(vel, mx, my):
     top2 = 0.0
     for i in range(vel.shape[0]):
         dx = vel[i, 0] - mx
@@ -128,12 +128,11 @@ def _top_thermal_speed(vel):
 
 
 @njit(cache=True)
-def _thermal_speed_counts(vel, edges):
-    """Counts of |v_i - v_cm| in the bins of the evenly spaced `edges`, as numpy.histogram counts them (the last
-    bin holds its right edge; a speed outside the edges is not counted)."""
+def _thermal_speed_counts(vel, edges, mx, my):
+    """Counts of |v_i - (mx, my)| (v_cm) in the bins of the evenly spaced `edges`, as numpy.histogram counts them
+    (the last bin holds its right edge; a speed outside the edges is not counted)."""
     bins = edges.shape[0] - 1
     counts = np.zeros(bins, np.int64)
-    mx, my = _mean_velocity(vel)
     lo = edges[0]
     hi = edges[bins]
     norm = bins / (hi - lo)
