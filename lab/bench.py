@@ -200,19 +200,24 @@ HEADER = ("particles  obst  p-steps/s     ns/p-step    steps  compile_s  rss_MB 
 
 
 RECORDING_SECONDS = 2.0  # of stepping per recording case when the frames are not given (at least 100 frames)
+RECORDING_BLOCKS = 3     # the frames are cut into this many blocks, each giving an overhead (their spread is shown)
 
 
 def bench_recording(n_particles: int, frames: int | None = None, steps_per_frame: int = 10,
-                    budget: float | None = None, tmpdir=None, rounds: int = 3) -> dict:
+                    budget: float | None = None, tmpdir=None, rounds: int = RECORDING_BLOCKS) -> dict:
     """Wall time of the same headless run without a recording, with one without the run's full state (lab.resume)
-    and with one carrying it (the default), in one process, `rounds` times in a rotating order; each overhead is
-    the median over the rounds of (with - without) / without, both from the same round. Every run goes through
-    a `lab.session.Session`, as `particle-lab run` does, and its time includes closing the recording (the last
-    batch written and the file renamed); a recording's first frame (the state before the timed frames) is
-    logged before the clock starts and is not counted in `logged_frames`. `frames` None: about
-    RECORDING_SECONDS of stepping (at least 100). `budget` as in Recorder (None: every frame is logged)."""
+    and with one carrying it (the default): three runs in one process, interleaved frame by frame (the order
+    rotating every frame), so a machine whose speed drifts from second to second slows all three alike. Each run
+    goes through a `lab.session.Session`, as `particle-lab run` does; a run's time is the sum of its own frames'
+    (step and log) and of closing its recording (the last batch written and the file renamed). The overhead is
+    (with - without) / without over all frames; `overheads` gives it for each of `rounds` blocks of frames in
+    turn (closing counted in the last), their spread. A recording's first frame (the state before the timed
+    frames) is logged before the clock starts and is not counted in `logged_frames`. `frames` None: about
+    RECORDING_SECONDS of stepping per run (at least 100). `budget` as in Recorder (None: every frame is logged;
+    a budget counts only its own run's frames as simulating: Recorder.not_simulating). Rerun's own threads write
+    while the other runs step, which the interleaving charges to all three (measured: they take well under 1%
+    of a core)."""
     import pathlib
-    import statistics
     import tempfile
 
     from .session import Session
@@ -226,37 +231,41 @@ def bench_recording(n_particles: int, frames: int | None = None, steps_per_frame
         per_frame = (time.perf_counter() - t0) / 5
         frames = max(100, int(RECORDING_SECONDS / max(per_frame, 1e-9)))
     modes = ("off", "no_state", "on")
-    timings = {mode: [] for mode in modes}
+    blocks = max(1, min(int(rounds), frames))
+    timings = {mode: [0.0] * blocks for mode in modes}
     sizes, logged = {}, {}
     with tempfile.TemporaryDirectory(dir=tmpdir) as tmp:
-        for r in range(rounds):
-            for mode in modes[r % 3:] + modes[:r % 3]:
-                path = pathlib.Path(tmp) / f"bench-{mode}-{r}.rrd"
-                sim = Simulation(params)
-                sim.step(1)
-                session = Session(sim)
-                if mode != "off":
-                    session.start_recording(path=path, budget=budget, full_state=mode == "on")
+        sessions = {}
+        for mode in modes:
+            sim = Simulation(params)
+            sim.step(1)
+            sessions[mode] = Session(sim)
+            if mode != "off":
+                sessions[mode].start_recording(path=pathlib.Path(tmp) / f"bench-{mode}.rrd", budget=budget,
+                                               full_state=mode == "on")
+        for f in range(frames):
+            block = f * blocks // frames
+            for mode in modes[f % 3:] + modes[:f % 3]:
+                session = sessions[mode]
+                if session.recorder is not None:
+                    session.recorder.not_simulating()
                 t0 = time.perf_counter()
-                for _ in range(frames):
-                    session.advance_frame(steps_per_frame)
-                recorder = session.stop_recording()
-                timings[mode].append(time.perf_counter() - t0)
-                if recorder is not None:
-                    if recorder.failure:  # the disk filled (the temporary folder): no figure to give
-                        raise RuntimeError(recorder.failure)
-                    sizes[mode] = path.stat().st_size
-                    logged[mode] = len(recorder.logged_frames) - 1
-                    path.unlink()
-
-    def overhead(mode):
-        return statistics.median(on / off - 1.0 for on, off in zip(timings[mode], timings["off"]))
-
-    median = {mode: statistics.median(t) for mode, t in timings.items()}
-    return {"particles": sim.n, "frames": frames, "steps_per_frame": steps_per_frame, "budget": budget,
-            "rounds": rounds, "wall_off_s": median["off"], "wall_on_s": median["on"],
-            "wall_no_state_s": median["no_state"], "overhead": overhead("on"),
-            "overhead_no_state": overhead("no_state"),
+                session.advance_frame(steps_per_frame)
+                timings[mode][block] += time.perf_counter() - t0
+        for mode in modes[1:]:
+            t0 = time.perf_counter()
+            recorder = sessions[mode].stop_recording()
+            timings[mode][-1] += time.perf_counter() - t0
+            if recorder.failure:  # the disk filled (the temporary folder): no figure to give
+                raise RuntimeError(recorder.failure)
+            sizes[mode] = recorder.path.stat().st_size
+            logged[mode] = len(recorder.logged_frames) - 1
+            recorder.path.unlink()
+    total = {mode: sum(t) for mode, t in timings.items()}
+    return {"particles": sessions["off"].sim.n, "frames": frames, "steps_per_frame": steps_per_frame,
+            "budget": budget, "rounds": blocks, "wall_off_s": total["off"], "wall_on_s": total["on"],
+            "wall_no_state_s": total["no_state"], "overhead": total["on"] / total["off"] - 1.0,
+            "overhead_no_state": total["no_state"] / total["off"] - 1.0,
             "overheads": [on / off - 1.0 for on, off in zip(timings["on"], timings["off"])],
             "logged_frames": logged["on"], "logged_frames_no_state": logged["no_state"],
             "rrd_bytes": sizes["on"], "rrd_bytes_per_logged_frame": sizes["on"] / max(logged["on"], 1),

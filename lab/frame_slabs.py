@@ -9,6 +9,11 @@ hide the rest. `full` says the slabs hold `capacity` frames; `flush(rec)` sends 
 `send_columns` calls, on the timelines `frame` and `sim_time`) and empties them; `nbytes` is a frame's size.
 A flush hands its arrays to Rerun, which reads them later on its own threads, and allocates new ones.
 `capacity_for(n, max_arrows, nbytes)` is the number of frames that fit in `nbytes` (at least 1).
+`ContactSlabs()` does the same for `world/collisions`: `add(hits, frame, time, r0)` packs, in one compiled pass
+over a step call's per-particle hits (sim.Simulation.hits), the frame's contacts (float32 points), their particle
+and obstacle ids and their normals (scaled to r0) after the frames already held, growing its arrays when a frame
+needs more room, and returns how many there were; a frame with none keeps nothing. `flush(rec)` sends them (three
+`send_columns` calls: points, ids under the key `world/collisions:ids`, `world/collisions/normals`).
 Why: at 1,000 particles a frame's steps take well under a millisecond, and each numpy operation or Rerun call per
 frame costs microseconds of Python; here a frame costs two compiled calls, and Rerun one call per batch.
 """
@@ -22,7 +27,7 @@ from numba import njit
 from sim.kernel_cache import use_source_keyed_cache
 
 from .columns import component_columns, time_indexes
-from .palette import packed_colors
+from .palette import PACKED_RAMP, PICKED_PACKED, _speed_lookup_packed, lookup_scale, packed_colors
 
 use_source_keyed_cache()  # before the kernels below are defined (sim.kernel_cache)
 
@@ -45,6 +50,39 @@ def _pack_arrows(pos, force, stride, scale, clip, origins, vectors):
         origins[a, 1] = pos[k, 1]
         vectors[a, 0] = vx
         vectors[a, 1] = vy
+
+
+@njit(cache=True)
+def _pack_contacts(obstacle, contact, normal, scale, start, points, normals, particles, obstacles):
+    """The hits of particles with obstacle >= 0, in particle order, into rows start.. of the outputs; returns
+    the number of rows written, or minus the number needed (nothing written) when they do not fit."""
+    count = 0
+    for i in range(obstacle.shape[0]):
+        count += 1 if obstacle[i] >= 0 else 0
+    if start + count > points.shape[0]:
+        return -count
+    w = start
+    for i in range(obstacle.shape[0]):
+        if obstacle[i] >= 0:
+            points[w, 0] = contact[i, 0]
+            points[w, 1] = contact[i, 1]
+            normals[w, 0] = normal[i, 0] * scale
+            normals[w, 1] = normal[i, 1] * scale
+            particles[w] = i
+            obstacles[w] = obstacle[i]
+            w += 1
+    return w - start
+
+
+@njit(cache=True)
+def _pack_speed_frame(pos, vel, force, inv_scale2, table, stride, scale, clip, positions, colors, origins,
+                      vectors):
+    """A frame coloured by speed in one call: the positions as float32, the colours (lab.palette) and the arrows."""
+    for k in range(pos.shape[0]):
+        positions[k, 0] = pos[k, 0]
+        positions[k, 1] = pos[k, 1]
+    _speed_lookup_packed(vel, inv_scale2, table, colors)
+    _pack_arrows(pos, force, stride, scale, clip, origins, vectors)
 
 
 def arrow_stride(n: int, max_arrows: int) -> int:
@@ -80,11 +118,19 @@ class ParticleSlabs:
 
     def add(self, sim, frame: int, time: float, show_partition: bool, speed_scale: float, cells=None):
         k = len(self.frames)
-        self.positions[k] = sim.pos
-        packed_colors(sim, show_partition, speed_scale, self.colors[k], cells)
         r0 = sim.params.spacing
-        _pack_arrows(sim.pos, sim.force, self.stride, r0 * r0 / max(sim.params.lambda_, 1e-12), ARROW_CLIP * r0,
-                     self.origins[k], self.vectors[k])
+        arrow_scale = r0 * r0 / max(sim.params.lambda_, 1e-12)
+        if show_partition:
+            self.positions[k] = sim.pos
+            packed_colors(sim, show_partition, speed_scale, self.colors[k], cells)
+            _pack_arrows(sim.pos, sim.force, self.stride, arrow_scale, ARROW_CLIP * r0, self.origins[k],
+                         self.vectors[k])
+        else:  # the usual frame: one compiled call
+            _pack_speed_frame(sim.pos, sim.vel, sim.force, lookup_scale(speed_scale), PACKED_RAMP, self.stride,
+                              arrow_scale, ARROW_CLIP * r0, self.positions[k], self.colors[k], self.origins[k],
+                              self.vectors[k])
+            if sim.picked is not None:
+                self.colors[k, sim.picked] = PICKED_PACKED
         self.frames.append(frame)
         self.times.append(time)
 
@@ -99,3 +145,58 @@ class ParticleSlabs:
             "origins": self.origins[:k].reshape(-1, 2), "vectors": self.vectors[:k].reshape(-1, 2)},
             [self.arrows] * k))
         self._allocate()
+
+
+class ContactSlabs:
+    def __init__(self, room: int = 1024):
+        self._allocate(room)
+
+    def _allocate(self, room: int):
+        # Fresh arrays after every flush, as for the particles: Rerun may still be reading the sent ones.
+        self.points = np.empty((room, 2), np.float32)
+        self.normals = np.empty((room, 2), np.float32)
+        self.particles = np.empty(room, np.int64)
+        self.obstacles = np.empty(room, np.int64)
+        self.rows = 0
+        self.lengths: list[int] = []
+        self.frames: list[int] = []
+        self.times: list[float] = []
+
+    @property
+    def nbytes(self) -> int:
+        return 32 * self.rows
+
+    def add(self, hits, frame: int, time: float, r0: float) -> int:
+        count = _pack_contacts(hits.obstacle, hits.contact, hits.normal, r0, self.rows, self.points, self.normals,
+                               self.particles, self.obstacles)
+        if count < 0:  # no room: -count rows needed
+            self._grow(max(self.rows - count, 2 * self.points.shape[0]))
+            count = _pack_contacts(hits.obstacle, hits.contact, hits.normal, r0, self.rows, self.points,
+                                   self.normals, self.particles, self.obstacles)
+        if count:
+            self.rows += count
+            self.lengths.append(count)
+            self.frames.append(frame)
+            self.times.append(time)
+        return count
+
+    def _grow(self, room: int):
+        for name in ("points", "normals", "particles", "obstacles"):
+            old = getattr(self, name)
+            new = np.empty((room,) + old.shape[1:], old.dtype)
+            new[:self.rows] = old[:self.rows]
+            setattr(self, name, new)
+
+    def flush(self, rec):
+        if not self.frames:
+            return
+        k = self.rows
+        indexes = time_indexes(self.frames, self.times)
+        points = self.points[:k]
+        rec.send_columns("world/collisions", indexes=indexes, columns=component_columns(
+            rr.Points2D.columns, {"positions": points}, self.lengths))
+        rec.send_columns("world/collisions", indexes=indexes, columns=component_columns(
+            rr.AnyValues.columns, {"particle": self.particles[:k], "obstacle": self.obstacles[:k]}, self.lengths))
+        rec.send_columns("world/collisions/normals", indexes=indexes, columns=component_columns(
+            rr.Arrows2D.columns, {"origins": points, "vectors": self.normals[:k]}, self.lengths))
+        self._allocate(self.points.shape[0])

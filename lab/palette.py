@@ -18,6 +18,7 @@ from sim.kernel_cache import use_source_keyed_cache
 use_source_keyed_cache()  # before the kernels below are defined (sim.kernel_cache)
 
 PICKED = np.array([255, 230, 0, 255], np.uint8)  # the seed's yellow
+PICKED_PACKED = PICKED.view(">u4")[0]               # the same as 0xRRGGBBAA
 # A small qualitative palette; neighbouring cells get different entries (see cell_colors).
 _CELL_PALETTE = np.array([
     [230, 25, 75], [60, 180, 75], [0, 130, 200], [245, 130, 48], [145, 30, 180], [70, 240, 240],
@@ -111,6 +112,11 @@ def packed_colors(sim, show_partition: bool, speed_scale: float, out: np.ndarray
             colors[sim.picked] = PICKED
         out[:] = colors.view(">u4").reshape(-1)
         return
-    _speed_lookup_packed(sim.vel, 1.0 / max(speed_scale, 1e-150) ** 2, PACKED_RAMP, out)
+    _speed_lookup_packed(sim.vel, lookup_scale(speed_scale), PACKED_RAMP, out)
     if sim.picked is not None:
-        out[sim.picked] = PICKED.view(">u4")[0]
+        out[sim.picked] = PICKED_PACKED
+
+
+def lookup_scale(speed_scale: float) -> float:
+    """What `_speed_lookup_packed` multiplies v^2 by: 1 / speed_scale^2."""
+    return 1.0 / max(speed_scale, 1e-150) ** 2

@@ -13,8 +13,8 @@ Contract.
   (Points2D at the contacts of the frame with `particle` and `obstacle` ids, an empty batch once after the last
   contact) with
   `world/collisions/normals` (Arrows2D), `world/drag` (the spring while a particle is dragged, cleared after),
-  and `metrics/...` Scalars. The particles and forces are packed into preallocated slabs by compiled passes
-  (lab.frame_slabs); they, the contacts, the scalars and the state's per-frame parts go to Rerun as columns
+  and `metrics/...` Scalars. The particles, forces and contacts are packed into preallocated slabs by compiled
+  passes (lab.frame_slabs); they, the scalars and the state's per-frame parts go to Rerun as columns
   (`send_columns`, lab.columns) when FLUSH_FRAMES frames or FLUSH_BYTES of particles are buffered, after
   FLUSH_SECONDS (STREAM_SECONDS when streaming to a viewer), and on close; the styling of the column entities
   (radii, colours) is logged once, static. The scalars: `metrics/energy` (the terms of ENERGY_TERMS, in that
@@ -33,7 +33,8 @@ Contract.
   frame bit for bit.
 - `budget` (a fraction, default None = log every frame): when set, a frame is logged only if the time spent
   logging, this frame included (estimated by the mean so far), stays under `budget` times the time spent
-  simulating, so recording a run costs at most that (plus the first frame, always logged).
+  simulating, so recording a run costs at most that (plus the first frame, always logged); `not_simulating()`
+  leaves the time since the last frame out of the simulating time.
 - `close()` flushes and closes; the recorder is a context manager, and `close()` is also what the CLI's
   SIGINT/SIGTERM handling calls, so a recording always ends at a complete frame and passes `rerun rrd verify`.
 - Faults (`RecordingError`, one line each). A file is written to `<path>.partial` (`partial_path`) under an
@@ -50,6 +51,7 @@ from __future__ import annotations
 
 import datetime
 import fcntl
+import math
 import os
 import pathlib
 import time
@@ -64,7 +66,7 @@ from sim import Plane2D, Rect, instruments
 
 from . import resume
 from .columns import FrameColumns
-from .frame_slabs import ParticleSlabs, capacity_for
+from .frame_slabs import ContactSlabs, ParticleSlabs, capacity_for
 from .instrument_plots import speed_plot
 from .palette import speed_scale
 
@@ -75,17 +77,20 @@ ENERGY_TERMS = ("kinetic", "potential", "gravity", "spring", "ledger", "total", 
 PRESSURES = ("virial", "wall")
 INSTRUMENTS_EVERY = 30     # logged frames between psi6, speed distribution and g(r) logs at least (each costs a
                            # sort into cells and an N x 2,000 pair count: 8 ms at 10k particles)...
-INSTRUMENTS_SHARE = 0.03   # ...and more where that keeps them under this share of the stepping's time
-FLUSH_FRAMES = 200         # logged frames that go out together (send_columns) at most...
-FLUSH_BYTES = 2 << 20      # ...fewer when their particles and forces fill this (a frame at 1M particles: alone)...
+INSTRUMENTS_SHARE = 0.01   # ...and more where that keeps them under this share of the stepping's time
+FLUSH_FRAMES = 1000        # logged frames that go out together (send_columns) at most...
+FLUSH_BYTES = 8 << 20      # ...fewer when their particles and forces fill this (a frame at 1M particles: alone)...
                            # (what a full disk can cut: the batch being written)
-FLUSH_SECONDS = 0.25       # ...and whatever is buffered after this long (what a kill can lose), and on close
+FLUSH_SECONDS = 1.0        # ...and whatever is buffered after this long (what a kill can lose), and on close
+                           # (a flush's Rerun calls cost 5-7 ms: at 1k particles, flushed every 70 frames, that
+                           # was a tenth of the stepping)
 STREAM_SECONDS = 0.05      # a viewer watching live gets the buffered frames at least this often
 G_OF_R_PARTICLES = 2000    # g(r) from at most this many particles
 G_OF_R_RANGE = 3.0         # in r0
 G_OF_R_BINS = 90
 FLUSH_TIMEOUT = 5.0        # s the recorder waits for Rerun to take the logged data (a viewer, a disk)...
-HEALTH_SECONDS = 2.0       # ...checked this often while recording, and on close
+HEALTH_SECONDS = 5.0       # ...checked this often while recording, and on close (the check waits for Rerun's
+                           # writer: 10-30 ms, a tenth of a frame's logging at 10k particles when it was every 2 s)
 PARTIAL_SUFFIX = ".partial"
 
 
@@ -269,8 +274,10 @@ class Recorder:
         self._radii_for = None       # (picked, r0) the radii were last logged for
         self._had_collisions = True  # so the first frame logs its (possibly empty) contacts
         self._partition_grid = None  # (ix0, iy0, ncx, ncy, h) of the partition lines last logged
+        self._grid_seen = None       # the collision grid at the last frame
         self._columns = FrameColumns(self.rec, last=resume.COMMIT_KEYS)  # the frames' batches (lab.columns)
         self._slabs = None  # the particles' and forces' frames (lab.frame_slabs), made at the first frame
+        self._contacts = ContactSlabs()  # the frames' contacts (lab.frame_slabs)
         self._time_set = False
         self.instrument_frames: list[int] = []  # the frames psi6 and the distributions were logged at
         self._instruments_seconds = 0.0
@@ -328,6 +335,11 @@ class Recorder:
                 static=True)
 
     # ------------------------------------------------------------------------------------------- frames
+    def not_simulating(self):
+        """The time since the last frame was not this simulation's stepping (another ran meanwhile, or the run
+        was paused): the budget does not count it."""
+        self._last_wall = time.perf_counter()
+
     def should_log(self) -> bool:
         """With a budget: log a frame only if, counting what it will cost (the mean logged frame's cost),
         logging stays within `budget` of the simulation's time so far."""
@@ -383,7 +395,7 @@ class Recorder:
             self._sim = sim
         self.logged_frames.append(frame)
         waited = time.perf_counter() - self._flushed_at
-        if (self._slabs.full or self._columns.nbytes >= FLUSH_BYTES or waited >= FLUSH_SECONDS
+        if (self._slabs.full or self._columns.nbytes + self._contacts.nbytes >= FLUSH_BYTES or waited >= FLUSH_SECONDS
                 or (self.path is None and waited >= STREAM_SECONDS)):
             self._flush()
         if self._flushed_at - self._checked_at >= HEALTH_SECONDS:
@@ -405,6 +417,7 @@ class Recorder:
         commit marker last)."""
         if self._slabs is not None:
             self._slabs.flush(self.rec)
+        self._contacts.flush(self.rec)
         self._columns.flush()
         self._flushed_at = time.perf_counter()
 
@@ -416,14 +429,18 @@ class Recorder:
         if per_frame <= 0.0:  # no stepping timed yet (a first frame logged at once)
             return INSTRUMENTS_EVERY
         cost = self._instruments_seconds / len(self.instrument_frames)
-        return int(np.clip(np.ceil(cost / (INSTRUMENTS_SHARE * per_frame)), INSTRUMENTS_EVERY, 1000))
+        return min(max(math.ceil(cost / (INSTRUMENTS_SHARE * per_frame)), INSTRUMENTS_EVERY), 1000)
 
     def _log_partition(self, sim):
         """The partition's grid lines: the lattice of cells of side h (2 r0) over the unit box and wherever the
         run's grid reaches beyond it. The run re-chooses its grid at list rebuilds, but always on this lattice
         (cell edges at multiples of h), so only a new h or a grid beyond the logged extent logs again. Two
         strips that snake along the vertical and the horizontal lines (a strip per line cost 5 ms at 10k)."""
-        ix0, iy0, ncx, ncy, h = sim.collision_grid
+        grid = sim.collision_grid
+        if grid == self._grid_seen:  # the grid is re-chosen only at list rebuilds: nearly always the same
+            return
+        self._grid_seen = grid
+        ix0, iy0, ncx, ncy, h = grid
         if ncx <= 0:
             return
         logged = self._partition_grid
@@ -446,21 +463,12 @@ class Recorder:
     def _log_collisions(self, sim, r0):
         if sim.last_step_stats.collisions == 0 and not self._had_collisions:
             return  # nothing new, and the view already shows none (latest-at keeps the empty batch)
-        ev = sim.frame_events()
-        if len(ev.particle) == 0 and not self._had_collisions:
-            return  # nothing new, and the view already shows none (latest-at keeps the empty batch)
-        self._had_collisions = len(ev.particle) > 0
+        self._had_collisions = self._contacts.add(sim.hits, sim.frame, sim.time, r0) > 0
         if not self._had_collisions:  # the empty batch that ends the last contacts' display (a column of none
             self._at(sim).log("world/collisions", rr.Points2D(np.empty((0, 2))),  # is not a batch)
-                         rr.AnyValues(particle=pa.array([], pa.int64()), obstacle=pa.array([], pa.int64())))
-            self._at(sim).log("world/collisions/normals", rr.Arrows2D(origins=np.empty((0, 2)), vectors=np.empty((0, 2))))
-            return
-        cols, frame, now = self._columns, sim.frame, sim.time
-        cols.add("world/collisions", rr.Points2D.columns, frame, now, positions=ev.contact.astype(np.float32))
-        cols.add("world/collisions", rr.AnyValues.columns, frame, now, key="world/collisions:ids",
-                 particle=ev.particle.astype(np.int64), obstacle=ev.obstacle.astype(np.int64))
-        cols.add("world/collisions/normals", rr.Arrows2D.columns, frame, now,
-                 origins=ev.contact.astype(np.float32), vectors=(ev.normal * r0).astype(np.float32))
+                              rr.AnyValues(particle=pa.array([], pa.int64()), obstacle=pa.array([], pa.int64())))
+            self._at(sim).log("world/collisions/normals", rr.Arrows2D(origins=np.empty((0, 2)),
+                                                                      vectors=np.empty((0, 2))))
 
     def _log_drag(self, sim):
         if sim.picked is not None:

@@ -11,7 +11,7 @@ environment (the one `pip install rerun-sdk` put beside the interpreter), found 
 
 What can be recovered: whatever reached the file. The recorder sends its frames at least every
 FLUSH_SECONDS (lab.recorder), and Rerun writes them soon after, so a SIGKILL loses at most the frames of the last
-fraction of a second; a run continued from the repaired file starts from its last keyframe at or before the frame
+second or so; a run continued from the repaired file starts from its last keyframe at or before the frame
 asked for (lab.resume).
 """
 

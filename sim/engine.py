@@ -14,7 +14,8 @@ Contract.
   the thread count for this call only (restoring the process's own), recomputes the forces first when the state
   or the parameters changed since the last call (`state_changed`; `changes` counts such calls), and grows the
   neighbour list after a call that found it too small; its last force pass also sums the pair energy and virial
-  of the final state (`listed_pair_sums` returns them while the state is unchanged). `refresh_forces(p)` evaluates the forces at the current state. The diagnostics
+  of the final state, the pairs of particles a collision then moved corrected to where it put them
+  (`listed_pair_sums` returns them while the state is unchanged). `refresh_forces(p)` evaluates the forces at the current state. The diagnostics
   (energy, cells for display) use a workspace of their own (`diagnostics`), so they never disturb the
   neighbour list's order between steps.
 - `capture()` is the engine's part of a snapshot (`EngineState`): the state, the force and the spring's damping

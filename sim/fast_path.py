@@ -21,7 +21,8 @@ from .force_paths import add_spring
 from .forces import Spring
 from .ledger import book_damping, book_step
 from .thermostat import apply_bath, bath_applies
-from .neighbors import displacement2, gather, listed_pair_forces, rebuild_list, resort_and_rebuild, scatter
+from .neighbors import (displacement2, gather, listed_pair_forces, moved_pair_change, rebuild_list,
+                        resort_and_rebuild, scatter)
 from .workspace import State
 
 
@@ -59,12 +60,13 @@ def drift(s, dt, ref_pos):
 
 
 @njit(cache=True, parallel=True)
-def kick_collide_drift(s, order, ref_pos, c, hits, p, sp, drift_next):
+def kick_collide_drift(s, order, ref_pos, c, hits, p, sp, drift_next, moved_from, moved, track):
     """The rest of a velocity Verlet step and the start of the next, in one pass over the slots of `s` (slot
     order; c: its Collider, hits by particle into `hits`): gravity into the force (but for slot sp, the picked
     particle, whose force is already complete), the second half kick, the collisions, the guard, and (if
-    drift_next) the next step's saved state and first half. Returns a PassResult (worst: the largest squared
-    displacement from ref_pos)."""
+    drift_next) the next step's saved state and first half. With `track`, a slot a collision moves is marked in
+    `moved` with the position it had in `moved_from` (for sim.neighbors.moved_pair_change). Returns a
+    PassResult (worst: the largest squared displacement from ref_pos)."""
     pos = s.pos  # every array out of the tuple before the prange loop: writes through it there are lost
     vel = s.vel
     force = s.force
@@ -96,6 +98,10 @@ def kick_collide_drift(s, order, ref_pos, c, hits, p, sp, drift_next):
         impulse += r.impulse
         if r.responses > 0:
             record_hit(hits, j, r)
+            if track:
+                moved[k] = 1
+                moved_from[k, 0] = kicked.x
+                moved_from[k, 1] = kicked.y
         m = Motion(r.x, r.y, r.vx, r.vy)
         if not is_sane(m, far, vfar):
             bad = min(bad, j)
@@ -129,8 +135,10 @@ def advance_verlet_sorted(s, ws, p, bath, nsteps, stats, sums=False):
     """See the module docstring. `s` is in particle order; `ws.backup` receives the final state after a call
     with no bad step. A step after which the heat bath acts (sim.thermostat) ends without the fused drift: the
     bath rescales the step's final velocities, then the next step's drift runs on its own. With `sums` the last
-    step's force pass also sums the pair energy and virial into `stats` (sim.ledger: valid only if no collision
-    then moved a particle, since the sums are of the positions the forces were taken at)."""
+    step's force pass also sums the pair energy and virial into `stats` (sim.ledger), of the positions the forces
+    were taken at, and the pairs of the particles a collision then moved are corrected to where it put them
+    (sim.neighbors.moved_pair_change: exact to rounding, a few microseconds where another pass over the list
+    cost a tenth of a step)."""
     slots = ws.slots
     order = ws.sort.order
     nl = ws.nlist
@@ -161,12 +169,19 @@ def advance_verlet_sorted(s, ws, p, bath, nsteps, stats, sums=False):
         book_damping(in_slots, sp, stats)
         c = collider(s.old_pos, s.old_vel, slots.force, p.friction, ws)  # a rebuild may re-choose the grid
         bathed = bath_applies(bath, step)
-        result = kick_collide_drift(in_slots, order, nl.ref_pos, c, ws.hits, p, sp, more and not bathed)
+        result = kick_collide_drift(in_slots, order, nl.ref_pos, c, ws.hits, p, sp, more and not bathed,
+                                    slots.moved_from, slots.moved, summed)
         d2 = result.worst
-        if summed:  # a collision projects particles off the positions the sums were taken at
+        if summed:
+            exact = True
+            if result.collisions > 0:  # a collision projected particles off the positions the sums were taken at
+                d_energy, d_virial, exact = moved_pair_change(slots, ws.sort.cell_start, st.ncx, st.ncy, p.law,
+                                                              nl.ref_pos, half * half)
+                pair_energy += d_energy
+                pair_virial += d_virial
             stats[0].pair_energy = pair_energy
             stats[0].pair_virial = pair_virial
-            stats[0].sums_valid = 1 if result.collisions == 0 else 0
+            stats[0].sums_valid = 1 if exact else 0
         if book_step(stats, clamps, result, step):
             break
         if bathed:

@@ -30,7 +30,8 @@ STEP_STATS = np.dtype([
     ("bad_particle", np.int64), ("bad_step", np.int64), ("loss_thermostat", np.float64),
     ("wall_impulse", np.float64),
     # The pair energy and virial of the state the call ended in, summed in its last force pass when asked
-    # (sums_valid 1: asked, on the neighbour-list path, and no collision moved a particle after that pass).
+    # (sums_valid 1: asked, on the neighbour-list path; the pairs of particles a collision moved after that pass
+    # corrected to where it put them, sim.neighbors.moved_pair_change).
     ("pair_energy", np.float64), ("pair_virial", np.float64), ("sums_valid", np.int64)], align=True)
 
 

@@ -431,3 +431,56 @@ def half_list_sums(spos, nl, law, half_skin2):
         energy += e
         virial += w
     return energy, virial, worst <= half_skin2
+
+
+@njit(cache=True, inline="always")
+def _pair_terms(dx, dy, law, c, limit2):
+    """(U_L, r . F) of one pair at separation (dx, dy): zero at and beyond the cutoff."""
+    r2 = dx * dx + dy * dy
+    if r2 < c.rc2:
+        return pair_energy_and_virial(r2, law, c, limit2)
+    return 0.0, 0.0
+
+
+@njit(cache=True, error_model="numpy")
+def moved_pair_change(slots, cell_start, ncx, ncy, law, ref_pos, half_skin2):
+    """(change of the pair energy, change of the pair virial, ok) from the slots marked in `slots.moved` having
+    gone from `slots.moved_from` to `slots.pos` (a collision's projection after the force pass summed the pairs
+    at the old positions), over the list's cells (`slots.cell`, `cell_start` of the list grid ncx x ncy): each
+    pair with a moved end once, U_L and r . F at the new separation minus at the old. Clears the marks. ok is
+    False if a moved slot now lies farther than half the skin from its build position (a pair within the
+    cutoff could then lie outside the cells' 3 x 3 block). O(N) to find the marks, then only the moved slots'
+    cells: at 1k particles on the floor, a few microseconds where a pass over the list cost 0.3 ms."""
+    spos = slots.pos
+    moved = slots.moved
+    old = slots.moved_from
+    scell = slots.cell
+    c = smoothing(law.lam, law.r0)
+    limit2 = law.limit * law.limit
+    d_energy = 0.0
+    d_virial = 0.0
+    worst = 0.0
+    n = spos.shape[0]
+    for k in range(n):
+        if moved[k] == 0:
+            continue
+        xk = spos[k, 0]
+        yk = spos[k, 1]
+        worst = max(worst, displacement2(xk, yk, ref_pos, k))
+        cx, cy, row0, row1 = neighbour_rows(scell[k], ncx, ncy)
+        for ry in range(row0, row1):
+            start, stop = row_span(cell_start, ncx, cx, ry)
+            for m in range(start, stop):
+                if m == k or (moved[m] != 0 and m < k):  # a pair of two moved slots: counted from the lower
+                    continue
+                xm = spos[m, 0]
+                ym = spos[m, 1]
+                oxm = old[m, 0] if moved[m] != 0 else xm
+                oym = old[m, 1] if moved[m] != 0 else ym
+                u_new, w_new = _pair_terms(xk - xm, yk - ym, law, c, limit2)
+                u_old, w_old = _pair_terms(old[k, 0] - oxm, old[k, 1] - oym, law, c, limit2)
+                d_energy += u_new - u_old
+                d_virial += w_new - w_old
+    for k in range(n):
+        moved[k] = 0
+    return d_energy, d_virial, worst <= half_skin2

@@ -16,8 +16,8 @@ Contract.
 - `.energy()` returns `EnergyTerms`: kinetic, potential (pair, with the force limit's potential: see
   sim.forces), gravity, spring, total, and the ledger (sim.ledger). `total + ledger` is what the physics
   conserves; for velocity Verlet it stays constant up to the integration error.
-- `.frame_events()` are the last call's collisions (`CollisionEvents`), `.grid` and `.cell_of()` the seed's
-  partition (cells of 2 r0) for display.
+- `.frame_events()` are the last call's collisions (`CollisionEvents`; `.hits` the same by particle, uncopied),
+  `.grid` and `.cell_of()` the seed's partition (cells of 2 r0) for display.
 - `.capture()` / `.restore(state)` / `Simulation.from_state(state)` take the whole state of the run
   (sim.snapshot.RunState) and put it back so the run continues bit for bit; `.save(path)` / `Simulation.load(path)`
   do the same through a small versioned file. `.reverse()` negates every velocity (time runs backwards).
@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import collections
 import contextlib
+import functools
 import math
 import numbers
 import pathlib
@@ -119,6 +120,9 @@ class Simulation:
         named = scene_obstacles(self.params)
         self.obstacle_names = [name for name, _ in named]
         self.obstacles = [shape for _, shape in named]
+        self._collision_grid = None  # (the grid record's bytes, its Grid), see collision_grid
+        for cached in ("area", "wall_length"):  # of the obstacles: a restart may bring others
+            self.__dict__.pop(cached, None)
         path = choose_path(self.requested_force_path, pos.shape[0])
         self.force_path = path.name.lower()
         self._engine = Engine(pos, vel, pack_shapes(self.obstacles), path,
@@ -331,7 +335,10 @@ class Simulation:
     def collision_grid(self) -> Grid:
         """The partition (cells of 2 r0) the run's collision pass uses, as its last list build or force evaluation
         chose it (it changes only then: what the recorder logs when it changes)."""
-        return obstacle_grid(self._engine.ws.obstacles)
+        raw = self._engine.ws.obstacles.grid.tobytes()  # a record's fields cost a microsecond each: read when new
+        if self._collision_grid is None or self._collision_grid[0] != raw:
+            self._collision_grid = (raw, obstacle_grid(self._engine.ws.obstacles))
+        return self._collision_grid[1]
 
     @property
     def grid(self) -> Grid:
@@ -427,6 +434,13 @@ class Simulation:
                 old = self._impulses.popleft()
                 duration, impulse = duration - old[0], impulse - old[1]
             self._window = (duration, impulse)
+
+    @property
+    def hits(self):
+        """The last `step` call's collisions by particle, as the kernels keep them (sim.collision.Hits: obstacle
+        -1 for a particle without one), not copied: read them before the next call. `frame_events` is the same
+        as rows."""
+        return self._engine.ws.hits
 
     def frame_events(self) -> CollisionEvents:
         """The collisions of the last `step` call: for each particle that collided, its last contact."""
@@ -526,12 +540,12 @@ class Simulation:
         return self.vel.sum(axis=0)
 
     # ----------------------------------------------------------------------------------------------- instruments
-    @property
+    @functools.cached_property  # of the obstacles, which change only with a restart (_start); read every frame
     def area(self) -> float:
         """The area the particles move in: the unit box less the obstacles inside it."""
         return 1.0 - sum((r.xmax - r.xmin) * (r.ymax - r.ymin) for r in self.obstacles if isinstance(r, Rect))
 
-    @property
+    @functools.cached_property
     def wall_length(self) -> float:
         """The length of obstacle face the particles can reach: each box side in use, each rectangle's perimeter,
         less a rectangle's bottom face and the floor under it where it stands on the floor."""

@@ -39,11 +39,15 @@ class State(NamedTuple):
 
 
 class Slots(NamedTuple):
-    """Positions, velocities and forces in slot (cell) order, and each slot's cell."""
+    """Positions, velocities and forces in slot (cell) order, each slot's cell, and where a collision of the
+    step whose pair sums are taken moved a slot from (`moved` 1: `moved_from` holds the position the sums were
+    taken at; sim.neighbors.moved_pair_change corrects the sums and clears the marks)."""
     pos: np.ndarray
     vel: np.ndarray
     force: np.ndarray
-    cell: np.ndarray      # (N,) int64
+    cell: np.ndarray        # (N,) int64
+    moved_from: np.ndarray  # (N, 2)
+    moved: np.ndarray       # (N,) uint8, all 0 between calls
 
 
 class RK4Scratch(NamedTuple):
@@ -99,7 +103,8 @@ def new_workspace(n: int, table: np.ndarray, max_cells: int, list_room: int = 0,
     return Workspace(
         sort=new_cell_sort(n, max_cells),
         obstacles=new_obstacle_cells(table, max_cells),
-        slots=Slots(np.zeros((n, 2)), np.zeros((n, 2)), np.zeros((n, 2)), np.zeros(n, np.int64)),
+        slots=Slots(np.zeros((n, 2)), np.zeros((n, 2)), np.zeros((n, 2)), np.zeros(n, np.int64), np.zeros((n, 2)),
+                    np.zeros(n, np.uint8)),
         nlist=new_neighbor_list(listed, list_room, threads),
         hits=new_hits(n),
         log=no_event_log(),

@@ -123,31 +123,51 @@ def test_fast_path_follows_brute_force_far_outside_the_partition_region(rng):
 
 def test_the_last_force_pass_sums_the_pair_energy_and_virial_of_the_final_state():
     # The recorder and the panel read the energy after every call: it comes from the call's own last force pass,
-    # and must be the final state's to rounding, never a stale or a pre-collision one.
+    # and must be the final state's to rounding, never a stale or a pre-collision one: where a collision moved
+    # particles after that pass, their pairs are corrected to where it put them.
     sim = Simulation(Params(grid_size=20, gravity_on=True, boundary_on=True, obstacles_on=False),
                      force_path="neighbor_list")
     sim.pos = sim.pos - [0.0, sim.pos[:, 1].min() - 0.5 * sim.params.spacing]  # falls onto the floor soon
-    summed = fallback = 0
+    clear = contact = 0
     sim.pair_sums()  # asked for: from the next call on, each call's last force pass takes them
     for _ in range(300):
-        if summed > 5 and fallback > 5:
+        if clear > 5 and contact > 5:
             break
         sim.step(7)
         from_pass = sim._engine._sums
+        touched = sim.frame_events().particle.size > 0  # a contact in the call (its last step: most of them)
         energy, virial = sim.pair_sums()
         ref_energy, ref_virial = sim.pair_sums_reference()
+        assert from_pass is not None  # no pass of its own, contacts or not
+        assert (energy, virial) == from_pass
         assert energy == pytest.approx(ref_energy, rel=1e-11, abs=1e-9)
         assert virial == pytest.approx(ref_virial, rel=1e-11, abs=1e-9)
-        if from_pass is not None:
-            summed += 1
-            assert (energy, virial) == from_pass
-        else:  # the last step had a contact: a collision moved particles after the pass
-            fallback += 1
-            assert sim.frame_events().particle.size > 0
-    assert summed > 0 and fallback > 0
+        contact += touched
+        clear += not touched
+        assert not sim._engine.ws.slots.moved.any()  # the marks are cleared for the next call
+    assert clear > 0 and contact > 5
     # A write into the state after the call: the pass's sums are not the state's any more.
     sim.pos = sim.pos + 0.01 * sim.params.spacing
     assert sim.pair_sums()[0] == pytest.approx(sim.pair_sums_reference()[0], rel=1e-11, abs=1e-9)
+
+
+def test_the_collision_correction_of_the_pair_sums_is_what_a_pass_after_the_collisions_gives():
+    # Many contacts at once, two moved particles in one pair among them: a dense block pressed into the floor
+    # and against a wall, in a call of one step (so the step with the contacts is the summed one). The pass's
+    # sums with the correction equal all pairs over the final positions to rounding.
+    sim = Simulation(Params(grid_size=12, gravity_on=True, boundary_on=True, obstacles_on=False),
+                     force_path="neighbor_list")
+    sim.pos = 0.9 * (sim.pos - sim.pos.min(axis=0)) + [0.0, 0.001]
+    sim.vel = np.tile([-3.0, -3.0], (sim.n, 1))
+    sim.pair_sums()
+    sim.step(1)
+    moved = int((sim._engine.ws.hits.obstacle >= 0).sum())
+    assert moved >= 10
+    from_pass = sim._engine._sums
+    assert from_pass is not None
+    energy, virial = sim.pair_sums_reference()
+    assert from_pass[0] == pytest.approx(energy, rel=1e-12, abs=1e-10)
+    assert from_pass[1] == pytest.approx(virial, rel=1e-12, abs=1e-10)
 
 
 def test_a_run_that_never_asks_for_the_pair_sums_does_not_take_them():
@@ -159,3 +179,32 @@ def test_a_run_that_never_asks_for_the_pair_sums_does_not_take_them():
     assert sim._engine._sums is not None
     sim.step(5)  # not asked since the last call
     assert sim._engine._sums is None
+
+
+def test_moved_pair_change_is_the_difference_of_two_passes_over_the_list():
+    # The correction alone: move a few slots (two of them neighbours) by less than half the skin and compare with
+    # the sums over the whole list before and after.
+    from sim.neighbors import half_list_sums, moved_pair_change
+    sim = hot_block()
+    sim.pair_sums()
+    sim.step(3)
+    ws, p = sim._engine.ws, sim.step_params()
+    st = ws.nlist.status[0]
+    assert st["valid"] and st["slots_current"]
+    half2 = (0.5 * p.skin) ** 2
+    before = half_list_sums(ws.slots.pos, ws.nlist, p.law, half2)
+    row = int(np.argmax(ws.nlist.cnt))
+    chosen = [row, int(ws.nlist.flat[ws.nlist.first[row]]), 5, sim.n // 2]
+    rng = np.random.default_rng(1)
+    for k in chosen:
+        ws.slots.moved[k] = 1
+        ws.slots.moved_from[k] = ws.slots.pos[k]
+        ws.slots.pos[k] += rng.uniform(-0.05, 0.05, 2) * p.skin
+    after = half_list_sums(ws.slots.pos, ws.nlist, p.law, half2)
+    d_energy, d_virial, ok = moved_pair_change(ws.slots, ws.sort.cell_start, st["ncx"], st["ncy"], p.law,
+                                               ws.nlist.ref_pos, half2)
+    assert ok and before[2] and after[2]
+    assert abs(after[0] - before[0]) > 1e-6 * abs(before[0])  # the moves changed the sums: the test can tell
+    assert d_energy == pytest.approx(after[0] - before[0], rel=1e-9, abs=1e-12)
+    assert d_virial == pytest.approx(after[1] - before[1], rel=1e-9, abs=1e-12)
+    assert not ws.slots.moved.any()

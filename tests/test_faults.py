@@ -126,21 +126,21 @@ def cpu_seconds(proc) -> float:
 # ------------------------------------------------------------------------------------------------- the disk
 def small_disk():
     signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # a write past the limit then fails (EFBIG), as on a full disk
-    resource.setrlimit(resource.RLIMIT_FSIZE, (3_000_000, 3_000_000))  # more than one batch of frames (FLUSH_BYTES)
+    resource.setrlimit(resource.RLIMIT_FSIZE, (24_000_000, 24_000_000))  # two batches of frames (FLUSH_BYTES) and more
 
 
 def test_a_full_disk_stops_the_recording_keeps_the_summary_and_leaves_a_repairable_partial(tmp_path):
     target = tmp_path / "full.rrd"
     # The same run once without the limit, so numba's cache is written (under the limit its writes would fail).
     assert run_cli("run", "--frames", "3", "--grid-size", "30", "--record", tmp_path / "warm.rrd").returncode == 0
-    run = start("run", "--frames", "300", "--grid-size", "30", "--record", target, "--json", preexec=small_disk)
+    run = start("run", "--frames", "1500", "--grid-size", "30", "--record", target, "--json", preexec=small_disk)
     out, err = run.communicate(timeout=300)
     assert run.returncode == 5, err
     line = one_line(err)
     assert "recording stopped at frame" in line and "the disk is full" in line and "particle-lab repair" in line
     import json
     report = json.loads(out)
-    assert report["frames"] == 300 and report["recording"] is None and "recording stopped" in report["recording_error"]
+    assert report["frames"] == 1500 and report["recording"] is None and "recording stopped" in report["recording_error"]
     partial = tmp_path / ("full.rrd" + PARTIAL_SUFFIX)
     assert not target.exists() and partial.exists()   # never a broken file under the name asked for
     assert verify(partial) is not None                 # cut: Rerun refuses it as it is...

@@ -148,10 +148,10 @@ def test_costly_instruments_are_logged_less_often(tmp_path):
         rec.log_frame(sim, force=True)
         rec.logged_frames.extend(range(1, 100))
         rec._sim_seconds = 100 * 1e-3                             # 1 ms of stepping a frame...
-        rec._instruments_seconds = 0.3e-3 * len(rec.instrument_frames)  # ...0.3 ms per instruments frame: 10%
+        rec._instruments_seconds = 0.2e-3 * len(rec.instrument_frames)  # ...0.2 ms per instruments frame: 20%
         assert rec._instruments_every() == INSTRUMENTS_EVERY     # cheap enough at every 30th frame
         rec._instruments_seconds = 3e-3 * len(rec.instrument_frames)   # 3 ms: three frames' stepping
-        assert rec._instruments_every() == 100                   # 3 ms / (3% of 1 ms)
+        assert rec._instruments_every() == 300                   # 3 ms / (1% of 1 ms)
 
 
 def wait_for_growth(path, min_bytes, timeout=120):
