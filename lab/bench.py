@@ -199,7 +199,7 @@ def _per_particle(row):
 HEADER = ("particles  obst  p-steps/s     ns/p-step    steps  compile_s  rss_MB  B/pcl  path")
 
 
-RECORDING_SECONDS = 2.0  # of stepping per recording case when the frames are not given (at least 100 frames)
+RECORDING_SECONDS = 4.0  # of stepping per recording case when the frames are not given (at least 100 frames)
 RECORDING_BLOCKS = 3     # the frames are cut into this many blocks, each giving an overhead (their spread is shown)
 
 

@@ -109,3 +109,45 @@ class FrameColumns:
             for parts in store.values():
                 parts.clear()
         self.nbytes = 0
+
+
+class ScalarRows:
+    """Frames of Scalars entities that come together every frame, one row each of a table kept between flushes.
+
+    `ScalarRows(rec, layout)`: `layout` the entities and their widths, in order. `add(frame, time, values)` takes
+    one frame's values, all entities' in layout order, flat; `flush()` sends one `send_columns` call per entity
+    and empties the rows (the columns sent are copies: the table is written again). Why: six `add_list` calls a
+    frame cost 30-60 us of Python at 1k particles, more than a tenth of the frame's stepping; one row costs a
+    few."""
+
+    def __init__(self, rec, layout):
+        self.rec = rec
+        self.layout = tuple((entity, int(width)) for entity, width in layout)
+        self.table = np.empty((64, sum(width for _, width in self.layout)))
+        self.frames: list[int] = []
+        self.times: list[float] = []
+
+    @property
+    def nbytes(self) -> int:
+        return self.table.shape[1] * 8 * len(self.frames)
+
+    def add(self, frame: int, time: float, values):
+        k = len(self.frames)
+        if k == self.table.shape[0]:
+            self.table = np.concatenate([self.table, np.empty_like(self.table)])
+        self.table[k] = values
+        self.frames.append(frame)
+        self.times.append(time)
+
+    def flush(self):
+        k = len(self.frames)
+        if k == 0:
+            return
+        indexes = time_indexes(self.frames, self.times)
+        at = 0
+        for entity, width in self.layout:
+            values = self.table[:k, at:at + width].copy().reshape(-1)
+            self.rec.send_columns(entity, indexes=indexes,
+                                  columns=component_columns(rr.Scalars.columns, {"scalars": values}, [width] * k))
+            at += width
+        self.frames, self.times = [], []

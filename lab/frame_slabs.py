@@ -20,6 +20,8 @@ frame costs microseconds of Python; here a frame costs two compiled calls, and R
 
 from __future__ import annotations
 
+import sys
+
 import numpy as np
 import rerun as rr
 from numba import njit
@@ -85,6 +87,14 @@ def _pack_speed_frame(pos, vel, force, inv_scale2, table, stride, scale, clip, p
     _pack_arrows(pos, force, stride, scale, clip, origins, vectors)
 
 
+SPARE_SETS = 3  # sent slabs kept to be used again once Rerun lets go of them
+
+
+def _ref_counts(arrays) -> list[int]:
+    """Each array's reference count, as seen from here (compared only with counts taken the same way)."""
+    return [sys.getrefcount(a) for a in arrays]
+
+
 def arrow_stride(n: int, max_arrows: int) -> int:
     return max(1, -(-n // max_arrows))
 
@@ -101,14 +111,27 @@ class ParticleSlabs:
         self.arrows = len(range(0, self.n, self.stride))
         self.capacity = int(capacity)
         self.nbytes = 12 * self.n + 16 * self.arrows
+        self._sent = []  # (arrays, their reference counts when free) of the last flushes, to use again
         self._allocate()
 
     def _allocate(self):
-        # Fresh arrays after every flush: Rerun may still be reading the sent ones on its own threads.
-        self.positions = np.empty((self.capacity, self.n, 2), np.float32)
-        self.colors = np.empty((self.capacity, self.n), np.uint32)
-        self.origins = np.empty((self.capacity, self.arrows, 2), np.float32)
-        self.vectors = np.empty((self.capacity, self.arrows, 2), np.float32)
+        # Rerun reads the sent columns on its own threads from these very buffers (zero-copy, through views that
+        # keep them alive): a set is used again only once no view of it is left, else a fresh one is made. Fresh
+        # memory costs its first touch: writing a frame into it took 2-4 times as long (68-181 us against 44 at
+        # 10k particles), a few percent of the stepping.
+        self.positions = self.colors = self.origins = self.vectors = None
+        for i, (arrays, alone) in enumerate(self._sent):
+            if _ref_counts(arrays) == alone:
+                del self._sent[i]
+                self._alone = alone
+                break
+        else:
+            arrays = (np.empty((self.capacity, self.n, 2), np.float32), np.empty((self.capacity, self.n), np.uint32),
+                      np.empty((self.capacity, self.arrows, 2), np.float32),
+                      np.empty((self.capacity, self.arrows, 2), np.float32))
+            self._alone = _ref_counts(arrays)  # held by the tuple alone
+        self._arrays = arrays
+        self.positions, self.colors, self.origins, self.vectors = arrays
         self.frames: list[int] = []
         self.times: list[float] = []
 
@@ -144,6 +167,8 @@ class ParticleSlabs:
         rec.send_columns("world/forces", indexes=indexes, columns=component_columns(rr.Arrows2D.columns, {
             "origins": self.origins[:k].reshape(-1, 2), "vectors": self.vectors[:k].reshape(-1, 2)},
             [self.arrows] * k))
+        self._sent = self._sent[-(SPARE_SETS - 1):] + [(self._arrays, self._alone)]
+        self._arrays = None
         self._allocate()
 
 

@@ -65,7 +65,7 @@ import rerun.blueprint as rrb
 from sim import Plane2D, Rect, instruments
 
 from . import resume
-from .columns import FrameColumns
+from .columns import FrameColumns, ScalarRows
 from .frame_slabs import ContactSlabs, ParticleSlabs, capacity_for
 from .instrument_plots import speed_plot
 from .palette import speed_scale
@@ -75,9 +75,12 @@ RECORDINGS = pathlib.Path("recordings")
 BACKGROUND_FACTOR = 2.0
 ENERGY_TERMS = ("kinetic", "potential", "gravity", "spring", "ledger", "total", "total_plus_ledger")
 PRESSURES = ("virial", "wall")
+# The scalars of every frame, in the order _buffer_scalars gives them.
+EVERY_FRAME_SCALARS = (("metrics/energy", len(ENERGY_TERMS)), ("metrics/counters", 2), ("metrics/temperature", 1),
+                       ("metrics/pressure", len(PRESSURES)))
 INSTRUMENTS_EVERY = 30     # logged frames between psi6, speed distribution and g(r) logs at least (each costs a
                            # sort into cells and an N x 2,000 pair count: 8 ms at 10k particles)...
-INSTRUMENTS_SHARE = 0.01   # ...and more where that keeps them under this share of the stepping's time
+INSTRUMENTS_SHARE = 0.03   # ...and more where that keeps them under this share of the stepping's time
 FLUSH_FRAMES = 1000        # logged frames that go out together (send_columns) at most...
 FLUSH_BYTES = 8 << 20      # ...fewer when their particles and forces fill this (a frame at 1M particles: alone)...
                            # (what a full disk can cut: the batch being written)
@@ -276,6 +279,8 @@ class Recorder:
         self._partition_grid = None  # (ix0, iy0, ncx, ncy, h) of the partition lines last logged
         self._grid_seen = None       # the collision grid at the last frame
         self._columns = FrameColumns(self.rec, last=resume.COMMIT_KEYS)  # the frames' batches (lab.columns)
+        self._scalars = ScalarRows(self.rec, EVERY_FRAME_SCALARS)       # ...and their scalars, one row a frame
+        self._speeds = ScalarRows(self.rec, (("metrics/speed/fps", 1), ("metrics/speed/particle_steps_per_s", 1)))
         self._slabs = None  # the particles' and forces' frames (lab.frame_slabs), made at the first frame
         self._contacts = ContactSlabs()  # the frames' contacts (lab.frame_slabs)
         self._time_set = False
@@ -418,7 +423,9 @@ class Recorder:
         if self._slabs is not None:
             self._slabs.flush(self.rec)
         self._contacts.flush(self.rec)
-        self._columns.flush()
+        self._scalars.flush()
+        self._speeds.flush()
+        self._columns.flush()  # last: the state's commit marker is in it (lab.resume)
         self._flushed_at = time.perf_counter()
 
     def _instruments_every(self) -> int:
@@ -484,19 +491,20 @@ class Recorder:
         self._columns.add_list(entity, rr.Scalars.columns, sim.frame, sim.time, "scalars", [float(v) for v in values])
 
     def _buffer_scalars(self, sim, m, fps, rate, full):
-        """This frame's scalars into the column buffers (lab.columns)."""
+        """This frame's scalars into the column buffers (lab.columns): those of every frame as one row."""
         stats = sim.last_step_stats
         e = m.energy
-        values = {"metrics/energy": [getattr(e, term) for term in ENERGY_TERMS],
-                  "metrics/counters": [stats.collisions, stats.clamp_hits],
-                  "metrics/temperature": [m.temperature],
-                  "metrics/pressure": [m.pressure.virial, m.pressure.wall],
-                  "metrics/speed/fps": None if fps is None else [fps],
-                  "metrics/speed/particle_steps_per_s": None if rate is None else [rate],
-                  "metrics/psi6": [m.psi6] if full else None}
-        for entity, v in values.items():
-            if v is not None:
-                self._columns.add_list(entity, rr.Scalars.columns, sim.frame, sim.time, "scalars", v)
+        self._scalars.add(sim.frame, sim.time, (e.kinetic, e.potential, e.gravity, e.spring, e.ledger, e.total,
+                                                e.total_plus_ledger, stats.collisions, stats.clamp_hits,
+                                                m.temperature, m.pressure.virial, m.pressure.wall))
+        if fps is not None and rate is not None:
+            self._speeds.add(sim.frame, sim.time, (fps, rate))
+        else:
+            for entity, v in (("metrics/speed/fps", fps), ("metrics/speed/particle_steps_per_s", rate)):
+                if v is not None:
+                    self._columns.add_list(entity, rr.Scalars.columns, sim.frame, sim.time, "scalars", [v])
+        if full:
+            self._columns.add_list("metrics/psi6", rr.Scalars.columns, sim.frame, sim.time, "scalars", [m.psi6])
 
     def _log_distributions(self, sim):
         """The speed distribution and g(r) (every INSTRUMENTS_EVERY-th logged frame, the first included)."""

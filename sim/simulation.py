@@ -586,15 +586,10 @@ class Simulation:
 
     def measure(self, psi6: bool = True) -> Measurements:
         """Every instrument's reading of the current state, and its energy terms. The pair sums come from
-        `pair_sums` (over the neighbour list when it can); psi6 needs a sort into cells (psi6=False: left out,
-        nan), which then serves the pair sums too."""
-        if psi6:
-            self._sums_wanted = True  # the energy is read every frame: the next call's pass takes the sums
-            grid, spos, scell, cell_start = self._cell_order()
-            pair_energy, pair_virial = F.grid_pair_sums(spos, scell, cell_start, grid, self._law)
-            order = I.psi6_cells(spos, scell, cell_start, grid, I.PSI6_SHELL * self.params.spacing)
-        else:
-            (pair_energy, pair_virial), order = self.pair_sums(), math.nan
+        `pair_sums` (the last step call's own where it took them); psi6 needs a sort into cells (psi6=False: left
+        out, nan)."""
+        pair_energy, pair_virial = self.pair_sums()
+        order = self.psi6() if psi6 else math.nan
         t = self.temperature()
         return Measurements(t, t / self.params.lambda_ if self.params.lambda_ > 0 else math.inf,
                             self._pressure(t, pair_virial), order, self.energy(pair_energy))

@@ -74,6 +74,56 @@ def test_recording_reads_back_as_the_simulation(tmp_path):
             assert value == pytest.approx(getattr(energy, term), rel=1e-12, abs=1e-12)
 
 
+def test_frames_sent_in_many_batches_keep_their_own_positions(tmp_path, monkeypatch):
+    # The slabs of a sent batch are written again once Rerun has let go of them: every frame must still read
+    # back as it was, whatever batch it went out in and whichever slab it was packed into.
+    monkeypatch.setattr(recorder_module, "FLUSH_FRAMES", 7)
+    from lab.frame_slabs import ParticleSlabs
+    sent_from = []  # the positions slab of each batch, by id (a reference would keep it from being free)
+    flush = ParticleSlabs.flush
+    monkeypatch.setattr(ParticleSlabs, "flush", lambda self, rec: (sent_from.append(id(self.positions)),
+                                                                   flush(self, rec)))
+    sim = Simulation(Params(grid_size=12, obstacles_on=False))
+    sim.vel = np.random.default_rng(3).normal(0.0, 0.5, sim.vel.shape)
+    path = tmp_path / "batches.rrd"
+    truth = {}
+    with Recorder(sim, path=path) as rec:
+        for _ in range(60):
+            sim.step(5)
+            rec.log_frame(sim, force=True)
+            truth[sim.frame] = (sim.pos.copy(), sim.force.copy())
+    verify(path)
+    frames = read_frames(path)
+    assert sorted(frames) == sorted(truth)
+    for f, (pos, force) in truth.items():
+        np.testing.assert_allclose(np.array(frames[f]["/world/particles:Points2D:positions"]), pos, rtol=1e-6,
+                                   atol=1e-7)
+        assert len(frames[f]["/world/forces:Arrows2D:vectors"]) == sim.n
+    assert len(sent_from) >= 8 and len(set(sent_from)) < len(sent_from)  # sets Rerun let go of were taken again
+
+
+def test_a_slab_still_held_is_not_written_again():
+    from lab.frame_slabs import ParticleSlabs
+    sim = Simulation(Params(grid_size=4))
+    slabs = ParticleSlabs(sim.n, 100, 2)
+
+    class Keeper:  # stands for Rerun: keeps views of what it was sent
+        def send_columns(self, entity, indexes, columns):
+            self.kept = columns
+
+    first = id(slabs.positions)  # an id, not a reference: a reference of ours would hold the set too
+    slabs.add(sim, 0, 0.0, False, 1.0)
+    keeper = Keeper()
+    slabs.flush(keeper)
+    assert id(slabs.positions) != first  # held: a fresh set
+    second = id(slabs.positions)
+    slabs.add(sim, 1, 0.0, False, 1.0)
+    del keeper.kept                      # let go
+    slabs.flush(Keeper())
+    assert id(slabs.positions) == first  # the first set is free again: taken
+    assert second != first
+
+
 def test_the_instruments_are_recorded(tmp_path, monkeypatch):
     monkeypatch.setattr(recorder_module, "INSTRUMENTS_SHARE", 1e9)  # every INSTRUMENTS_EVERY-th frame, however slow
     sim = matter.make("liquid", n_side=10)
@@ -148,10 +198,10 @@ def test_costly_instruments_are_logged_less_often(tmp_path):
         rec.log_frame(sim, force=True)
         rec.logged_frames.extend(range(1, 100))
         rec._sim_seconds = 100 * 1e-3                             # 1 ms of stepping a frame...
-        rec._instruments_seconds = 0.2e-3 * len(rec.instrument_frames)  # ...0.2 ms per instruments frame: 20%
+        rec._instruments_seconds = 0.3e-3 * len(rec.instrument_frames)  # ...0.3 ms per instruments frame: 10%
         assert rec._instruments_every() == INSTRUMENTS_EVERY     # cheap enough at every 30th frame
         rec._instruments_seconds = 3e-3 * len(rec.instrument_frames)   # 3 ms: three frames' stepping
-        assert rec._instruments_every() == 300                   # 3 ms / (1% of 1 ms)
+        assert rec._instruments_every() == 100                   # 3 ms / (3% of 1 ms)
 
 
 def wait_for_growth(path, min_bytes, timeout=120):
