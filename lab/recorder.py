@@ -40,11 +40,12 @@ Contract.
 - Faults (`RecordingError`, one line each). A file is written to `<path>.partial` (`partial_path`) under an
   exclusive lock (a second writer to the same path is refused) and renamed to `path` by a successful `close()`;
   a folder (existing, or a name ending in `/`) gets `<timestamp>.rrd` inside; a path that is not a regular file
-  (/dev/full), a name that is not UTF-8, or one the system refuses raises at start. Every HEALTH_SECONDS, and on
-  close, the recorder waits up to `flush_timeout` (FLUSH_TIMEOUT) for Rerun to take what was logged: a full disk,
-  a write error or a viewer that is gone (or never listened) then stops the recording (`failure`, one line; the
-  simulation is not affected), and a file is left as `<path>.partial`, which `particle-lab repair` makes valid.
-  A file cut by a kill is also left as `.partial`: its name says it is not complete.
+  (/dev/full), a name that is not UTF-8, or one the system refuses raises at start. Every HEALTH_SECONDS
+  (unless the file grew since the last check), and on close, the recorder waits up to `flush_timeout`
+  (FLUSH_TIMEOUT) for Rerun to take what was logged: a full disk, a write error or a viewer that is gone (or
+  never listened) then stops the recording (`failure`, one line; the simulation is not affected), and a file
+  is left as `<path>.partial`, which `particle-lab repair` makes valid. A file cut by a kill is also left as
+  `.partial`: its name says it is not complete.
 """
 
 from __future__ import annotations
@@ -92,8 +93,8 @@ G_OF_R_PARTICLES = 2000    # g(r) from at most this many particles
 G_OF_R_RANGE = 3.0         # in r0
 G_OF_R_BINS = 90
 FLUSH_TIMEOUT = 5.0        # s the recorder waits for Rerun to take the logged data (a viewer, a disk)...
-HEALTH_SECONDS = 5.0       # ...checked this often while recording, and on close (the check waits for Rerun's
-                           # writer: 10-30 ms, a tenth of a frame's logging at 10k particles when it was every 2 s)
+HEALTH_SECONDS = 5.0       # ...checked this often while recording (a file that grew since is not waited for), and
+                           # on close
 PARTIAL_SUFFIX = ".partial"
 
 
@@ -263,6 +264,7 @@ class Recorder:
         else:
             raise ValueError("Recorder needs a path, spawn=True or connect=URL")
         self._checked_at = time.perf_counter()
+        self._size_checked = 0  # the file's size at the last health check that found it growing
         self.max_arrows = int(max_arrows)
         self.budget = budget
         self.logged_frames: list[int] = []
@@ -521,9 +523,16 @@ class Recorder:
     # ------------------------------------------------------------------------------------------- teardown
     def _check_sink(self, closing: bool = False) -> bool:
         """Wait (at most flush_timeout) for Rerun to take what was logged; on failure stop recording, keep why.
-        Rerun says only "timed out" whether a file sink died (disk full) or is slow: a file that grew during the
-        wait is slow and is waited for again (on close, until it stops growing)."""
+        A file that grew since the last check is alive and is not waited for (the wait cost 10-30 ms every few
+        seconds at 10k particles); one that did not is. Rerun says only "timed out" whether a file sink died (disk
+        full) or is slow: a file that grew during the wait is slow and is waited for again (on close, until it
+        stops growing)."""
         self._checked_at = time.perf_counter()
+        if not closing:
+            size = self._written()
+            if size is not None and size > self._size_checked:  # a file that grew since the last check is
+                self._size_checked = size                        # being written: no need to wait for it
+                return True
         while True:
             size = self._written()
             try:
