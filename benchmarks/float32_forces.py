@@ -3,11 +3,16 @@
 Usage: python benchmarks/float32_forces.py [--sizes 10000,1000000] [--steps 300] [--rounds 5]
 
 For each size: the LAMMPS comparison's scene (`lab.vs_lammps.scene`) is run `--steps` steps so the lattice has
-started to disorder, then the production kernel (`sim.neighbors.half_list_forces`, float64) and the same kernel
-in float32 (positions relative to the box centre, pair law and accumulation in float32; defined here, since the
-lab does not ship it) compute the forces over the same neighbour list, in alternating rounds. Printed: the best
-time of each (ns per particle), their ratio, and the float32 force error as a fraction of the rms force (max
-over particles and rms). An experiment, not a test: the figures depend on the machine and its load.
+started to disorder, then three kernels compute the forces over the same neighbour list, in alternating rounds:
+the production kernel (`sim.neighbors.half_list_forces`, float64); the same in float32 (positions relative to
+the box centre, pair law and accumulation in float32); and "mixed" (the separations taken in float64 from the
+float64 positions and narrowed, so they are exact to float32's relative precision whatever the box size; the
+pair law in float32; each particle's sum in float32, added into float64 forces). The two float32 kernels are
+defined here, since the lab does not ship them. Printed: the best time of each (ns per particle), the ratios,
+the float32 and mixed force errors as a fraction of the rms force (max over particles and rms), and the cost
+per listed pair in ns and in cycles of one core at the nominal clock (/proc/cpuinfo, both cores busy), the
+figure to hold against the core's peak. An experiment, not a test: the figures depend on the machine and its
+load.
 """
 
 from __future__ import annotations
@@ -80,6 +85,72 @@ def half_list_forces32(spos, nl, lam, r0, force, side):
     fold_side_buffers(force, side, spans)
 
 
+@njit(cache=True, parallel=True, fastmath={"contract", "arcp"}, error_model="numpy")
+def half_list_forces_mixed(spos, nl, lam, r0, force):
+    """half_list_forces with the separations narrowed to float32 and the pair law in float32 (spos, force:
+    float64), without the force limit (the scene's limit is out of reach)."""
+    flat = nl.flat
+    first = nl.first
+    cnt = nl.cnt
+    spans = nl.spans
+    side = nl.side
+    c = smoothing(lam, r0)
+    r0sq = np.float32(c.r0sq)
+    rc2 = np.float32(c.rc2)
+    gc2 = np.float32(2.0 * c.g_c)
+    l12 = np.float32(12.0 * lam)
+    zero = np.float32(0.0)
+    n = spos.shape[0]
+    threads = spans.shape[0]
+    for t in prange(threads):
+        lo = (t * n) // threads
+        hi = ((t + 1) * n) // threads
+        sd = side[t]
+        for k in range(lo, hi):
+            force[k, 0] = 0.0
+            force[k, 1] = 0.0
+        for m in range(spans[t, 1] - hi):
+            sd[m, 0] = 0.0
+            sd[m, 1] = 0.0
+        for k in range(lo, hi):
+            xi = spos[k, 0]
+            yi = spos[k, 1]
+            fx = zero
+            fy = zero
+            q0 = first[k]
+            for q in range(q0, q0 + cnt[k]):
+                m = flat[q]
+                dx = np.float32(xi - spos[m, 0])
+                dy = np.float32(yi - spos[m, 1])
+                r2 = dx * dx + dy * dy
+                inv = np.float32(1.0) / r2
+                x = r0sq * inv
+                x3 = x * x * x
+                ff = l12 * (x3 * x3 - x3) * inv + gc2
+                ff = ff if r2 < rc2 else zero
+                gx = ff * dx
+                gy = ff * dy
+                fx += gx
+                fy += gy
+                if m < hi:
+                    force[m, 0] -= gx
+                    force[m, 1] -= gy
+                else:
+                    sd[m - hi, 0] -= gx
+                    sd[m - hi, 1] -= gy
+            force[k, 0] += fx
+            force[k, 1] += fy
+    fold_side_buffers(force, side, spans)
+
+
+def nominal_ghz() -> float:
+    try:
+        with open("/proc/cpuinfo") as f:
+            return float(next(line for line in f if line.startswith("cpu MHz")).split(":")[1]) / 1000.0
+    except (OSError, StopIteration, ValueError):
+        return float("nan")
+
+
 def measure(n_particles: int, steps: int, rounds: int) -> dict:
     sim = scene(int(round(n_particles ** 0.5)))
     sim.step(steps)
@@ -91,9 +162,11 @@ def measure(n_particles: int, steps: int, rounds: int) -> dict:
     force64 = np.zeros_like(spos)
     force32 = np.zeros_like(pos32)
     side32 = np.zeros(nl.side.shape, np.float32)
+    force_mixed = np.zeros_like(spos)
     kernels = {
         "float64": lambda: half_list_forces(spos, nl, law, force64),
         "float32": lambda: half_list_forces32(pos32, nl, law.lam, law.r0, force32, side32),
+        "mixed": lambda: half_list_forces_mixed(spos, nl, law.lam, law.r0, force_mixed),
     }
     reps = max(1, int(2e6 / sim.n))
     best = {}
@@ -105,11 +178,19 @@ def measure(n_particles: int, steps: int, rounds: int) -> dict:
                 kernel()
             ns = (time.perf_counter() - t0) / reps / sim.n * 1e9
             best[name] = min(best.get(name, np.inf), ns)
-    err = np.linalg.norm(force32 - force64, axis=1)
     rms = np.sqrt(np.mean(np.sum(force64 ** 2, axis=1)))
+    err = np.linalg.norm(force32 - force64, axis=1)
+    err_mixed = np.linalg.norm(force_mixed - force64, axis=1)
+    pairs = float(nl.cnt.astype(np.int64).sum())
+    threads = nl.spans.shape[0]
+    per_pair = {name: ns * sim.n / pairs for name, ns in best.items()}  # ns per listed pair, all threads
     return {"particles": sim.n, "ns_float64": best["float64"], "ns_float32": best["float32"],
-            "speedup": best["float64"] / best["float32"], "max_error": float(err.max() / rms),
-            "rms_error": float(np.sqrt(np.mean(err ** 2)) / rms)}
+            "ns_mixed": best["mixed"], "speedup": best["float64"] / best["float32"],
+            "speedup_mixed": best["float64"] / best["mixed"], "max_error": float(err.max() / rms),
+            "rms_error": float(np.sqrt(np.mean(err ** 2)) / rms), "max_error_mixed": float(err_mixed.max() / rms),
+            "rms_error_mixed": float(np.sqrt(np.mean(err_mixed ** 2)) / rms), "pairs_per_particle": pairs / sim.n,
+            "ns_per_pair": per_pair,
+            "cycles_per_pair": {name: ns * threads * nominal_ghz() for name, ns in per_pair.items()}}
 
 
 def main():
@@ -118,11 +199,16 @@ def main():
     ap.add_argument("--steps", type=int, default=300)
     ap.add_argument("--rounds", type=int, default=5)
     args = ap.parse_args()
-    print("particles  float64 ns/p  float32 ns/p  speed-up  float32 force error (max | rms, of the rms force)")
     for n in (int(s) for s in args.sizes.split(",")):
         r = measure(n, args.steps, args.rounds)
-        print(f"{r['particles']:>9,d}  {r['ns_float64']:>12.1f}  {r['ns_float32']:>12.1f}  {r['speedup']:>8.2f}"
-              f"  {r['max_error']:.2e} | {r['rms_error']:.2e}", flush=True)
+        print(f"{r['particles']:,d} particles, {r['pairs_per_particle']:.1f} listed pairs each", flush=True)
+        for name, ns, speedup, errors in (
+                ("float64", r["ns_float64"], 1.0, None),
+                ("float32", r["ns_float32"], r["speedup"], (r["max_error"], r["rms_error"])),
+                ("mixed", r["ns_mixed"], r["speedup_mixed"], (r["max_error_mixed"], r["rms_error_mixed"]))):
+            error = "" if errors is None else f"  force error {errors[0]:.2e} max, {errors[1]:.2e} rms (of rms force)"
+            print(f"  {name:8s} {ns:7.1f} ns/particle  x{speedup:4.2f}  {r['ns_per_pair'][name]:5.2f} ns/pair"
+                  f"  {r['cycles_per_pair'][name]:5.1f} cycles/pair/core{error}", flush=True)
 
 
 if __name__ == "__main__":

@@ -366,6 +366,11 @@ class Recorder:
                   force: bool = False):
         if self.closed or not (force or self.should_log()):
             return False
+        with sim.reading():  # nothing writes the state while a frame is logged: its read-outs compare it once
+            self._log(sim, fps, particle_steps_per_s)
+        return True
+
+    def _log(self, sim, fps, particle_steps_per_s):
         t0 = time.perf_counter()
         p = sim.params
         frame, now = sim.frame, sim.time
@@ -409,7 +414,6 @@ class Recorder:
             self._check_sink()
         self._log_seconds += time.perf_counter() - t0
         self._last_wall = time.perf_counter()
-        return True
 
     def _at(self, sim):
         """The recording stream, its clock set to `sim`'s frame (once a frame: most frames log only columns)."""

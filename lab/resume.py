@@ -6,9 +6,10 @@ Contract.
   full precision: `state/particles` (AnyValues `pos`, `vel`, `force`: float64, flattened x0 y0 x1 y1 ...),
   `state/run` (AnyValues `meta`: the snapshot's JSON, with the small arrays in it), and `state/list` (the
   neighbour list's slot order and build positions) when the list was rebuilt since the last keyframe. A frame is
-  a keyframe every KEY_EVERY logged frames, the first included, and whenever something other than stepping
-  changed the run since the last logged frame: its params, the picked particle or the drag target, an edit
-  through the API (`Simulation.edits`: a live edit, pick, drag, release, reverse, assigning pos or vel, restart,
+  a keyframe at the first logged frame, then every KEY_EVERY logged frames or more, so that KEY_SECONDS of the
+  run (wall time) lie between two (at most KEY_MAX frames; at 1k particles keyframes every 50 frames cost 1.5%
+  of the stepping), and whenever something other than stepping changed the run since the last logged frame: its
+  params, the picked particle or the drag target, an edit through the API (`Simulation.edits`: a live edit, pick, drag, release, reverse, assigning pos or vel, restart,
   restore), a step call that began with a changed state (`Simulation.changes`: also a write into the arrays in
   place), or a change not yet stepped (`Simulation.changed_since_step`). Between two
   keyframes the run is therefore nothing but its steps: the frames in between are the keyframe's state stepped
@@ -30,6 +31,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import pathlib
+import time
 
 import numpy as np
 import pyarrow as pa
@@ -58,6 +60,8 @@ def log_initial(rec, sim):
                                               initial_vel=_flat(state.initial[1])), static=True)
 
 
+KEY_SECONDS = 1.0  # ...and at least this long of the run between two (a run continued from a frame steps on at
+KEY_MAX = 1000     # most about this long from its keyframe), but never more than this many frames apart
 KEY_EVERY = 50  # logged frames between keyframes (more often where the run changed otherwise than by stepping); a
 # keyframe holds about 6 frames of particles (72 bytes a particle against 12), so they add about a tenth
 
@@ -70,6 +74,7 @@ class StateLog:
         self.rec = rec
         self.columns = columns
         self._since_key = None   # logged frames since the last keyframe (None: none yet)
+        self._key_at = 0.0       # when the last keyframe was logged (perf_counter)
         self._last = None        # (params, picked, target, changes) at the last logged frame
         self._rebuilds = None    # the list's rebuild count at the last keyframe
         self._last_logged = None  # (frame, steps) of the last logged frame
@@ -78,8 +83,10 @@ class StateLog:
         """See the module docstring; returns whether the frame was a keyframe."""
         now = (sim.params, sim.picked, sim.target, sim.changes, sim.edits)
         # A write between the step and this log (not stepped on yet) is caught by changed_since_step.
-        key = (self._since_key is None or self._since_key + 1 >= KEY_EVERY or now != self._last
-               or sim.changed_since_step)
+        since = -1 if self._since_key is None else self._since_key
+        key = (since < 0 or (since + 1 >= KEY_EVERY and (time.perf_counter() - self._key_at >= KEY_SECONDS
+                                                         or since + 1 >= KEY_MAX))
+               or now != self._last or sim.changed_since_step)
         self._last = now
         self._last_logged = (sim.frame, sim.steps)
         self.columns.add_list("state/steps", rr.AnyValues.columns, sim.frame, sim.time, "steps", [sim.steps])
@@ -101,6 +108,7 @@ class StateLog:
 
     def _keyframe(self, sim):
         self._since_key = 0
+        self._key_at = time.perf_counter()
         arrays, meta = to_parts(sim.capture())
         meta["small"] = {name: arrays[name].tolist() for name in ("damping", "impulses")}
         self.columns.add("state/particles", rr.AnyValues.columns, sim.frame, sim.time,

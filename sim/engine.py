@@ -167,6 +167,8 @@ class Engine:
         self._ended_with = None  # the StepParams the last complete call ended with (None: state unknown)
         self._sums = None  # (pair energy, pair virial) of the state the last call ended in, from its force pass
         self.changes = 0  # calls that began with a changed state or physics (a write, an edit, a pick, a drag)
+        self._reading = 0  # open `reading()` blocks
+        self._unchanged_for = None  # inside them: the StepParams state_changed last found the state unchanged for
 
     @property
     def diagnostics(self):
@@ -185,14 +187,33 @@ class Engine:
             clamps, _ = compute_forces(self.state, self.ws, p, 0.0)  # (explicit: see sim.integrators)
         self.state.damping[0] = self.state.damping[1]
         self._ended_with = None
+        self._unchanged_for = None
         return clamps
 
     def state_changed(self, p: StepParams) -> bool:
         """Whether the state or the parameters changed since the last complete call: a write into pos or vel, a
         live edit, picking or dragging. Comparing is a cheap pass; recomputing a full force evaluation (and
-        skipping it keeps step(10) equal to step(5) + step(5))."""
+        skipping it keeps step(10) equal to step(5) + step(5)). Inside `reading()` a state found unchanged is
+        not compared again for the same `p`."""
+        if self._reading and self._unchanged_for is p:
+            return False
         s, b = self.state, self.ws.backup
-        return not (self._ended_with == p and same_state(b.pos, s.pos, b.vel, s.vel))
+        changed = not (self._ended_with == p and same_state(b.pos, s.pos, b.vel, s.vel))
+        if self._reading and not changed:
+            self._unchanged_for = p
+        return changed
+
+    @contextlib.contextmanager
+    def reading(self):
+        """A block in which nothing writes the state (a frame's read-outs and logging): `state_changed` compares
+        once in it, where the recorder's read-outs asked several times a frame (a pass over the state each)."""
+        self._reading += 1
+        try:
+            yield
+        finally:
+            self._reading -= 1
+            if not self._reading:
+                self._unchanged_for = None
 
     def run(self, p: StepParams, nsteps: int, bath: Bath | None = None, stats: np.ndarray | None = None,
             grow: bool = True, sums: bool = True) -> np.ndarray:
@@ -205,6 +226,7 @@ class Engine:
         returns without a pass of its own; about a tenth of one step's cost, paid once per call)."""
         bath = bath if bath is not None else NO_BATH
         self._sums = None
+        self._unchanged_for = None  # a step inside a reading() block compares afresh, before and after
         with threads_for(self.n):
             if self.state_changed(p):
                 self.changes += 1
@@ -217,6 +239,7 @@ class Engine:
         if grow:
             self.grow_list_if_needed()
         self._ended_with = None if blew_up(stats) else p
+        self._unchanged_for = None  # found before the step: compare afresh
         if self._ended_with is not None and stats[0]["sums_valid"]:
             self._sums = (float(stats[0]["pair_energy"]), float(stats[0]["pair_virial"]))
         return stats
@@ -284,6 +307,7 @@ class Engine:
         copy_pair(s.pos, s.vel, self.ws.backup.pos, self.ws.backup.vel)
         self._ended_with = p if saved.force_current else None
         self._sums = None
+        self._unchanged_for = None
 
     def restore_backup(self):
         """Back to the state the current call started from (after a bad step), with the list invalidated: the
@@ -292,6 +316,7 @@ class Engine:
         self.state.vel[...] = self.ws.backup.vel
         self.ws.nlist.status[0]["valid"] = False
         self._ended_with = None
+        self._unchanged_for = None
 
     def grow_list_if_needed(self):
         nl = self.ws.nlist

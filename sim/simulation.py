@@ -224,6 +224,11 @@ class Simulation:
         own (it is where the user holds it), so there is nothing of it to negate."""
         self.vel = -self.vel
 
+    def reading(self):
+        """A context in which the caller only reads (a frame's read-outs and recording): whether the state changed
+        since the last step is compared once in it (sim.engine.Engine.reading). A write inside it goes unseen."""
+        return self._engine.reading()
+
     @property
     def changed_since_step(self) -> bool:
         """Whether the state or the physics changed since the last step call (the next one recomputes the force)."""

@@ -208,3 +208,22 @@ def test_moved_pair_change_is_the_difference_of_two_passes_over_the_list():
     assert d_energy == pytest.approx(after[0] - before[0], rel=1e-9, abs=1e-12)
     assert d_virial == pytest.approx(after[1] - before[1], rel=1e-9, abs=1e-12)
     assert not ws.slots.moved.any()
+
+
+def test_inside_reading_the_state_is_compared_once_and_again_after_a_step(monkeypatch):
+    import sim.engine as engine_module
+    sim = hot_block()
+    sim.step(3)
+    compares = []
+    same_state = engine_module.same_state
+    monkeypatch.setattr(engine_module, "same_state", lambda *a: compares.append(1) or same_state(*a))
+    with sim.reading():
+        assert not sim.changed_since_step and not sim.changed_since_step
+        sim.pair_sums()
+        sim.capture()
+        assert len(compares) == 1       # the frame's read-outs share one pass over the state
+        sim.step(2)                     # a step inside: what was found before holds no more
+        assert not sim.changed_since_step
+        assert len(compares) == 3       # the step's own check, then one more
+    sim.vel[0, 0] += 1.0                # outside a reading block every ask compares: a write is seen
+    assert sim.changed_since_step and len(compares) == 4
