@@ -7,7 +7,8 @@ cells)` fills the next frame in place: the positions and the colours (lab.palett
 each in one compiled pass: the force scaled by r0^2 / lambda and clipped at 2 r0, so one clamped pair does not
 hide the rest. `full` says the slabs hold `capacity` frames; `flush(rec)` sends what they hold (two
 `send_columns` calls, on the timelines `frame` and `sim_time`) and empties them; `nbytes` is a frame's size.
-A flush hands its arrays to Rerun, which reads them later on its own threads, and allocates new ones.
+A flush hands its arrays to Rerun, which reads them on its own threads, then packs into a set Rerun has let
+go of (no view of it left) or into new ones.
 `capacity_for(n, max_arrows, nbytes)` is the number of frames that fit in `nbytes` (at least 1).
 `ContactSlabs()` does the same for `world/collisions`: `add(hits, frame, time, r0)` packs, in one compiled pass
 over a step call's per-particle hits (sim.Simulation.hits), the frame's contacts (float32 points), their particle
@@ -15,7 +16,8 @@ and obstacle ids and their normals (scaled to r0) after the frames already held,
 needs more room, and returns how many there were; a frame with none keeps nothing. `flush(rec)` sends them (three
 `send_columns` calls: points, ids under the key `world/collisions:ids`, `world/collisions/normals`).
 Why: at 1,000 particles a frame's steps take well under a millisecond, and each numpy operation or Rerun call per
-frame costs microseconds of Python; here a frame costs two compiled calls, and Rerun one call per batch.
+frame costs microseconds of Python; here a frame costs one compiled call (two with contacts), and Rerun one
+call per batch.
 """
 
 from __future__ import annotations
