@@ -7,8 +7,8 @@ started to disorder, then three kernels compute the forces over the same neighbo
 the production kernel (`sim.neighbors.half_list_forces`, float64); the same in float32 (positions relative to
 the box centre, pair law and accumulation in float32); and "mixed" (the separations taken in float64 from the
 float64 positions and narrowed, so they are exact to float32's relative precision whatever the box size; the
-pair law in float32; each particle's sum in float32, added into float64 forces). The two float32 kernels are
-defined here, since the lab does not ship them. Printed: the best time of each (ns per particle), the ratios,
+pair law in float32; each particle's sum in float32, added into float64 forces). Both are one kernel defined
+here (the lab does not ship it), compiled for float32 and for float64 arrays. Printed: the best time of each (ns per particle), the ratios,
 the float32 and mixed force errors as a fraction of the rms force (max over particles and rms), and the cost
 per listed pair in ns and in cycles of one core at the nominal clock (/proc/cpuinfo, both cores busy), the
 figure to hold against the core's peak. An experiment, not a test: the figures depend on the machine and its
@@ -30,8 +30,10 @@ from sim.neighbors import fold_side_buffers, half_list_forces
 
 @njit(cache=True, parallel=True, fastmath={"contract", "arcp"}, error_model="numpy")
 def half_list_forces32(spos, nl, lam, r0, force, side):
-    """half_list_forces in float32 (side: a float32 twin of nl.side), without the force limit (the scene's
-    limit is out of reach)."""
+    """half_list_forces with the pair law in float32 on separations narrowed to float32, without the force limit
+    (the scene's limit is out of reach). Given float32 positions, force and side (a float32 twin of nl.side) it
+    is the all-float32 kernel; given float64 ones (nl.side itself) the "mixed" one: separations taken in float64
+    and narrowed, each pair's force added into float64."""
     flat = nl.flat
     first = nl.first
     cnt = nl.cnt
@@ -54,64 +56,6 @@ def half_list_forces32(spos, nl, lam, r0, force, side):
         for m in range(spans[t, 1] - hi):
             sd[m, 0] = zero
             sd[m, 1] = zero
-        for k in range(lo, hi):
-            xi = spos[k, 0]
-            yi = spos[k, 1]
-            fx = zero
-            fy = zero
-            q0 = first[k]
-            for q in range(q0, q0 + cnt[k]):
-                m = flat[q]
-                dx = xi - spos[m, 0]
-                dy = yi - spos[m, 1]
-                r2 = dx * dx + dy * dy
-                inv = np.float32(1.0) / r2
-                x = r0sq * inv
-                x3 = x * x * x
-                ff = l12 * (x3 * x3 - x3) * inv + gc2
-                ff = ff if r2 < rc2 else zero
-                gx = ff * dx
-                gy = ff * dy
-                fx += gx
-                fy += gy
-                if m < hi:
-                    force[m, 0] -= gx
-                    force[m, 1] -= gy
-                else:
-                    sd[m - hi, 0] -= gx
-                    sd[m - hi, 1] -= gy
-            force[k, 0] += fx
-            force[k, 1] += fy
-    fold_side_buffers(force, side, spans)
-
-
-@njit(cache=True, parallel=True, fastmath={"contract", "arcp"}, error_model="numpy")
-def half_list_forces_mixed(spos, nl, lam, r0, force):
-    """half_list_forces with the separations narrowed to float32 and the pair law in float32 (spos, force:
-    float64), without the force limit (the scene's limit is out of reach)."""
-    flat = nl.flat
-    first = nl.first
-    cnt = nl.cnt
-    spans = nl.spans
-    side = nl.side
-    c = smoothing(lam, r0)
-    r0sq = np.float32(c.r0sq)
-    rc2 = np.float32(c.rc2)
-    gc2 = np.float32(2.0 * c.g_c)
-    l12 = np.float32(12.0 * lam)
-    zero = np.float32(0.0)
-    n = spos.shape[0]
-    threads = spans.shape[0]
-    for t in prange(threads):
-        lo = (t * n) // threads
-        hi = ((t + 1) * n) // threads
-        sd = side[t]
-        for k in range(lo, hi):
-            force[k, 0] = 0.0
-            force[k, 1] = 0.0
-        for m in range(spans[t, 1] - hi):
-            sd[m, 0] = 0.0
-            sd[m, 1] = 0.0
         for k in range(lo, hi):
             xi = spos[k, 0]
             yi = spos[k, 1]
@@ -166,7 +110,7 @@ def measure(n_particles: int, steps: int, rounds: int) -> dict:
     kernels = {
         "float64": lambda: half_list_forces(spos, nl, law, force64),
         "float32": lambda: half_list_forces32(pos32, nl, law.lam, law.r0, force32, side32),
-        "mixed": lambda: half_list_forces_mixed(spos, nl, law.lam, law.r0, force_mixed),
+        "mixed": lambda: half_list_forces32(spos, nl, law.lam, law.r0, force_mixed, nl.side),
     }
     reps = max(1, int(2e6 / sim.n))
     best = {}
