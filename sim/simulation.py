@@ -449,7 +449,7 @@ class Simulation:
 
     def frame_events(self) -> CollisionEvents:
         """The collisions of the last `step` call: for each particle that collided, its last contact."""
-        hits = self._engine.ws.hits
+        hits = self.hits
         idx = np.flatnonzero(hits.obstacle >= 0)
         return CollisionEvents(idx, hits.obstacle[idx].copy(), hits.contact[idx].copy(), hits.normal[idx].copy())
 
