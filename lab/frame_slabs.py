@@ -114,6 +114,7 @@ class ParticleSlabs:
         self.capacity = int(capacity)
         self.nbytes = 12 * self.n + 16 * self.arrows
         self._sent = []  # (arrays, their reference counts when free) of the last flushes, to use again
+        self._scales_for = None  # (params, speed scale) the arrow and colour scales were computed for
         self._allocate()
 
     def _allocate(self):
@@ -143,17 +144,19 @@ class ParticleSlabs:
 
     def add(self, sim, frame: int, time: float, show_partition: bool, speed_scale: float, cells=None):
         k = len(self.frames)
-        r0 = sim.params.spacing
-        arrow_scale = r0 * r0 / max(sim.params.lambda_, 1e-12)
+        params = sim.params
+        if self._scales_for != (params, speed_scale):  # the arrows' and colours' scales: new with the params
+            r0 = params.spacing
+            self._scales = (r0 * r0 / max(params.lambda_, 1e-12), ARROW_CLIP * r0, lookup_scale(speed_scale))
+            self._scales_for = (params, speed_scale)
+        arrow_scale, clip, v2_scale = self._scales
         if show_partition:
             self.positions[k] = sim.pos
             packed_colors(sim, show_partition, speed_scale, self.colors[k], cells)
-            _pack_arrows(sim.pos, sim.force, self.stride, arrow_scale, ARROW_CLIP * r0, self.origins[k],
-                         self.vectors[k])
+            _pack_arrows(sim.pos, sim.force, self.stride, arrow_scale, clip, self.origins[k], self.vectors[k])
         else:  # the usual frame: one compiled call
-            _pack_speed_frame(sim.pos, sim.vel, sim.force, lookup_scale(speed_scale), PACKED_RAMP, self.stride,
-                              arrow_scale, ARROW_CLIP * r0, self.positions[k], self.colors[k], self.origins[k],
-                              self.vectors[k])
+            _pack_speed_frame(sim.pos, sim.vel, sim.force, v2_scale, PACKED_RAMP, self.stride, arrow_scale, clip,
+                              self.positions[k], self.colors[k], self.origins[k], self.vectors[k])
             if sim.picked is not None:
                 self.colors[k, sim.picked] = PICKED_PACKED
         self.frames.append(frame)

@@ -22,8 +22,9 @@ Contract.
   `metrics/counters` (collisions, clamp hits), `metrics/speed/fps`, `metrics/speed/particle_steps_per_s`,
   `metrics/temperature` (T, energy units), `metrics/pressure` (virial and wall, named by SeriesLines; the wall
   figure is NaN before the first step), from `sim.measure()` (the pair sums of the step call's last force
-  pass: sim.simulation.pair_sums). At the first logged frame and then every INSTRUMENTS_EVERY-th (or more
-  where they would cost over INSTRUMENTS_SHARE of the stepping; the frames are `instrument_frames`):
+  pass: sim.simulation.pair_sums). At the first logged frame, then every INSTRUMENTS_EVERY-th (or more where
+  they would cost over INSTRUMENTS_SHARE of the stepping) and at the last one, on close (the frames are
+  `instrument_frames`):
   `metrics/psi6`, and as BarCharts over their abscissae `distributions/speed` (the density of the thermal
   speeds, lab.instrument_plots.speed_plot) and `distributions/g_of_r` (g at r / r0 up to G_OF_R_RANGE r0, from
   at most G_OF_R_PARTICLES particles: a fixed random subset above that).
@@ -79,15 +80,17 @@ PRESSURES = ("virial", "wall")
 # The scalars of every frame, in the order _buffer_scalars gives them.
 EVERY_FRAME_SCALARS = (("metrics/energy", len(ENERGY_TERMS)), ("metrics/counters", 2), ("metrics/temperature", 1),
                        ("metrics/pressure", len(PRESSURES)))
+SPEEDS = (("metrics/speed/fps", 1), ("metrics/speed/particle_steps_per_s", 1))
 INSTRUMENTS_EVERY = 30     # logged frames between psi6, speed distribution and g(r) logs at least (each costs a
                            # sort into cells and an N x 2,000 pair count: 8 ms at 10k particles)...
-INSTRUMENTS_SHARE = 0.03   # ...and more where that keeps them under this share of the stepping's time
+INSTRUMENTS_SHARE = 0.02   # ...and more where that keeps them under this share of the stepping's time (and the
+                           # last logged frame has them too, on close: a short run gets its start and its end)
 FLUSH_FRAMES = 1000        # logged frames that go out together (send_columns) at most...
-FLUSH_BYTES = 8 << 20      # ...fewer when their particles and forces fill this (a frame at 1M particles: alone)...
+FLUSH_BYTES = 32 << 20     # ...fewer when their particles and forces fill this (a frame at 1M particles: alone)...
                            # (what a full disk can cut: the batch being written)
 FLUSH_SECONDS = 1.0        # ...and whatever is buffered after this long (what a kill can lose), and on close
-                           # (a flush's Rerun calls cost 5-7 ms: at 1k particles, flushed every 70 frames, that
-                           # was a tenth of the stepping)
+                           # (a flush's Rerun calls cost 4-7 ms whatever they carry: at 1k particles, 8 MiB was
+                           # a flush every 300 frames, 1.5% of the stepping; a second's frames are 30 MiB there)
 STREAM_SECONDS = 0.05      # a viewer watching live gets the buffered frames at least this often
 G_OF_R_PARTICLES = 2000    # g(r) from at most this many particles
 G_OF_R_RANGE = 3.0         # in r0
@@ -276,13 +279,14 @@ class Recorder:
         if sim.n > G_OF_R_PARTICLES:  # fixed, random: an even stride would pick a sublattice of a crystal
             self._g_of_r_subset = np.sort(np.random.default_rng(0).choice(sim.n, G_OF_R_PARTICLES, replace=False))
         self.full_state = full_state
-        self._radii_for = None       # (picked, r0) the radii were last logged for
+        self._radii_for = None       # (picked, params) the radii were last logged for
         self._had_collisions = True  # so the first frame logs its (possibly empty) contacts
         self._partition_grid = None  # (ix0, iy0, ncx, ncy, h) of the partition lines last logged
         self._grid_seen = None       # the collision grid at the last frame
         self._columns = FrameColumns(self.rec, last=resume.COMMIT_KEYS)  # the frames' batches (lab.columns)
         self._scalars = ScalarRows(self.rec, EVERY_FRAME_SCALARS)       # ...and their scalars, one row a frame
-        self._speeds = ScalarRows(self.rec, (("metrics/speed/fps", 1), ("metrics/speed/particle_steps_per_s", 1)))
+        # ...with the frame's speeds in the same row where the caller gives them (a session does, every frame)
+        self._scalars_and_speeds = ScalarRows(self.rec, EVERY_FRAME_SCALARS + SPEEDS)
         self._slabs = None  # the particles' and forces' frames (lab.frame_slabs), made at the first frame
         self._contacts = ContactSlabs()  # the frames' contacts (lab.frame_slabs)
         self._time_set = False
@@ -290,7 +294,7 @@ class Recorder:
         self._instruments_seconds = 0.0
         self._instruments_at = 0  # logged frames before the last instruments frame
         self._state_log = resume.StateLog(self.rec, self._columns)  # keyframes of the full state (lab.resume)
-        self._sim = None  # the simulation last logged (its last frame is made a keyframe on close)
+        self._sim = None  # the simulation last logged (on close its last frame gets the instruments, a keyframe)
         self._flushed_at = time.perf_counter()
 
         self.closed = False
@@ -382,16 +386,18 @@ class Recorder:
             self._slabs = ParticleSlabs(sim.n, self.max_arrows, min(FLUSH_FRAMES, capacity_for(
                 sim.n, self.max_arrows, FLUSH_BYTES)))
         self._slabs.add(sim, frame, now, p.show_partition, speed_scale(p), cells)
-        r0 = p.spacing
-        if (sim.picked, r0) != self._radii_for:  # radii change only with the picked particle: logged then
+        picked = sim.picked
+        if (picked, p) != self._radii_for:  # radii change only with the picked particle (and r0): logged then
+            r0 = p.spacing
             radii = np.full(sim.n, 0.4 * r0, np.float32)
-            if sim.picked is not None:
-                radii[sim.picked] = 0.7 * r0
+            if picked is not None:
+                radii[picked] = 0.7 * r0
             self._at(sim).log("world/particles", rr.Points2D.from_fields(radii=radii))
-            self._radii_for = (sim.picked, r0)
+            self._radii_for = (picked, p)
         self._log_partition(sim)
-        self._log_collisions(sim, r0)
-        self._log_drag(sim)
+        self._log_collisions(sim, p.spacing)
+        if picked is not None or self._dragging:  # (a method call a frame is a microsecond at 1k particles)
+            self._log_drag(sim)
         full = not self.instrument_frames or (len(self.logged_frames) - self._instruments_at
                                               >= self._instruments_every())
         t_instruments = time.perf_counter()  # psi6's sort into cells and g(r) are the instruments' cost
@@ -404,7 +410,7 @@ class Recorder:
             self._instruments_at = len(self.logged_frames)
         if self.full_state:
             self._state_log.log(sim)
-            self._sim = sim
+        self._sim = sim
         self.logged_frames.append(frame)
         waited = time.perf_counter() - self._flushed_at
         if (self._slabs.full or self._columns.nbytes + self._contacts.nbytes >= FLUSH_BYTES or waited >= FLUSH_SECONDS
@@ -430,7 +436,7 @@ class Recorder:
             self._slabs.flush(self.rec)
         self._contacts.flush(self.rec)
         self._scalars.flush()
-        self._speeds.flush()
+        self._scalars_and_speeds.flush()
         self._columns.flush()  # last: the state's commit marker is in it (lab.resume)
         self._flushed_at = time.perf_counter()
 
@@ -500,17 +506,30 @@ class Recorder:
         """This frame's scalars into the column buffers (lab.columns): those of every frame as one row."""
         stats = sim.last_step_stats
         e = m.energy
-        self._scalars.add(sim.frame, sim.time, (e.kinetic, e.potential, e.gravity, e.spring, e.ledger, e.total,
-                                                e.total_plus_ledger, stats.collisions, stats.clamp_hits,
-                                                m.temperature, m.pressure.virial, m.pressure.wall))
+        row = (e.kinetic, e.potential, e.gravity, e.spring, e.ledger, e.total, e.total_plus_ledger, stats.collisions,
+               stats.clamp_hits, m.temperature, m.pressure.virial, m.pressure.wall)
         if fps is not None and rate is not None:
-            self._speeds.add(sim.frame, sim.time, (fps, rate))
+            self._scalars_and_speeds.add(sim.frame, sim.time, row + (fps, rate))
         else:
-            for entity, v in (("metrics/speed/fps", fps), ("metrics/speed/particle_steps_per_s", rate)):
+            self._scalars.add(sim.frame, sim.time, row)
+            for (entity, _), v in zip(SPEEDS, (fps, rate)):
                 if v is not None:
                     self._columns.add_list(entity, rr.Scalars.columns, sim.frame, sim.time, "scalars", [v])
         if full:
             self._columns.add_list("metrics/psi6", rr.Scalars.columns, sim.frame, sim.time, "scalars", [m.psi6])
+
+    def _instruments_at_end(self, sim):
+        """On close: psi6 and the distributions at the last logged frame too, if it had none and `sim` is still
+        as it was logged (the cost share may space them hundreds of frames apart: a short run would show only
+        its start)."""
+        frame = self.logged_frames[-1] if self.logged_frames else None
+        if (frame is None or frame != sim.frame or (self.instrument_frames and self.instrument_frames[-1] == frame)
+                or sim.changed_since_step):
+            return
+        self._time_set = False
+        self._columns.add_list("metrics/psi6", rr.Scalars.columns, sim.frame, sim.time, "scalars", [sim.psi6()])
+        self._log_distributions(sim)
+        self.instrument_frames.append(frame)
 
     def _log_distributions(self, sim):
         """The speed distribution and g(r) (every INSTRUMENTS_EVERY-th logged frame, the first included)."""
@@ -570,8 +589,10 @@ class Recorder:
             return
         try:
             try:
-                if self.full_state and self._sim is not None:
-                    self._state_log.close(self._sim)
+                if self._sim is not None:
+                    self._instruments_at_end(self._sim)
+                    if self.full_state:
+                        self._state_log.close(self._sim)
                 self._flush()
             finally:
                 self.closed = True

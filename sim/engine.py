@@ -152,6 +152,25 @@ def choose_path(requested: str, n: int) -> ForcePath:
     return ForcePath[requested.upper()]
 
 
+class _Reading:
+    """Engine.reading's context (a class: a generator-based context manager costs several microseconds a frame,
+    which at 1k particles is most of a percent of the stepping)."""
+    __slots__ = ("engine",)
+
+    def __init__(self, engine):
+        self.engine = engine
+
+    def __enter__(self):
+        self.engine._reading += 1
+
+    def __exit__(self, *exc):
+        e = self.engine
+        e._reading -= 1
+        if not e._reading:
+            e._unchanged_for = None
+        return False
+
+
 class Engine:
     def __init__(self, pos: np.ndarray, vel: np.ndarray, table: np.ndarray, path: ForcePath, rk4: bool):
         n = pos.shape[0]
@@ -203,17 +222,10 @@ class Engine:
             self._unchanged_for = p
         return changed
 
-    @contextlib.contextmanager
     def reading(self):
         """A block in which nothing writes the state (a frame's read-outs and logging): `state_changed` compares
         once in it, where the recorder's read-outs asked several times a frame (a pass over the state each)."""
-        self._reading += 1
-        try:
-            yield
-        finally:
-            self._reading -= 1
-            if not self._reading:
-                self._unchanged_for = None
+        return _Reading(self)
 
     def run(self, p: StepParams, nsteps: int, bath: Bath | None = None, stats: np.ndarray | None = None,
             grow: bool = True, sums: bool = True) -> np.ndarray:

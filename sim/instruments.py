@@ -45,13 +45,13 @@ def kinetic_temperature(vel: np.ndarray) -> float:
     n_dof = degrees_of_freedom(vel.shape[0])
     if n_dof == 0:
         return 0.0
-    return _thermal_square_sum(np.ascontiguousarray(vel, np.float64)) / n_dof
+    return thermal_square_sum(np.ascontiguousarray(vel, np.float64)) / n_dof
 
 
 # Compiled, two passes (the mean, then the squares about it: no cancellation when a falling block's flow dwarfs
 # its heat): numpy's temporaries cost 0.5 ms at 10k particles, measured on every recorded frame.
 @njit(cache=True)
-def _thermal_square_sum(vel):
+def thermal_square_sum(vel):
     n = vel.shape[0]
     mx = 0.0
     my = 0.0

@@ -23,6 +23,7 @@ import numpy as np
 from numba import njit
 
 from .codes import StepStatus
+from .instruments import thermal_square_sum
 
 STEP_STATS = np.dtype([
     ("steps", np.int64), ("clamps", np.int64), ("collisions", np.int64), ("loss_collision", np.float64),
@@ -68,8 +69,10 @@ class StepStats(NamedTuple):
 
 @njit(cache=True)
 def state_sums(pos, vel):
-    """(sum of v^2, sum of y, whether every coordinate is finite) in one serial pass: the energy terms' share of
-    the particles, read after every frame (numpy's three passes and their temporaries cost 20 us at 1k)."""
+    """(sum of v^2, sum of y, whether every coordinate is finite, sum of |v - mean v|^2): the particles' share of
+    the energy terms and of the temperature (the sum sim.instruments.kinetic_temperature divides), read after
+    every frame in one call (numpy's passes and their temporaries cost 20 us at 1k; a second call costs a frame
+    at 1k particles most of a percent)."""
     v2 = 0.0
     y = 0.0
     finite = True
@@ -77,7 +80,7 @@ def state_sums(pos, vel):
         v2 += vel[i, 0] * vel[i, 0] + vel[i, 1] * vel[i, 1]
         y += pos[i, 1]
         finite &= np.isfinite(pos[i, 0]) & np.isfinite(pos[i, 1]) & np.isfinite(vel[i, 0]) & np.isfinite(vel[i, 1])
-    return v2, y, finite
+    return v2, y, finite, thermal_square_sum(vel)
 
 
 def blew_up(stats: np.ndarray) -> bool:

@@ -532,14 +532,15 @@ class Simulation:
     def energy(self, pair_energy: float | None = None) -> EnergyTerms:
         """The energy terms (pair_energy: the pair term if the caller already has it for this state). A state
         that is not finite has a NaN pair term (the cell passes would skip such a particle and report a number)."""
-        v2, height, finite = state_sums(self.pos, self.vel)
-        kinetic = 0.5 * v2
-        gravity = self._gravity() * height
+        return self._energy_terms(state_sums(self.pos, self.vel), pair_energy)
+
+    def _energy_terms(self, sums, pair_energy):
+        v2, height, finite, _ = sums
         if not finite:
             pair = math.nan
         else:
             pair = self.pair_energy() if pair_energy is None else pair_energy
-        return self.ledger.terms(kinetic, pair, gravity, self._drag.energy(self.pos, self.params))
+        return self.ledger.terms(0.5 * v2, pair, self._gravity() * height, self._drag.energy(self.pos, self.params))
 
     def momentum(self) -> np.ndarray:
         return self.vel.sum(axis=0)
@@ -595,9 +596,12 @@ class Simulation:
         out, nan)."""
         pair_energy, pair_virial = self.pair_sums()
         order = self.psi6() if psi6 else math.nan
-        t = self.temperature()
-        return Measurements(t, t / self.params.lambda_ if self.params.lambda_ > 0 else math.inf,
-                            self._pressure(t, pair_virial), order, self.energy(pair_energy))
+        sums = state_sums(self.pos, self.vel)  # one pass for the energy terms and the temperature
+        n_dof = I.degrees_of_freedom(self.n)
+        t = sums[3] / n_dof if n_dof else 0.0  # as kinetic_temperature, from the same sum
+        lam = self.params.lambda_
+        return Measurements(t, t / lam if lam > 0 else math.inf, self._pressure(t, pair_virial), order,
+                            self._energy_terms(sums, pair_energy))
 
 
 MAX_STEPS = 10**15  # steps in one call: far beyond any run (10^15 steps of 1e-4 s is 3,000 years of wall time)

@@ -186,6 +186,8 @@ def test_sigkill_leaves_a_partial_that_repair_recovers_with_every_frame_on_disk_
     partial = tmp_path / ("killed.rrd" + PARTIAL_SUFFIX)
     run = start("run", "--frames", "100000", "--grid-size", "30", "--record", target)
     wait_for(grown(partial, 3_000_000), what="a few MB recorded")
+    from lab.recorder import FLUSH_SECONDS
+    time.sleep(3 * FLUSH_SECONDS)  # a flush at least every FLUSH_SECONDS: two or more, with their state, on disk
     before = tmp_path / "before-kill.rrd.partial"
     before.write_bytes(partial.read_bytes())   # what was on disk just before the kill
     run.kill()

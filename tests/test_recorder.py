@@ -201,7 +201,26 @@ def test_costly_instruments_are_logged_less_often(tmp_path):
         rec._instruments_seconds = 0.3e-3 * len(rec.instrument_frames)  # ...0.3 ms per instruments frame: 10%
         assert rec._instruments_every() == INSTRUMENTS_EVERY     # cheap enough at every 30th frame
         rec._instruments_seconds = 3e-3 * len(rec.instrument_frames)   # 3 ms: three frames' stepping
-        assert rec._instruments_every() == 100                   # 3 ms / (3% of 1 ms)
+        assert rec._instruments_every() == round(3e-3 / (recorder_module.INSTRUMENTS_SHARE * 1e-3))  # 150 at 2%
+
+
+def test_the_last_frame_has_the_instruments(tmp_path, monkeypatch):
+    # However far apart the cost share spaces psi6 and the distributions, a recording has them at its first
+    # logged frame and, on close, at its last.
+    monkeypatch.setattr(recorder_module, "INSTRUMENTS_SHARE", 1e-9)  # as costly as can be: every 1,000th frame
+    sim = Simulation(Params(grid_size=10))
+    path = tmp_path / "short.rrd"
+    with Recorder(sim, path=path) as rec:
+        for _ in range(40):
+            sim.step(5)
+            rec.log_frame(sim)
+        psi6 = sim.psi6()
+    assert rec.instrument_frames == [1, 40]
+    verify(path)
+    frames = read_frames(path)
+    assert frames[40]["/metrics/psi6:Scalars:scalars"] == [pytest.approx(psi6, rel=1e-12)]
+    assert frames[40]["/distributions/g_of_r:BarChart:values"] is not None
+    assert all(frames[f]["/metrics/psi6:Scalars:scalars"] is None for f in range(2, 40))
 
 
 def wait_for_growth(path, min_bytes, timeout=120):
