@@ -56,6 +56,7 @@ import fcntl
 import math
 import os
 import pathlib
+import threading
 import time
 import uuid
 
@@ -598,7 +599,8 @@ class Recorder:
                 self.closed = True
             if self._check_sink(closing=True):
                 self._disconnect()
-                if self.path is not None:  # renamed while still locked: no second writer can slip in
+                if self.path is not None and self.failure is None:  # renamed while still locked: no second
+                    # writer can slip in (and not if Rerun never closed the file: it may lack its end)
                     try:
                         os.replace(self.writing_to, self.path)
                         self.writing_to = self.path
@@ -618,12 +620,29 @@ class Recorder:
             return None
 
     def _disconnect(self):
-        if self.rec is not None:
-            rec, self.rec = self.rec, None
+        """Close the stream's sink, waiting at most flush_timeout. After a file sink failed (a full disk), Rerun's
+        `disconnect` was seen to wait for its writer forever (in a test under load, not every time); it runs in a
+        thread of its own, and one that does not return is left behind, with Rerun's exit handler, which would
+        wait for the same writer at the interpreter's exit."""
+        if self.rec is None:
+            return
+        rec, self.rec = self.rec, None
+
+        def disconnect():
             try:
                 rec.disconnect()
             except Exception:
                 pass  # the sink already failed: `failure` says so
+        closer = threading.Thread(target=disconnect, name="rerun-disconnect", daemon=True)
+        closer.start()
+        closer.join(self.flush_timeout)
+        if closer.is_alive():
+            rr.unregister_shutdown()
+            if self.failure is None:
+                self.failure = (f"recording stopped: Rerun did not close {self.writing_to or self.destination} "
+                                f"within {self.flush_timeout:g} s"
+                                + (f" (`particle-lab repair {self.writing_to}` makes what reached the disk a valid "
+                                   "recording)" if self.writing_to is not None else ""))
 
     def _release(self):
         if self._lock is not None:

@@ -261,12 +261,12 @@ class Engine:
         `sums`), or one pass over the neighbour list when the slot-order arrays hold the state (the last call
         ended without a change since) and no particle has moved past half the skin; else None (the caller
         sorts into cells instead). No sort: what makes the energy terms cheap enough to record every frame."""
+        if self._sums is not None:  # the call's own (the state it ended in): as long as nothing changed since
+            return None if self.state_changed(p) else self._sums
         st = self.ws.nlist.status[0]
         if not (self.path == ForcePath.NEIGHBOR_LIST and st["valid"] and st["slots_current"]
                 and not self.state_changed(p)):
             return None
-        if self._sums is not None:
-            return self._sums
         half = 0.5 * p.skin
         with threads_for(self.n):
             energy, virial, ok = half_list_sums(self.ws.slots.pos, self.ws.nlist, p.law, half * half)

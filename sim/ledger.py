@@ -74,13 +74,17 @@ def state_sums(pos, vel):
     every frame in one call (numpy's passes and their temporaries cost 20 us at 1k; a second call costs a frame
     at 1k particles most of a percent)."""
     v2 = 0.0
+    x = 0.0
     y = 0.0
-    finite = True
     for i in range(pos.shape[0]):
         v2 += vel[i, 0] * vel[i, 0] + vel[i, 1] * vel[i, 1]
+        x += pos[i, 0]
         y += pos[i, 1]
-        finite &= np.isfinite(pos[i, 0]) & np.isfinite(pos[i, 1]) & np.isfinite(vel[i, 0]) & np.isfinite(vel[i, 1])
-    return v2, y, finite, thermal_square_sum(vel)
+    # A NaN or an infinity anywhere makes its sum NaN or infinite (opposite infinities: NaN), so the sums tell
+    # whether every coordinate is finite without a test on each (four tests a particle took most of the pass).
+    # Only finite coordinates near 1e308 could overflow a sum and count as not finite.
+    thermal = thermal_square_sum(vel)
+    return v2, y, np.isfinite(v2 + x + y + thermal), thermal
 
 
 def blew_up(stats: np.ndarray) -> bool:

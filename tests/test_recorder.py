@@ -312,3 +312,26 @@ def test_spawn_finds_this_environments_viewer_when_path_lacks_it(tmp_path):
                        capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr[-2000:]
     assert r.stdout.strip() == os.path.join(venv_bin, "rerun")
+
+
+def test_a_disconnect_that_never_returns_does_not_hang_the_close(tmp_path, monkeypatch):
+    # After a full disk Rerun's disconnect was seen to wait for its dead writer forever: close waits at most
+    # flush_timeout, says so, leaves the file as .partial (it may lack its end) and keeps Rerun's exit handler
+    # from waiting for the same writer.
+    import threading
+    sim = Simulation(Params(grid_size=6))
+    path = tmp_path / "stuck.rrd"
+    rec = Recorder(sim, path=path, flush_timeout=0.5)
+    rec.log_frame(sim, force=True)
+    never = threading.Event()
+    stream = rec.rec
+    monkeypatch.setattr(stream, "disconnect", lambda: never.wait())
+    unregistered = []
+    monkeypatch.setattr(rr, "unregister_shutdown", lambda: unregistered.append(True))
+    t0 = time.monotonic()
+    rec.close()
+    assert time.monotonic() - t0 < 5.0
+    assert unregistered == [True]
+    assert "did not close" in rec.failure and "particle-lab repair" in rec.failure
+    assert not path.exists() and partial_path(path).exists()
+    never.set()  # let the thread go
