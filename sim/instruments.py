@@ -42,10 +42,15 @@ def degrees_of_freedom(n):
 
 def kinetic_temperature(vel: np.ndarray) -> float:
     """T of the thermal velocities (see module); 0 for fewer than two particles."""
-    n_dof = degrees_of_freedom(vel.shape[0])
-    if n_dof == 0:
+    if vel.shape[0] < 2:
         return 0.0
-    return thermal_square_sum(np.ascontiguousarray(vel, np.float64)) / n_dof
+    return temperature_of_sum(thermal_square_sum(np.ascontiguousarray(vel, np.float64)), vel.shape[0])
+
+
+def temperature_of_sum(thermal_sum: float, n: int) -> float:
+    """T from the thermal square sum of n particles (`thermal_square_sum`): the sum over N_f, 0 when N_f is 0."""
+    n_dof = degrees_of_freedom(n)
+    return thermal_sum / n_dof if n_dof else 0.0
 
 
 # Compiled, two passes (the mean, then the squares about it: no cancellation when a falling block's flow dwarfs

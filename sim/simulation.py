@@ -597,8 +597,7 @@ class Simulation:
         pair_energy, pair_virial = self.pair_sums()
         order = self.psi6() if psi6 else math.nan
         sums = state_sums(self.pos, self.vel)  # one pass for the energy terms and the temperature
-        n_dof = I.degrees_of_freedom(self.n)
-        t = sums[3] / n_dof if n_dof else 0.0  # as kinetic_temperature, from the same sum
+        t = I.temperature_of_sum(sums[3], self.n)  # as kinetic_temperature, from the same sum
         lam = self.params.lambda_
         return Measurements(t, t / lam if lam > 0 else math.inf, self._pressure(t, pair_virial), order,
                             self._energy_terms(sums, pair_energy))
