@@ -2,10 +2,12 @@
 
 Contract. `ParticleSlabs(n, max_arrows, capacity)` holds up to `capacity` frames of `world/particles` (positions
 float32 and packed 0xRRGGBBAA colours) and `world/forces` (Arrows2D: origins and vectors, every `stride`-th
-particle, at most `max_arrows`) for a run of `n` particles. `add(sim, frame, time, show_partition, speed_scale,
-cells)` fills the next frame in place: the positions and the colours (lab.palette.packed_colors) and the arrows,
-each in one compiled pass: the force scaled by r0^2 / lambda and clipped at 2 r0, so one clamped pair does not
-hide the rest. `full` says the slabs hold `capacity` frames; `flush(rec)` sends what they hold (two
+particle, at most `max_arrows`) for a run of `n` particles. `add(sim, frame, time, cells)` fills the next frame in
+place from `sim` and its params: the positions and the colours (lab.palette.packed_colors: by cell with show
+partition, `cells` the particles' cells if the caller has them) and the arrows, in one compiled pass for the usual
+frame (coloured by speed): the force scaled by r0^2 / lambda and clipped at 2 r0, so one clamped pair does not
+hide the rest. It returns sim.ledger.state_sums of the state it packed, taken in the same call (what
+sim.Simulation.measure needs besides the pair sums). `full` says the slabs hold `capacity` frames; `flush(rec)` sends what they hold (two
 `send_columns` calls, on the timelines `frame` and `sim_time`) and empties them; `nbytes` is a frame's size.
 A flush hands its arrays to Rerun, which reads them on its own threads, then packs into a set Rerun has let
 go of (no view of it left) or into new ones.
@@ -29,9 +31,10 @@ import rerun as rr
 from numba import njit
 
 from sim.kernel_cache import use_source_keyed_cache
+from sim.ledger import state_sums
 
 from .columns import component_columns, time_indexes
-from .palette import PACKED_RAMP, PICKED_PACKED, _speed_lookup_packed, lookup_scale, packed_colors
+from .palette import PACKED_RAMP, PICKED_PACKED, _speed_lookup_packed, lookup_scale, packed_colors, speed_scale
 
 use_source_keyed_cache()  # before the kernels below are defined (sim.kernel_cache)
 
@@ -79,14 +82,22 @@ def _pack_contacts(obstacle, contact, normal, scale, start, points, normals, par
 
 
 @njit(cache=True)
-def _pack_speed_frame(pos, vel, force, inv_scale2, table, stride, scale, clip, positions, colors, origins,
-                      vectors):
-    """A frame coloured by speed in one call: the positions as float32, the colours (lab.palette) and the arrows."""
-    for k in range(pos.shape[0]):
-        positions[k, 0] = pos[k, 0]
-        positions[k, 1] = pos[k, 1]
-    _speed_lookup_packed(vel, inv_scale2, table, colors)
-    _pack_arrows(pos, force, stride, scale, clip, origins, vectors)
+def _pack_speed_frame(pos, vel, force, inv_scale2, table, stride, scale, clip, k, positions, colors, origins,
+                      vectors, picked):
+    """Frame `k` of the slabs, coloured by speed, in one call: the positions as float32, the colours (lab.palette,
+    the picked particle yellow: picked -1 for none) and the arrows (slab views made here: four numpy slices of
+    Python cost more than the copy at 1k particles). Returns sim.ledger.state_sums of the frame's state: the
+    energy terms' and the temperature's sums, from the arrays this call just read."""
+    frame_positions = positions[k]
+    for i in range(pos.shape[0]):
+        frame_positions[i, 0] = pos[i, 0]
+        frame_positions[i, 1] = pos[i, 1]
+    frame_colors = colors[k]
+    _speed_lookup_packed(vel, inv_scale2, table, frame_colors)
+    if picked >= 0:
+        frame_colors[picked] = PICKED_PACKED
+    _pack_arrows(pos, force, stride, scale, clip, origins[k], vectors[k])
+    return state_sums(pos, vel)
 
 
 SPARE_SETS = 3  # sent slabs kept to be used again once Rerun lets go of them
@@ -142,25 +153,28 @@ class ParticleSlabs:
     def full(self) -> bool:
         return len(self.frames) >= self.capacity
 
-    def add(self, sim, frame: int, time: float, show_partition: bool, speed_scale: float, cells=None):
+    def add(self, sim, frame: int, time: float, cells=None):
         k = len(self.frames)
         params = sim.params
-        if self._scales_for != (params, speed_scale):  # the arrows' and colours' scales: new with the params
+        if self._scales_for is not params:  # the arrows' and colours' scales: new with the params
             r0 = params.spacing
-            self._scales = (r0 * r0 / max(params.lambda_, 1e-12), ARROW_CLIP * r0, lookup_scale(speed_scale))
-            self._scales_for = (params, speed_scale)
-        arrow_scale, clip, v2_scale = self._scales
+            self._scales = (r0 * r0 / max(params.lambda_, 1e-12), ARROW_CLIP * r0,
+                            lookup_scale(speed_scale(params)), params.show_partition)
+            self._scales_for = params
+        arrow_scale, clip, v2_scale, show_partition = self._scales
         if show_partition:
             self.positions[k] = sim.pos
-            packed_colors(sim, show_partition, speed_scale, self.colors[k], cells)
+            packed_colors(sim, True, 1.0, self.colors[k], cells)
             _pack_arrows(sim.pos, sim.force, self.stride, arrow_scale, clip, self.origins[k], self.vectors[k])
+            sums = state_sums(sim.pos, sim.vel)
         else:  # the usual frame: one compiled call
-            _pack_speed_frame(sim.pos, sim.vel, sim.force, v2_scale, PACKED_RAMP, self.stride, arrow_scale, clip,
-                              self.positions[k], self.colors[k], self.origins[k], self.vectors[k])
-            if sim.picked is not None:
-                self.colors[k, sim.picked] = PICKED_PACKED
+            picked = sim.picked
+            sums = _pack_speed_frame(sim.pos, sim.vel, sim.force, v2_scale, PACKED_RAMP, self.stride, arrow_scale,
+                                     clip, k, self.positions, self.colors, self.origins, self.vectors,
+                                     -1 if picked is None else picked)
         self.frames.append(frame)
         self.times.append(time)
+        return sums
 
     def flush(self, rec):
         k = len(self.frames)

@@ -71,7 +71,6 @@ from . import resume
 from .columns import FrameColumns, ScalarRows
 from .frame_slabs import ContactSlabs, ParticleSlabs, capacity_for
 from .instrument_plots import speed_plot
-from .palette import speed_scale
 
 APP_ID = "particle_lab"
 RECORDINGS = pathlib.Path("recordings")
@@ -89,9 +88,10 @@ INSTRUMENTS_SHARE = 0.02   # ...and more where that keeps them under this share 
 FLUSH_FRAMES = 1000        # logged frames that go out together (send_columns) at most...
 FLUSH_BYTES = 32 << 20     # ...fewer when their particles and forces fill this (a frame at 1M particles: alone)...
                            # (what a full disk can cut: the batch being written)
-FLUSH_SECONDS = 1.0        # ...and whatever is buffered after this long (what a kill can lose), and on close
-                           # (a flush's Rerun calls cost 4-7 ms whatever they carry: at 1k particles, 8 MiB was
-                           # a flush every 300 frames, 1.5% of the stepping; a second's frames are 30 MiB there)
+FLUSH_SECONDS = 2.0        # ...and whatever is buffered after this long (what a kill can lose), and on close
+                           # (a flush's Rerun calls cost 4-10 ms whatever they carry: at 1k particles, 8 MiB was
+                           # a flush every 300 frames, 1.5% of the stepping; 32 MiB is 1.7 s of frames there, so
+                           # a 1 s cap flushed 1.7 times as often)
 STREAM_SECONDS = 0.05      # a viewer watching live gets the buffered frames at least this often
 G_OF_R_PARTICLES = 2000    # g(r) from at most this many particles
 G_OF_R_RANGE = 3.0         # in r0
@@ -294,6 +294,7 @@ class Recorder:
         self.instrument_frames: list[int] = []  # the frames psi6 and the distributions were logged at
         self._instruments_seconds = 0.0
         self._instruments_at = 0  # logged frames before the last instruments frame
+        self._instruments_due = INSTRUMENTS_EVERY  # logged frames after it that the next is due, as last estimated
         self._state_log = resume.StateLog(self.rec, self._columns)  # keyframes of the full state (lab.resume)
         self._sim = None  # the simulation last logged (on close its last frame gets the instruments, a keyframe)
         self._flushed_at = time.perf_counter()
@@ -386,7 +387,7 @@ class Recorder:
                 self._slabs.flush(self.rec)
             self._slabs = ParticleSlabs(sim.n, self.max_arrows, min(FLUSH_FRAMES, capacity_for(
                 sim.n, self.max_arrows, FLUSH_BYTES)))
-        self._slabs.add(sim, frame, now, p.show_partition, speed_scale(p), cells)
+        sums = self._slabs.add(sim, frame, now, cells)  # ...and the state's sums, taken in the same pass
         picked = sim.picked
         if (picked, p) != self._radii_for:  # radii change only with the picked particle (and r0): logged then
             r0 = p.spacing
@@ -399,10 +400,14 @@ class Recorder:
         self._log_collisions(sim, p.spacing)
         if picked is not None or self._dragging:  # (a method call a frame is a microsecond at 1k particles)
             self._log_drag(sim)
-        full = not self.instrument_frames or (len(self.logged_frames) - self._instruments_at
-                                              >= self._instruments_every())
+        full = not self.instrument_frames
+        if not full and len(self.logged_frames) - self._instruments_at >= self._instruments_due:
+            # due by the last estimate: asked again with this frame's timing (once, not every frame)
+            self._instruments_due = self._instruments_every()
+            full = len(self.logged_frames) - self._instruments_at >= self._instruments_due
         t_instruments = time.perf_counter()  # psi6's sort into cells and g(r) are the instruments' cost
-        m = sim.measure(psi6=full)  # the energy terms and the instruments: the pair sums of the last force pass
+        m = sim.measure(psi6=full, sums=sums)  # the energy terms and the instruments: the pair sums of the last
+        # force pass
         self._buffer_scalars(sim, m, fps, particle_steps_per_s, full)
         if full:
             self._log_distributions(sim)
@@ -444,7 +449,8 @@ class Recorder:
     def _instruments_every(self) -> int:
         """Logged frames from one psi6 and distributions to the next: INSTRUMENTS_EVERY, or more where they would
         cost more than INSTRUMENTS_SHARE of the stepping (their mean cost against the mean frame's so far: asked
-        every frame, so the first frames' timing sets the second instruments frame too)."""
+        again when the last answer's frame comes, so the first frames' timing sets the second instruments frame
+        too)."""
         per_frame = self._sim_seconds / max(len(self.logged_frames), 1)
         if per_frame <= 0.0:  # no stepping timed yet (a first frame logged at once)
             return INSTRUMENTS_EVERY

@@ -10,8 +10,8 @@ with nothing readable, or a result Rerun does not accept. `viewer_executable()` 
 environment (the one `pip install rerun-sdk` put beside the interpreter), found without PATH.
 
 What can be recovered: whatever reached the file. The recorder sends its frames at least every
-FLUSH_SECONDS (lab.recorder), and Rerun writes them soon after, so a SIGKILL loses at most the frames of the last
-second or so; a run continued from the repaired file starts from its last keyframe at or before the frame
+FLUSH_SECONDS (lab.recorder: 2 s), and Rerun writes them soon after, so a SIGKILL loses at most the frames of the
+last two seconds or so; a run continued from the repaired file starts from its last keyframe at or before the frame
 asked for (lab.resume).
 """
 

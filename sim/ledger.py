@@ -174,5 +174,6 @@ class Ledger:
 
     def terms(self, kinetic, potential, gravity, spring) -> EnergyTerms:
         total = kinetic + potential + gravity + spring
-        return EnergyTerms(kinetic, potential, gravity, spring, total, self.removed, total + self.removed,
+        removed = self.removed
+        return EnergyTerms(kinetic, potential, gravity, spring, total, removed, total + removed,
                            self.loss_collision, self.loss_damping, self.loss_external, self.loss_thermostat)

@@ -136,7 +136,7 @@ class Simulation:
         self.last_step_stats = StepStats()
         self._clock = StepClock()  # wall time per step, to cut long calls into interruptible pieces
         self._sums_wanted = False  # the pair sums were asked for since the last call: the next one takes them
-        self._step_params = None   # (params, engine, spring, StepParams) last made
+        self._step_params = None   # (params, engine, (picked, target), StepParams) last made
         self.time = 0.0
         self.frame = 0
         self.steps = 0
@@ -238,12 +238,13 @@ class Simulation:
         """The physics of the next call, from the params in force and the drag (made again only when the params,
         the engine or the spring changed: it is asked for several times a frame)."""
         p = self.params
-        spring = self._drag.spring(p)
+        drag = self._drag
         made = self._step_params
-        if made is not None and made[0] is p and made[1] is self._engine and made[2] == spring:
+        # The spring is a function of the params, the picked particle and the target: compared, not made again
+        if made is not None and made[0] is p and made[1] is self._engine and made[2] == (drag.picked, drag.target):
             return made[3]
-        sp = self._make_step_params(p, spring)
-        self._step_params = (p, self._engine, spring, sp)
+        sp = self._make_step_params(p, drag.spring(p))
+        self._step_params = (p, self._engine, (drag.picked, drag.target), sp)
         return sp
 
     def _make_step_params(self, p, spring) -> StepParams:
@@ -590,13 +591,15 @@ class Simulation:
         grid, spos, scell, cell_start = self._cell_order()
         return I.psi6_cells(spos, scell, cell_start, grid, I.PSI6_SHELL * self.params.spacing)
 
-    def measure(self, psi6: bool = True) -> Measurements:
+    def measure(self, psi6: bool = True, sums: tuple | None = None) -> Measurements:
         """Every instrument's reading of the current state, and its energy terms. The pair sums come from
         `pair_sums` (the last step call's own where it took them); psi6 needs a sort into cells (psi6=False: left
-        out, nan)."""
+        out, nan). `sums`: sim.ledger.state_sums of the current state where the caller has them (the recorder's
+        packing pass takes them in the same call)."""
         pair_energy, pair_virial = self.pair_sums()
         order = self.psi6() if psi6 else math.nan
-        sums = state_sums(self.pos, self.vel)  # one pass for the energy terms and the temperature
+        if sums is None:
+            sums = state_sums(self.pos, self.vel)  # one pass for the energy terms and the temperature
         t = I.temperature_of_sum(sums[3], self.n)  # as kinetic_temperature, from the same sum
         lam = self.params.lambda_
         return Measurements(t, t / lam if lam > 0 else math.inf, self._pressure(t, pair_virial), order,

@@ -112,12 +112,12 @@ def test_a_slab_still_held_is_not_written_again():
             self.kept = columns
 
     first = id(slabs.positions)  # an id, not a reference: a reference of ours would hold the set too
-    slabs.add(sim, 0, 0.0, False, 1.0)
+    slabs.add(sim, 0, 0.0)
     keeper = Keeper()
     slabs.flush(keeper)
     assert id(slabs.positions) != first  # held: a fresh set
     second = id(slabs.positions)
-    slabs.add(sim, 1, 0.0, False, 1.0)
+    slabs.add(sim, 1, 0.0)
     del keeper.kept                      # let go
     slabs.flush(Keeper())
     assert id(slabs.positions) == first  # the first set is free again: taken
