@@ -21,8 +21,8 @@ Contract.
   order; the heat bath's share is inside `ledger` and `total_plus_ledger`, like the other losses),
   `metrics/counters` (collisions, clamp hits), `metrics/speed/fps`, `metrics/speed/particle_steps_per_s`,
   `metrics/temperature` (T, energy units), `metrics/pressure` (virial and wall, named by SeriesLines; the wall
-  figure is NaN before the first step), from `sim.measure()` (the pair sums of the step call's last force
-  pass: sim.simulation.pair_sums). At the first logged frame, then every INSTRUMENTS_EVERY-th (or more where
+  figure is NaN before the first step), from `sim.frame_scalars()` (measure()'s numbers, the pair sums of the
+  step call's last force pass: sim.simulation.pair_sums). At the first logged frame, then every INSTRUMENTS_EVERY-th (or more where
   they would cost over INSTRUMENTS_SHARE of the stepping) and at the last one, on close (the frames are
   `instrument_frames`):
   `metrics/psi6`, and as BarCharts over their abscissae `distributions/speed` (the density of the thermal
@@ -77,9 +77,10 @@ RECORDINGS = pathlib.Path("recordings")
 BACKGROUND_FACTOR = 2.0
 ENERGY_TERMS = ("kinetic", "potential", "gravity", "spring", "ledger", "total", "total_plus_ledger")
 PRESSURES = ("virial", "wall")
-# The scalars of every frame, in the order _buffer_scalars gives them.
-EVERY_FRAME_SCALARS = (("metrics/energy", len(ENERGY_TERMS)), ("metrics/counters", 2), ("metrics/temperature", 1),
-                       ("metrics/pressure", len(PRESSURES)))
+# The scalars of every frame, in the order _buffer_scalars gives them: sim.simulation.FRAME_SCALARS, then the
+# counters.
+EVERY_FRAME_SCALARS = (("metrics/energy", len(ENERGY_TERMS)), ("metrics/temperature", 1),
+                       ("metrics/pressure", len(PRESSURES)), ("metrics/counters", 2))
 SPEEDS = (("metrics/speed/fps", 1), ("metrics/speed/particle_steps_per_s", 1))
 INSTRUMENTS_EVERY = 30     # logged frames between psi6, speed distribution and g(r) logs at least (each costs a
                            # sort into cells and an N x 2,000 pair count: 8 ms at 10k particles)...
@@ -405,11 +406,12 @@ class Recorder:
             # due by the last estimate: asked again with this frame's timing (once, not every frame)
             self._instruments_due = self._instruments_every()
             full = len(self.logged_frames) - self._instruments_at >= self._instruments_due
-        t_instruments = time.perf_counter()  # psi6's sort into cells and g(r) are the instruments' cost
-        m = sim.measure(psi6=full, sums=sums)  # the energy terms and the instruments: the pair sums of the last
-        # force pass
-        self._buffer_scalars(sim, m, fps, particle_steps_per_s, full)
+        # The energy terms, the temperature and the pressures: the pair sums of the last force pass, the state's
+        # from the packing pass
+        self._buffer_scalars(sim, sim.frame_scalars(sums), fps, particle_steps_per_s)
         if full:
+            t_instruments = time.perf_counter()  # psi6's sort into cells and g(r) are the instruments' cost
+            self._columns.add_list("metrics/psi6", rr.Scalars.columns, frame, now, "scalars", [sim.psi6()])
             self._log_distributions(sim)
             self._instruments_seconds += time.perf_counter() - t_instruments
             self.instrument_frames.append(frame)
@@ -509,12 +511,11 @@ class Recorder:
         """Scalars of the caller's own at `sim`'s frame and time (e.g. LAMMPS' thermo, lab.lammps_import)."""
         self._columns.add_list(entity, rr.Scalars.columns, sim.frame, sim.time, "scalars", [float(v) for v in values])
 
-    def _buffer_scalars(self, sim, m, fps, rate, full):
-        """This frame's scalars into the column buffers (lab.columns): those of every frame as one row."""
+    def _buffer_scalars(self, sim, scalars, fps, rate):
+        """This frame's scalars (sim.Simulation.frame_scalars) into the column buffers (lab.columns): those of
+        every frame as one row."""
         stats = sim.last_step_stats
-        e = m.energy
-        row = (e.kinetic, e.potential, e.gravity, e.spring, e.ledger, e.total, e.total_plus_ledger, stats.collisions,
-               stats.clamp_hits, m.temperature, m.pressure.virial, m.pressure.wall)
+        row = scalars + (stats.collisions, stats.clamp_hits)
         if fps is not None and rate is not None:
             self._scalars_and_speeds.add(sim.frame, sim.time, row + (fps, rate))
         else:
@@ -522,8 +523,6 @@ class Recorder:
             for (entity, _), v in zip(SPEEDS, (fps, rate)):
                 if v is not None:
                     self._columns.add_list(entity, rr.Scalars.columns, sim.frame, sim.time, "scalars", [v])
-        if full:
-            self._columns.add_list("metrics/psi6", rr.Scalars.columns, sim.frame, sim.time, "scalars", [m.psi6])
 
     def _instruments_at_end(self, sim):
         """On close: psi6 and the distributions at the last logged frame too, if it had none and `sim` is still

@@ -71,6 +71,12 @@ class Pressure(NamedTuple):
     window: float      # the simulated time the wall figure averages over
 
 
+# Simulation.frame_scalars' numbers, in order: the energy terms of sim.ledger.EnergyTerms' first seven fields,
+# the temperature and the virial and wall pressures of Pressure.
+FRAME_SCALARS = ("kinetic", "potential", "gravity", "spring", "ledger", "total", "total_plus_ledger", "temperature",
+                 "pressure_virial", "pressure_wall")
+
+
 class Measurements(NamedTuple):
     """The instruments' reading of one frame."""
     temperature: float
@@ -604,6 +610,18 @@ class Simulation:
         lam = self.params.lambda_
         return Measurements(t, t / lam if lam > 0 else math.inf, self._pressure(t, pair_virial), order,
                             self._energy_terms(sums, pair_energy))
+
+    def frame_scalars(self, sums: tuple | None = None) -> tuple:
+        """What a recorder logs of `measure(psi6=False, sums)` every frame, as one flat tuple (FRAME_SCALARS):
+        from the same sums by the same terms, without the records (at 1k particles measure's records and
+        their unpacking cost most of what a frame's numbers cost the recorder)."""
+        pair_energy, pair_virial = self.pair_sums()
+        if sums is None:
+            sums = state_sums(self.pos, self.vel)
+        e = self._energy_terms(sums, pair_energy)
+        t = I.temperature_of_sum(sums[3], self.n)
+        return (e.kinetic, e.potential, e.gravity, e.spring, e.ledger, e.total, e.total_plus_ledger, t,
+                I.virial_pressure(t, self.n, pair_virial, self.area), self.wall_pressure()[0])
 
 
 MAX_STEPS = 10**15  # steps in one call: far beyond any run (10^15 steps of 1e-4 s is 3,000 years of wall time)

@@ -210,3 +210,23 @@ def test_the_compiled_speed_histogram_bins_as_numpy_does():
     e, d, _ = I.speed_histogram(on_edges, bins=10, v_max=top)
     w, _ = np.histogram(I.thermal_speeds(on_edges), bins=10, range=(0.0, top), density=True)
     np.testing.assert_allclose(d, w, rtol=1e-12)
+
+
+def test_frame_scalars_are_the_numbers_of_measure():
+    """The recorder's per-frame numbers (Simulation.frame_scalars) are measure()'s, bit for bit, with every term
+    at work: gravity, a particle on the drag spring (its work booked in the ledger), the walls (wall pressure)."""
+    from sim import Params
+    from sim.simulation import FRAME_SCALARS
+    sim = Simulation(Params(grid_size=12, boundary_on=True))
+    sim.step(200)
+    sim.pick(0.5, 0.3)
+    sim.drag_to(0.6, 0.5)
+    sim.step(100)
+    m = sim.measure(psi6=False)
+    e, p = m.energy, m.pressure
+    expected = (e.kinetic, e.potential, e.gravity, e.spring, e.ledger, e.total, e.total_plus_ledger, m.temperature,
+                p.virial, p.wall)
+    got = sim.frame_scalars()
+    assert len(got) == len(FRAME_SCALARS)
+    assert got == expected
+    assert e.spring > 0 and e.gravity > 0 and e.ledger != 0 and np.isfinite(p.wall)  # (NaN: not measured)
