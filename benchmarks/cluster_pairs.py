@@ -24,7 +24,10 @@ LAMMPS comparison's scene stepped `--steps` steps (`lab.vs_lammps.scene`):
 - `... pairs only`: the same without the packing, which these kernels need every force call (the positions
   move): what the pairs alone cost;
 - `4x8_64`, `4x8_32`: packing-free 4 x 8 blocks in the style of nbnxm (j clusters of JW slots read in place: each
-  slot's coordinates relative to its clusters' first slots once a call, a block's offset in the kernel).
+  slot's coordinates relative to its clusters' first slots once a call, a block's offset in the kernel);
+- `blocks64`, `blocks32`: packing-free 4 x 4 blocks of the full list laid out flat, BW = 16 lanes a block (the
+  i side and the j side of each cluster written once a call in lane order, so one loop of 16 reads both
+  contiguously; per-lane accumulators, so no two lanes write one place).
 Each kernel's forces are compared with the production kernel's (max and rms error over particles, of the rms
 force; a cluster of four consecutive slots that spans the end of a row of cells is not compact, and its relative
 coordinates are then as coarse as absolute ones: the float32 error at 1M; the float32 law keeps the x^6 - x^3
@@ -397,6 +400,77 @@ def pairs_4x8(spos, first, flat, rc2):
     return inside, lanes
 
 
+BW = C * C  # lanes of a 4 x 4 block laid out flat: lane L pairs i slot L // C with j slot L % C
+
+
+@njit(cache=True, parallel=True)
+def block_lanes(spos, xi, yi, xj, yj):
+    """Every force call, one pass over the clusters: each cluster's slots relative to its first slot, laid out
+    as the BW lanes of a block, once as the i side (slot L // C at lane L) and once as the j side (slot L % C),
+    so a block's lane loop reads both contiguously; slots past the last are far away."""
+    n = spos.shape[0]
+    for i in prange(xi.shape[0] // BW):
+        i0 = i * C
+        for lane in range(BW):
+            ki = i0 + lane // C
+            kj = i0 + lane % C
+            if ki < n:
+                xi[i * BW + lane] = spos[ki, 0] - spos[i0, 0]
+                yi[i * BW + lane] = spos[ki, 1] - spos[i0, 1]
+            else:
+                xi[i * BW + lane] = 2e6
+                yi[i * BW + lane] = 2e6
+            if kj < n:
+                xj[i * BW + lane] = spos[kj, 0] - spos[i0, 0]
+                yj[i * BW + lane] = spos[kj, 1] - spos[i0, 1]
+            else:
+                xj[i * BW + lane] = -2e6
+                yj[i * BW + lane] = -2e6
+
+
+@njit(cache=True, parallel=True, fastmath={"reassoc", "contract", "arcp", "nsz"}, error_model="numpy")
+def block_forces(spos, first, flat, xi, yi, xj, yj, consts, accx, accy, scratch, width, force):
+    """Full-list forces over flat 4 x 4 blocks, packing-free: for each i cluster, for each cluster J of its full
+    list, one loop of `width` (BW) lanes over contiguous i-side and j-side lanes (block_lanes), minus the two
+    clusters' offset (float64, narrowed through `scratch`), summed per lane into the cluster's accumulators
+    (accx, accy: no two lanes write one place), which give each slot its force at the end. Each pair twice (once
+    from each side), a slot with itself masked by r^2 > 0."""
+    n = spos.shape[0]
+    r0sq, rc2, gc2, l12, zero, one = constants(consts)
+    w = np.uint64(width)
+    for i in prange(first.shape[0] - 1):
+        i0 = i * C
+        base = np.uint64(i) * w
+        for lane in range(base, base + w):
+            accx[lane] = zero
+            accy[lane] = zero
+        for q in range(first[i], first[i + 1]):
+            j = flat[q]
+            scratch[i, 0] = spos[j * C, 0] - spos[i0, 0]
+            scratch[i, 1] = spos[j * C, 1] - spos[i0, 1]
+            offx = scratch[i, 0]
+            offy = scratch[i, 1]
+            jbase = np.uint64(j) * w
+            for lane in range(np.uint64(0), w):  # the SIMD loop: contiguous lanes on both sides, a mask
+                dx = xi[base + lane] - xj[jbase + lane] - offx
+                dy = yi[base + lane] - yj[jbase + lane] - offy
+                r2 = dx * dx + dy * dy
+                ff = pair_ff(r2, one, r0sq, l12, gc2)
+                ff = ff if (r2 < rc2) & (r2 > zero) else zero
+                accx[base + lane] += ff * dx
+                accy[base + lane] += ff * dy
+        for ii in range(C):
+            k = i0 + ii
+            if k < n:
+                fx = 0.0
+                fy = 0.0
+                for jj in range(C):
+                    fx += accx[base + np.uint64(ii * C + jj)]
+                    fy += accy[base + np.uint64(ii * C + jj)]
+                force[k, 0] = fx
+                force[k, 1] = fy
+
+
 @njit(cache=True, parallel=True)
 def fold_buffers(buf, n, force):
     for k in prange(n):
@@ -499,9 +573,26 @@ def measure(n_particles: int, steps: int, rounds: int, c: int) -> dict:
             fold_4x8(bufx, bufy, fjx, fjy, out[name])
         return run
 
+    def kernel_blocks(name, dtype, with_lanes=True):
+        clusters = len(ffirst) - 1
+        xi, yi, xj, yj = (np.empty(clusters * BW, dtype) for _ in range(4))
+        accx, accy = np.empty(clusters * BW, dtype), np.empty(clusters * BW, dtype)
+        scratch = np.empty((clusters, 2), dtype)
+        consts = law_constants(law.lam, law.r0, dtype)
+        block_lanes(spos, xi, yi, xj, yj)
+
+        def run():
+            if with_lanes:
+                block_lanes(spos, xi, yi, xj, yj)
+            block_forces(spos, ffirst, fflat, xi, yi, xj, yj, consts, accx, accy, scratch, BW, out[name])
+        return run
+
+    out["blocks64"] = np.zeros_like(spos)
+    out["blocks32"] = np.zeros_like(spos)
     out["4x8_64"] = np.zeros_like(spos)
     out["4x8_32"] = np.zeros_like(spos)
     kernels = {"float64": lambda: half_list_forces(spos, nl, law, out["float64"]),
+               "blocks64": kernel_blocks("blocks64", np.float64), "blocks32": kernel_blocks("blocks32", np.float32),
                "4x8_64": kernel_4x8("4x8_64", np.float64), "4x8_32": kernel_4x8("4x8_32", np.float32),
                "clusters64": cluster_kernel("clusters64", np.float64),
                "clusters32": cluster_kernel("clusters32", np.float32),
@@ -519,7 +610,8 @@ def measure(n_particles: int, steps: int, rounds: int, c: int) -> dict:
     for name, ns in best.items():
         err = np.linalg.norm(out[name.split()[0]] - out["float64"], axis=1) / rms
         lanes = len(fpidx) if name.startswith("full") else len(pidx)  # the lane iterations, padding included
-        pairs = listed if name == "float64" else (lanes_4x8 if name.startswith("4x8") else c * lanes)
+        pairs = listed if name == "float64" else (lanes_4x8 if name.startswith("4x8") else
+                                                  (BW * len(fflat) if name.startswith("blocks") else c * lanes))
         rows[name] = {"ns_per_particle": ns, "speedup": best["float64"] / ns,
                       "cycles_per_listed_pair": ns * n / listed * threads * ghz,
                       "cycles_per_lane_pair": ns * n / pairs * threads * ghz,
