@@ -41,8 +41,9 @@ body's arrays noalias), unsigned lane indices (numba's wraparound of a negative 
 cannot pass), constants of the lanes' type (a float64 constant promotes every float32 lane to float64), a loop
 whose trip count is not a small constant (LLVM unrolls a loop of 8 into scalar code: 13-18 cycles a lane pair in
 the 4 x 8 kernel; with the count an argument, 8-10 in either type, still more than the packed kernels' 4-9:
-one block row of 8 lanes is too short a loop to pay for the vector loop's setup and remainder). An experiment: the lab does not ship these kernels, and the figures depend
-on the machine and its load.
+one block row of 8 lanes is too short a loop to pay for the vector loop's setup and remainder); the flat 4 x 4
+blocks make one loop of 16 lanes a block. An experiment: the lab does not ship these kernels, and the figures
+depend on the machine and its load.
 """
 
 from __future__ import annotations
@@ -625,9 +626,9 @@ def main():
     args = experiment_parser(__doc__).parse_args()
     for n in (int(s) for s in args.sizes.split(",")):
         r = measure(n, args.steps, args.rounds, C)
-        print(f"{r['particles']:,d} particles, clusters of {r['cluster']}: {r['listed_per_particle']:.1f} listed pairs, "
-              f"{r['block_pairs_per_particle']:.1f} block pairs ({r['within_cutoff_fraction']:.0%} of them within the "
-              f"cutoff) and {r['lane_pairs_per_particle']:.1f} lane iterations (padding included) a particle",
+        print(f"{r['particles']:,d} particles, clusters of {r['cluster']}: {r['listed_per_particle']:.1f} listed "
+              f"pairs, {r['block_pairs_per_particle']:.1f} block pairs ({r['within_cutoff_fraction']:.0%} of them "
+              f"within the cutoff) and {r['lane_pairs_per_particle']:.1f} lane iterations (padding included) a particle",
               flush=True)
         print(f"  4 x 8 blocks (packing-free): {r['lane_pairs_4x8_per_particle']:.1f} lane pairs a particle, "
               f"{r['within_cutoff_4x8']:.0%} of them within the cutoff", flush=True)

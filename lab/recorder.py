@@ -22,9 +22,9 @@ Contract.
   `metrics/counters` (collisions, clamp hits), `metrics/speed/fps`, `metrics/speed/particle_steps_per_s`,
   `metrics/temperature` (T, energy units), `metrics/pressure` (virial and wall, named by SeriesLines; the wall
   figure is NaN before the first step), from `sim.frame_scalars()` (measure()'s numbers, the pair sums of the
-  step call's last force pass: sim.simulation.pair_sums). At the first logged frame, then every INSTRUMENTS_EVERY-th (or more where
-  they would cost over INSTRUMENTS_SHARE of the stepping) and at the last one, on close (the frames are
-  `instrument_frames`):
+  step call's last force pass: sim.simulation.pair_sums). At the first logged frame, then every
+  INSTRUMENTS_EVERY-th (or more where they would cost over INSTRUMENTS_SHARE of the stepping) and at the last
+  one, on close (the frames are `instrument_frames`):
   `metrics/psi6`, and as BarCharts over their abscissae `distributions/speed` (the density of the thermal
   speeds, lab.instrument_plots.speed_plot) and `distributions/g_of_r` (g at r / r0 up to G_OF_R_RANGE r0, from
   at most G_OF_R_PARTICLES particles: a fixed random subset above that).
