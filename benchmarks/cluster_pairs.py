@@ -485,7 +485,7 @@ def fold_buffers(buf, n, force):
 
 
 @njit(cache=True)
-def pairs_within(spos, first, start, px, py, pidx, c, rc2):
+def pairs_within(spos, first, start, pidx, c, rc2):
     """How many of the computed pairs (those with j's slot > i's) lie within the cutoff: the rest are the
     layout's waste."""
     n = spos.shape[0]
@@ -603,7 +603,7 @@ def measure(n_particles: int, steps: int, rounds: int, c: int) -> dict:
     best = best_times(kernels, rounds, n)
     rms = np.sqrt(np.mean(np.sum(out["float64"] ** 2, axis=1)))
     listed = float(nl.cnt.astype(np.int64).sum())
-    inside, computed = pairs_within(spos, first, start, np.empty(0), np.empty(0), pidx, c,
+    inside, computed = pairs_within(spos, first, start, pidx, c,
                                     smoothing(law.lam, law.r0).rc2)
     inside_4x8, lanes_4x8 = pairs_4x8(spos, first8, flat8, smoothing(law.lam, law.r0).rc2)
     ghz = nominal_ghz()

@@ -7,7 +7,7 @@ place from `sim` and its params: the positions and the colours (lab.palette.pack
 partition, `cells` the particles' cells if the caller has them) and the arrows, in one compiled pass for the usual
 frame (coloured by speed): the force scaled by r0^2 / lambda and clipped at 2 r0, so one clamped pair does not
 hide the rest. It returns sim.ledger.state_sums of the state it packed, taken in the same call (what
-sim.Simulation.measure needs besides the pair sums). `full` says the slabs hold `capacity` frames; `flush(rec)`
+sim.Simulation.frame_scalars takes besides the pair sums). `full` says the slabs hold `capacity` frames; `flush(rec)`
 sends what they hold (two `send_columns` calls, on the timelines `frame` and `sim_time`) and empties them;
 `nbytes` is a frame's size.
 A flush hands its arrays to Rerun, which reads them on its own threads, then packs into a set Rerun has let

@@ -90,7 +90,7 @@ FLUSH_FRAMES = 1000        # logged frames that go out together (send_columns) a
 FLUSH_BYTES = 32 << 20     # ...fewer when their particles and forces fill this (a frame at 1M particles: alone)...
                            # (what a full disk can cut: the batch being written)
 FLUSH_SECONDS = 2.0        # ...and whatever is buffered after this long (what a kill can lose), and on close
-                           # (a flush's Rerun calls cost 4-10 ms whatever they carry: at 1k particles, 8 MiB was
+                           # (a flush's Rerun calls cost 4-13 ms, growing slowly with the frames: at 1k, 8 MiB was
                            # a flush every 300 frames, 1.5% of the stepping; 32 MiB is 1.7 s of frames there, so
                            # a 1 s cap flushed 1.7 times as often)
 STREAM_SECONDS = 0.05      # a viewer watching live gets the buffered frames at least this often

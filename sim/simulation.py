@@ -597,31 +597,32 @@ class Simulation:
         grid, spos, scell, cell_start = self._cell_order()
         return I.psi6_cells(spos, scell, cell_start, grid, I.PSI6_SHELL * self.params.spacing)
 
-    def measure(self, psi6: bool = True, sums: tuple | None = None) -> Measurements:
+    def measure(self, psi6: bool = True) -> Measurements:
         """Every instrument's reading of the current state, and its energy terms. The pair sums come from
         `pair_sums` (the last step call's own where it took them); psi6 needs a sort into cells (psi6=False: left
-        out, nan). `sums`: sim.ledger.state_sums of the current state where the caller has them (the recorder's
-        packing pass takes them in the same call)."""
-        pair_energy, pair_virial = self.pair_sums()
+        out, nan)."""
+        e, t, pair_virial = self._readout()
         order = self.psi6() if psi6 else math.nan
-        if sums is None:
-            sums = state_sums(self.pos, self.vel)  # one pass for the energy terms and the temperature
-        t = I.temperature_of_sum(sums[3], self.n)  # as kinetic_temperature, from the same sum
         lam = self.params.lambda_
-        return Measurements(t, t / lam if lam > 0 else math.inf, self._pressure(t, pair_virial), order,
-                            self._energy_terms(sums, pair_energy))
+        return Measurements(t, t / lam if lam > 0 else math.inf, self._pressure(t, pair_virial), order, e)
 
     def frame_scalars(self, sums: tuple | None = None) -> tuple:
-        """What a recorder logs of `measure(psi6=False, sums)` every frame, as one flat tuple (FRAME_SCALARS):
-        from the same sums by the same terms, without the records (at 1k particles measure's records and
-        their unpacking cost most of what a frame's numbers cost the recorder)."""
+        """What a recorder logs of `measure(psi6=False)` every frame, as one flat tuple (FRAME_SCALARS), by the
+        same read-out, without the records (at 1k particles measure's records and their unpacking cost most of
+        what a frame's numbers cost the recorder). `sums`: sim.ledger.state_sums of the current state where the
+        caller has them (the recorder's packing pass takes them in the same call)."""
+        e, t, pair_virial = self._readout(sums)
+        return (e.kinetic, e.potential, e.gravity, e.spring, e.ledger, e.total, e.total_plus_ledger, t,
+                I.virial_pressure(t, self.n, pair_virial, self.area), self.wall_pressure()[0])
+
+    def _readout(self, sums=None):
+        """(energy terms, temperature, pair virial) of the current state: the pair sums of `pair_sums`, the
+        state's of `sums` (state_sums; None: one pass here, for the energy terms and the temperature both)."""
         pair_energy, pair_virial = self.pair_sums()
         if sums is None:
             sums = state_sums(self.pos, self.vel)
-        e = self._energy_terms(sums, pair_energy)
-        t = I.temperature_of_sum(sums[3], self.n)
-        return (e.kinetic, e.potential, e.gravity, e.spring, e.ledger, e.total, e.total_plus_ledger, t,
-                I.virial_pressure(t, self.n, pair_virial, self.area), self.wall_pressure()[0])
+        t = I.temperature_of_sum(sums[3], self.n)  # as kinetic_temperature, from the same sum
+        return self._energy_terms(sums, pair_energy), t, pair_virial
 
 
 MAX_STEPS = 10**15  # steps in one call: far beyond any run (10^15 steps of 1e-4 s is 3,000 years of wall time)
