@@ -19,7 +19,9 @@ Figures are wall-clock on a shared machine: compare rows of one run with each ot
 from __future__ import annotations
 
 import math
+import os
 import resource
+import threading
 import time
 
 import numpy as np
@@ -199,6 +201,44 @@ def _per_particle(row):
 HEADER = ("particles  obst  p-steps/s     ns/p-step    steps  compile_s  rss_MB  B/pcl  path")
 
 
+def thread_seconds() -> dict[str, float]:
+    """CPU seconds each thread of this process has run, by thread id (Linux: /proc/self/task/*/schedstat, in
+    nanoseconds; {} where there is none). A thread that ended is missing."""
+    out = {}
+    try:
+        tids = os.listdir("/proc/self/task")
+    except OSError:
+        return out
+    for tid in tids:
+        try:
+            with open(f"/proc/self/task/{tid}/schedstat") as f:
+                out[tid] = int(f.read().split()[0]) * 1e-9
+        except (OSError, ValueError, IndexError):
+            pass
+    return out
+
+
+def started_threads(before: set) -> set:
+    """The ids of the threads started since `before` (a set of ids) that carry a name of their own: Rerun names its
+    threads, while numba's workers, started on a first parallel call, keep the process's name."""
+    def name(tid):
+        try:
+            with open(f"/proc/self/task/{tid}/comm") as f:
+                return f.read().strip()
+        except OSError:
+            return None
+    own = name(str(threading.get_native_id()))
+    return {tid for tid in set(thread_seconds()) - before if name(tid) not in (None, own)}
+
+
+def _threads_since(threads: dict, before: dict) -> dict:
+    """{mode: CPU seconds its threads (ids) ran since `before` (a thread_seconds()); one that ended meanwhile is
+    left out (Rerun's threads live as long as their recording)}."""
+    now = thread_seconds()
+    return {mode: sum(now[tid] - before[tid] for tid in tids if tid in now and tid in before)
+            for mode, tids in threads.items()}
+
+
 RECORDING_SECONDS = 4.0  # of stepping per recording case when the frames are not given (at least 100 frames)
 RECORDING_BLOCKS = 3     # the frames are cut into this many blocks, each giving an overhead (their spread is shown)
 
@@ -215,8 +255,12 @@ def bench_recording(n_particles: int, frames: int | None = None, steps_per_frame
     frames) is logged before the clock starts and is not counted in `logged_frames`. `frames` None: about
     RECORDING_SECONDS of stepping per run (at least 100). `budget` as in Recorder (None: every frame is logged;
     a budget counts only its own run's frames as simulating: Recorder.not_simulating). Rerun's own threads write
-    while the other runs step, which the interleaving charges to all three (measured: they take well under 1%
-    of a core)."""
+    while the other runs step, which the interleaving charges to all three alike, so `overhead` leaves them out:
+    `threads_s` is the CPU time, over the timed frames, of the threads each recording started (its file writer,
+    batcher and stream threads; the first recording also gets the process-wide ones Rerun starts with it), and
+    `overhead_charged` adds it to its run's time, as a run alone pays it: on two cores busy with the steps, a
+    second of their work is a second the steps wait (measured at 1k particles: the file writer took 80-90 us a
+    frame, 7% of the stepping, which frame-by-frame interleaving hid)."""
     import pathlib
     import tempfile
 
@@ -231,6 +275,7 @@ def bench_recording(n_particles: int, frames: int | None = None, steps_per_frame
         per_frame = (time.perf_counter() - t0) / 5
         frames = max(100, int(RECORDING_SECONDS / max(per_frame, 1e-9)))
     modes = ("off", "no_state", "on")
+    threads = {}
     blocks = max(1, min(int(rounds), frames))
     timings = {mode: [0.0] * blocks for mode in modes}
     sizes, logged = {}, {}
@@ -241,8 +286,11 @@ def bench_recording(n_particles: int, frames: int | None = None, steps_per_frame
             sim.step(1)
             sessions[mode] = Session(sim)
             if mode != "off":
+                before = set(thread_seconds())
                 sessions[mode].start_recording(path=pathlib.Path(tmp) / f"bench-{mode}.rrd", budget=budget,
                                                full_state=mode == "on")
+                threads[mode] = started_threads(before)
+        threads_at = thread_seconds()
         for f in range(frames):
             block = f * blocks // frames
             for mode in modes[f % 3:] + modes[:f % 3]:
@@ -252,6 +300,7 @@ def bench_recording(n_particles: int, frames: int | None = None, steps_per_frame
                 t0 = time.perf_counter()
                 session.advance_frame(steps_per_frame)
                 timings[mode][block] += time.perf_counter() - t0
+        threads_s = _threads_since(threads, threads_at)
         for mode in modes[1:]:
             t0 = time.perf_counter()
             recorder = sessions[mode].stop_recording()
@@ -267,6 +316,9 @@ def bench_recording(n_particles: int, frames: int | None = None, steps_per_frame
             "wall_no_state_s": total["no_state"], "overhead": total["on"] / total["off"] - 1.0,
             "overhead_no_state": total["no_state"] / total["off"] - 1.0,
             "overheads": [on / off - 1.0 for on, off in zip(timings["on"], timings["off"])],
+            "threads_s": threads_s["on"], "threads_no_state_s": threads_s["no_state"],
+            "overhead_charged": (total["on"] + threads_s["on"]) / total["off"] - 1.0,
+            "overhead_charged_no_state": (total["no_state"] + threads_s["no_state"]) / total["off"] - 1.0,
             "logged_frames": logged["on"], "logged_frames_no_state": logged["no_state"],
             "rrd_bytes": sizes["on"], "rrd_bytes_per_logged_frame": sizes["on"] / max(logged["on"], 1),
             "rrd_bytes_per_logged_frame_no_state": sizes["no_state"] / max(logged["no_state"], 1)}

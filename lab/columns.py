@@ -43,8 +43,19 @@ def component_columns(columns_of, fields: dict, lengths) -> list:
         return columns_of(**fields).partition(lengths)
     offsets = np.zeros(len(lengths) + 1, np.int32)
     np.cumsum(lengths, out=offsets[1:])
-    return [rr.ComponentColumn(direct[name][0](), direct[name][1](values), offsets=offsets)
+    return [rr.ComponentColumn(direct[name][0](), _batch(direct[name][1], values), offsets=offsets)
             for name, values in fields.items()]
+
+
+def _batch(batch_type, values):
+    """`batch_type(values)`, a flat numpy array of the batch's own primitive type handed over as an Arrow array
+    (no copy): ColorBatch flattens a numpy array into a copy first (10 ms for a flush of 233 frames at 10k
+    particles, against 0.03 ms)."""
+    arrow_type = batch_type._ARROW_DATATYPE
+    if (isinstance(values, np.ndarray) and values.ndim == 1 and pa.types.is_primitive(arrow_type)
+            and values.dtype == arrow_type.to_pandas_dtype()):
+        values = pa.array(values, type=arrow_type)
+    return batch_type(values)
 
 
 def time_indexes(frames, times) -> list:

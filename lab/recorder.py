@@ -84,8 +84,10 @@ EVERY_FRAME_SCALARS = (("metrics/energy", len(ENERGY_TERMS)), ("metrics/temperat
 SPEEDS = (("metrics/speed/fps", 1), ("metrics/speed/particle_steps_per_s", 1))
 INSTRUMENTS_EVERY = 30     # logged frames between psi6, speed distribution and g(r) logs at least (each costs a
                            # sort into cells and an N x 2,000 pair count: 8 ms at 10k particles)...
-INSTRUMENTS_SHARE = 0.02   # ...and more where that keeps them under this share of the stepping's time (and the
-                           # last logged frame has them too, on close: a short run gets its start and its end)
+INSTRUMENTS_SHARE = 0.01   # ...and more where that keeps them under this share of the stepping's time (and the
+                           # last logged frame has them too, on close: a short run gets its start and its end); at
+                           # 10k particles 1% is every 60th frame, twice a second at 8 ms a frame: they are derived
+                           # data, which the positions of every frame, recorded, give again
 FLUSH_FRAMES = 1000        # logged frames that go out together (send_columns) at most...
 FLUSH_BYTES = 32 << 20     # ...fewer when their particles and forces fill this (a frame at 1M particles: alone)...
                            # (what a full disk can cut: the batch being written)

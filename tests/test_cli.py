@@ -75,6 +75,41 @@ def test_bench_recording_times_the_same_run_with_and_without_a_recording():
     assert every["wall_on_s"] > 0 and every["wall_off_s"] > 0 and every["wall_no_state_s"] > 0
     # The full state (float64 positions, velocities, forces at keyframes, a step count each frame) adds bytes.
     assert every["rrd_bytes_per_logged_frame"] > every["rrd_bytes_per_logged_frame_no_state"]
+    # Rerun's threads' time is added to the run's, never taken from it
+    assert every["threads_s"] >= 0 and every["overhead_charged"] == pytest.approx(
+        (every["wall_on_s"] + every["threads_s"]) / every["wall_off_s"] - 1.0)
+
+
+def test_bench_finds_the_threads_a_recording_starts_and_their_cpu_time():
+    """What bench --recording charges a recording: the CPU time of the named threads started with it (a busy one
+    here), not of the interpreter's own."""
+    import ctypes
+    import threading
+    import time
+
+    from lab.bench import started_threads, thread_seconds
+    before = set(thread_seconds())
+    stop, named = threading.Event(), threading.Event()
+
+    def spin():
+        ctypes.CDLL(None).prctl(15, b"busy-writer", 0, 0, 0)  # PR_SET_NAME: named as Rerun names its threads
+        named.set()
+        while not stop.is_set():
+            sum(range(1000))
+    worker = threading.Thread(target=spin, name="busy-writer")
+    worker.start()
+    try:
+        named.wait(5)
+        found = started_threads(before)
+        assert found == {str(worker.native_id)}
+        wall0, cpu0 = time.perf_counter(), thread_seconds()[str(worker.native_id)]
+        time.sleep(0.3)
+        ran = thread_seconds()[str(worker.native_id)] - cpu0
+        wall = time.perf_counter() - wall0
+    finally:
+        stop.set()
+        worker.join()
+    assert 0.05 < ran <= wall + 0.01  # it ran (the main thread sleeps), one thread: never more than the wall time
 
 
 def test_replay_of_a_missing_file_is_a_one_line_error(tmp_path):

@@ -201,7 +201,7 @@ def test_costly_instruments_are_logged_less_often(tmp_path):
         rec._instruments_seconds = 0.3e-3 * len(rec.instrument_frames)  # ...0.3 ms per instruments frame: 10%
         assert rec._instruments_every() == INSTRUMENTS_EVERY     # cheap enough at every 30th frame
         rec._instruments_seconds = 3e-3 * len(rec.instrument_frames)   # 3 ms: three frames' stepping
-        assert rec._instruments_every() == round(3e-3 / (recorder_module.INSTRUMENTS_SHARE * 1e-3))  # 150 at 2%
+        assert rec._instruments_every() == round(3e-3 / (recorder_module.INSTRUMENTS_SHARE * 1e-3))  # 300 at 1%
 
 
 def test_the_last_frame_has_the_instruments(tmp_path, monkeypatch):
