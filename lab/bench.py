@@ -19,14 +19,14 @@ Figures are wall-clock on a shared machine: compare rows of one run with each ot
 from __future__ import annotations
 
 import math
-import os
 import resource
-import threading
 import time
 
 import numpy as np
 
 from sim import Params, Simulation
+
+from .thread_time import ThreadClock, started_threads, thread_seconds
 
 DEFAULT_SIZES = (1_000, 10_000, 100_000, 1_000_000)
 
@@ -201,44 +201,6 @@ def _per_particle(row):
 HEADER = ("particles  obst  p-steps/s     ns/p-step    steps  compile_s  rss_MB  B/pcl  path")
 
 
-def thread_seconds() -> dict[str, float]:
-    """CPU seconds each thread of this process has run, by thread id (Linux: /proc/self/task/*/schedstat, in
-    nanoseconds; {} where there is none). A thread that ended is missing."""
-    out = {}
-    try:
-        tids = os.listdir("/proc/self/task")
-    except OSError:
-        return out
-    for tid in tids:
-        try:
-            with open(f"/proc/self/task/{tid}/schedstat") as f:
-                out[tid] = int(f.read().split()[0]) * 1e-9
-        except (OSError, ValueError, IndexError):
-            pass
-    return out
-
-
-def started_threads(before: set) -> set:
-    """The ids of the threads started since `before` (a set of ids) that carry a name of their own: Rerun names its
-    threads, while numba's workers, started on a first parallel call, keep the process's name."""
-    def name(tid):
-        try:
-            with open(f"/proc/self/task/{tid}/comm") as f:
-                return f.read().strip()
-        except OSError:
-            return None
-    own = name(str(threading.get_native_id()))
-    return {tid for tid in set(thread_seconds()) - before if name(tid) not in (None, own)}
-
-
-def _threads_since(threads: dict, before: dict) -> dict:
-    """{mode: CPU seconds its threads (ids) ran since `before` (a thread_seconds()); one that ended meanwhile is
-    left out (Rerun's threads live as long as their recording)}."""
-    now = thread_seconds()
-    return {mode: sum(now[tid] - before[tid] for tid in tids if tid in now and tid in before)
-            for mode, tids in threads.items()}
-
-
 RECORDING_SECONDS = 4.0  # of stepping per recording case when the frames are not given (at least 100 frames)
 RECORDING_BLOCKS = 3     # the frames are cut into this many blocks, each giving an overhead (their spread is shown)
 
@@ -275,7 +237,7 @@ def bench_recording(n_particles: int, frames: int | None = None, steps_per_frame
         per_frame = (time.perf_counter() - t0) / 5
         frames = max(100, int(RECORDING_SECONDS / max(per_frame, 1e-9)))
     modes = ("off", "no_state", "on")
-    threads = {}
+    threads = {}  # mode -> the threads its recording started (lab.thread_time)
     blocks = max(1, min(int(rounds), frames))
     timings = {mode: [0.0] * blocks for mode in modes}
     sizes, logged = {}, {}
@@ -290,7 +252,7 @@ def bench_recording(n_particles: int, frames: int | None = None, steps_per_frame
                 sessions[mode].start_recording(path=pathlib.Path(tmp) / f"bench-{mode}.rrd", budget=budget,
                                                full_state=mode == "on")
                 threads[mode] = started_threads(before)
-        threads_at = thread_seconds()
+        clocks = {mode: ThreadClock(tids) for mode, tids in threads.items()}
         for f in range(frames):
             block = f * blocks // frames
             for mode in modes[f % 3:] + modes[:f % 3]:
@@ -300,7 +262,7 @@ def bench_recording(n_particles: int, frames: int | None = None, steps_per_frame
                 t0 = time.perf_counter()
                 session.advance_frame(steps_per_frame)
                 timings[mode][block] += time.perf_counter() - t0
-        threads_s = _threads_since(threads, threads_at)
+        threads_s = {mode: clock.seconds() for mode, clock in clocks.items()}
         for mode in modes[1:]:
             t0 = time.perf_counter()
             recorder = sessions[mode].stop_recording()

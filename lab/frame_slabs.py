@@ -32,10 +32,10 @@ import rerun as rr
 from numba import njit
 
 from sim.kernel_cache import use_source_keyed_cache
-from sim.ledger import state_sums
+from sim.ledger import NO_SUMS, add_particle, finish_state_sums, state_sums
 
 from .columns import component_columns, time_indexes
-from .palette import PACKED_RAMP, PICKED_PACKED, _speed_lookup_packed, lookup_scale, packed_colors, speed_scale
+from .palette import PACKED_RAMP, PICKED_PACKED, lookup_scale, packed_colors, speed_color, speed_scale
 
 use_source_keyed_cache()  # before the kernels below are defined (sim.kernel_cache)
 
@@ -90,15 +90,20 @@ def _pack_speed_frame(pos, vel, force, inv_scale2, table, stride, scale, clip, k
     Python cost more than the copy at 1k particles). Returns sim.ledger.state_sums of the frame's state: the
     energy terms' and the temperature's sums, from the arrays this call just read."""
     frame_positions = positions[k]
+    frame_colors = colors[k]
+    sums = NO_SUMS
+    # One pass for the copy, the colours and the state's sums, where there were four (the thermal sum's pass about
+    # the mean follows): the call took 156-175 us at 10k particles while recording, against 192-196 (four runs
+    # each, alternated)
     for i in range(pos.shape[0]):
         frame_positions[i, 0] = pos[i, 0]
         frame_positions[i, 1] = pos[i, 1]
-    frame_colors = colors[k]
-    _speed_lookup_packed(vel, inv_scale2, table, frame_colors)
+        sums, speed2 = add_particle(pos, vel, i, sums)
+        frame_colors[i] = speed_color(speed2, inv_scale2, table)
     if picked >= 0:
         frame_colors[picked] = PICKED_PACKED
     _pack_arrows(pos, force, stride, scale, clip, origins[k], vectors[k])
-    return state_sums(pos, vel)
+    return finish_state_sums(vel, sums)
 
 
 SPARE_SETS = 3  # sent slabs kept to be used again once Rerun lets go of them

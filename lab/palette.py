@@ -84,10 +84,15 @@ SPEED_RGB = np.ascontiguousarray(PACKED_RAMP.astype(">u4").view(np.uint8).reshap
 
 @njit(cache=True)
 def _speed_lookup_packed(vel, inv_scale2, table, out):
-    top = table.shape[0] - 1
     for k in range(vel.shape[0]):
-        q = (vel[k, 0] * vel[k, 0] + vel[k, 1] * vel[k, 1]) * inv_scale2
-        out[k] = table[min(int(q * top + 0.5), top)]
+        out[k] = speed_color(vel[k, 0] * vel[k, 0] + vel[k, 1] * vel[k, 1], inv_scale2, table)
+
+
+@njit(cache=True, inline="always")
+def speed_color(speed2, inv_scale2, table):
+    """The packed colour of a particle of squared speed `speed2` (inv_scale2: lookup_scale)."""
+    top = table.shape[0] - 1
+    return table[min(int(speed2 * inv_scale2 * top + 0.5), top)]
 
 
 def cell_colors(cells: np.ndarray, ncx: int) -> np.ndarray:

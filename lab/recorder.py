@@ -34,8 +34,10 @@ Contract.
   frame bit for bit.
 - `budget` (a fraction, default None = log every frame): when set, a frame is logged only if the time spent
   logging, this frame included (estimated by the mean so far), stays under `budget` times the time spent
-  simulating, so recording a run costs at most that (plus the first frame, always logged); `not_simulating()`
-  leaves the time since the last frame out of the simulating time.
+  simulating, so recording a run costs at most that (plus the first frame, always logged); the time spent
+  logging counts the CPU time of the threads Rerun started for the recording (lab.thread_time: they encode and
+  write on the cores the steps use); `not_simulating()` leaves the time since the last frame out of the
+  simulating time.
 - `close()` flushes and closes; the recorder is a context manager, and `close()` is also what the CLI's
   SIGINT/SIGTERM handling calls, so a recording always ends at a complete frame and passes `rerun rrd verify`.
 - Faults (`RecordingError`, one line each). A file is written to `<path>.partial` (`partial_path`) under an
@@ -71,10 +73,16 @@ from . import resume
 from .columns import FrameColumns, ScalarRows
 from .frame_slabs import ContactSlabs, ParticleSlabs, capacity_for
 from .instrument_plots import speed_plot
+from .thread_time import ThreadClock, started_threads, thread_seconds
 
 APP_ID = "particle_lab"
 RECORDINGS = pathlib.Path("recordings")
-BACKGROUND_FACTOR = 2.0
+BACKGROUND_FACTOR = 2.0      # a budget's guess at Rerun's threads, until they are read: as much again as the
+                             # logging thread (at 10k particles its file writer ran 650 us a frame, the logging 560)
+BUDGET_RESERVE = 0.3         # of a budget, kept for what the recorder cannot time: its run's steps slowed by the
+                             # logging (caches, the pair sums taken) and the last batch written on close (2-5
+                             # points of a 15% budget in bench --recording, where the rest came to 12-15%)
+BACKGROUND_READ_SECONDS = 0.25  # their CPU time is read this often at most (a read costs tens of microseconds)
 ENERGY_TERMS = ("kinetic", "potential", "gravity", "spring", "ledger", "total", "total_plus_ledger")
 PRESSURES = ("virial", "wall")
 # The scalars of every frame, in the order _buffer_scalars gives them: sim.simulation.FRAME_SCALARS, then the
@@ -237,6 +245,7 @@ class Recorder:
             raise ValueError(f"max_arrows = {max_arrows}: must be an integer >= 1")
         if not flush_timeout > 0:
             raise ValueError(f"flush_timeout = {flush_timeout}: must be > 0 seconds")
+        threads_before = set(thread_seconds())
         self.rec = rr.RecordingStream(APP_ID, recording_id=recording_id or str(uuid.uuid4()))
         self.path = None          # the file the recording ends as (None: streamed)
         self.writing_to = None    # the file being written: <path>.partial until close() renames it
@@ -270,6 +279,7 @@ class Recorder:
                                      f"({_first_line(e)})") from None
         else:
             raise ValueError("Recorder needs a path, spawn=True or connect=URL")
+        self._threads = ThreadClock(started_threads(threads_before))  # Rerun's, for this recording
         self._checked_at = time.perf_counter()
         self._size_checked = 0  # the file's size at the last health check that found it growing
         self.max_arrows = int(max_arrows)
@@ -277,6 +287,9 @@ class Recorder:
         self.logged_frames: list[int] = []
         self._log_seconds = 0.0
         self._sim_seconds = 0.0
+        self._frames_sent = 0              # logged frames handed to Rerun (flushed)
+        self._background_per_frame = None  # CPU seconds Rerun's threads spent a frame sent, as last read
+        self._background_read_at = -math.inf
         self._last_wall = time.perf_counter()
         self._dragging = False
         self._g_of_r_subset = None
@@ -364,12 +377,23 @@ class Recorder:
         self._last_wall = now
         if self.budget is None or not self.logged_frames:
             return True
-        # Rerun encodes and writes on background threads, which compete with the simulation for the cores and
-        # do not show in the time measured here (measured at 10k particles on two cores: up to as much again
-        # as the time measured; `particle-lab bench --recording`); keep that in reserve.
-        # A frame's cost: the mean so far (the frames that send the buffered columns cost more than the others).
-        mean_cost = self._log_seconds / len(self.logged_frames)
-        return self._log_seconds + mean_cost <= self.budget / BACKGROUND_FACTOR * self._sim_seconds
+        # A frame's cost: the mean so far (the frames that send the buffered columns cost more than the others),
+        # Rerun's threads' included
+        spent = self._log_seconds + self._background_seconds()
+        return spent + spent / len(self.logged_frames) <= (1.0 - BUDGET_RESERVE) * self.budget * self._sim_seconds
+
+    def _background_seconds(self) -> float:
+        """What Rerun's threads (encoding, compressing, writing) cost the logged frames, which compete with the
+        simulation for the cores and do not show in the logging thread's time: their CPU time (lab.thread_time,
+        read at most every BACKGROUND_READ_SECONDS) per frame sent, times the frames logged. Before anything was
+        sent, or where the threads cannot be read, (BACKGROUND_FACTOR - 1) times the logging thread's time."""
+        now = time.perf_counter()
+        if self._threads.tids and self._frames_sent and now - self._background_read_at >= BACKGROUND_READ_SECONDS:
+            self._background_per_frame = self._threads.seconds() / self._frames_sent
+            self._background_read_at = now
+        if self._background_per_frame is None:
+            return (BACKGROUND_FACTOR - 1.0) * self._log_seconds
+        return self._background_per_frame * len(self.logged_frames)
 
     def log_frame(self, sim, fps: float | None = None, particle_steps_per_s: float | None = None,
                   force: bool = False):
@@ -448,6 +472,7 @@ class Recorder:
         self._scalars.flush()
         self._scalars_and_speeds.flush()
         self._columns.flush()  # last: the state's commit marker is in it (lab.resume)
+        self._frames_sent = len(self.logged_frames)
         self._flushed_at = time.perf_counter()
 
     def _instruments_every(self) -> int:

@@ -63,10 +63,15 @@ def thermal_square_sum(vel):
     for i in range(n):
         mx += vel[i, 0]
         my += vel[i, 1]
-    mx /= n
-    my /= n
+    return square_sum_about(vel, mx / n, my / n)
+
+
+@njit(cache=True, inline="always")
+def square_sum_about(vel, mx, my):
+    """sum |v - (mx, my)|^2: thermal_square_sum's second pass, given the mean velocity (sim.ledger.state_sums
+    takes the mean in a pass of its own)."""
     s = 0.0
-    for i in range(n):
+    for i in range(vel.shape[0]):
         dx = vel[i, 0] - mx
         dy = vel[i, 1] - my
         s += dx * dx + dy * dy

@@ -23,7 +23,7 @@ import numpy as np
 from numba import njit
 
 from .codes import StepStatus
-from .instruments import thermal_square_sum
+from .instruments import square_sum_about
 
 STEP_STATS = np.dtype([
     ("steps", np.int64), ("clamps", np.int64), ("collisions", np.int64), ("loss_collision", np.float64),
@@ -72,18 +72,37 @@ def state_sums(pos, vel):
     """(sum of v^2, sum of y, whether every coordinate is finite, sum of |v - mean v|^2): the particles' share of
     the energy terms and of the temperature (the sum sim.instruments.kinetic_temperature divides), read after
     every frame in one call (numpy's passes and their temporaries cost 20 us at 1k; a second call costs a frame
-    at 1k particles most of a percent)."""
-    v2 = 0.0
-    x = 0.0
-    y = 0.0
+    at 1k particles most of a percent). Two passes: `add_particle` over the particles, then
+    `finish_state_sums`; a caller that reads the particles anyway (the recorder's packing, lab.frame_slabs) runs
+    the first in its own loop and gets the same sums, bit for bit."""
+    sums = NO_SUMS
     for i in range(pos.shape[0]):
-        v2 += vel[i, 0] * vel[i, 0] + vel[i, 1] * vel[i, 1]
-        x += pos[i, 0]
-        y += pos[i, 1]
+        sums, _ = add_particle(pos, vel, i, sums)
+    return finish_state_sums(vel, sums)
+
+
+NO_SUMS = (0.0, 0.0, 0.0, 0.0, 0.0)  # add_particle's sums before the first particle
+
+
+@njit(cache=True, inline="always")
+def add_particle(pos, vel, i, sums):
+    """`sums` (of v^2, x, y, vx, vy) with particle i added, and its v^2."""
+    vx = vel[i, 0]
+    vy = vel[i, 1]
+    speed2 = vx * vx + vy * vy
+    v2, x, y, sx, sy = sums
+    return (v2 + speed2, x + pos[i, 0], y + pos[i, 1], sx + vx, sy + vy), speed2
+
+
+@njit(cache=True, inline="always")
+def finish_state_sums(vel, sums):
+    """state_sums from add_particle's sums over all particles (and a second pass over `vel`, about its mean)."""
+    v2, x, y, sx, sy = sums
+    n = vel.shape[0]
+    thermal = square_sum_about(vel, sx / n, sy / n)
     # A NaN or an infinity anywhere makes its sum NaN or infinite (opposite infinities: NaN), so the sums tell
     # whether every coordinate is finite without a test on each (four tests a particle took most of the pass).
     # Only finite coordinates near 1e308 could overflow a sum and count as not finite.
-    thermal = thermal_square_sum(vel)
     return v2, y, np.isfinite(v2 + x + y + thermal), thermal
 
 

@@ -81,13 +81,13 @@ def test_bench_recording_times_the_same_run_with_and_without_a_recording():
 
 
 def test_bench_finds_the_threads_a_recording_starts_and_their_cpu_time():
-    """What bench --recording charges a recording: the CPU time of the named threads started with it (a busy one
-    here), not of the interpreter's own."""
+    """What bench --recording charges a recording, and its budget counts: the CPU time of the named threads
+    started with it (a busy one here), not of the interpreter's own."""
     import ctypes
     import threading
     import time
 
-    from lab.bench import started_threads, thread_seconds
+    from lab.thread_time import ThreadClock, started_threads, thread_seconds
     before = set(thread_seconds())
     stop, named = threading.Event(), threading.Event()
 
@@ -102,9 +102,9 @@ def test_bench_finds_the_threads_a_recording_starts_and_their_cpu_time():
         named.wait(5)
         found = started_threads(before)
         assert found == {str(worker.native_id)}
-        wall0, cpu0 = time.perf_counter(), thread_seconds()[str(worker.native_id)]
+        wall0, clock = time.perf_counter(), ThreadClock(found)
         time.sleep(0.3)
-        ran = thread_seconds()[str(worker.native_id)] - cpu0
+        ran = clock.seconds()
         wall = time.perf_counter() - wall0
     finally:
         stop.set()
