@@ -36,8 +36,8 @@ from sim import INTEGRATORS, Params, matter
 EXIT_USAGE = 2
 EXIT_BLOWUP = 3
 EXIT_INACCURATE = 4  # run --strict: the accuracy watchdog raised a warning
-RECORD_EVERY_FRAME_UP_TO = 200_000  # run --record logs every frame up to this many particles (bench --recording:
-                                    # 12-15% at 10k, 6.6% at 100k; README)
+RECORD_EVERY_FRAME_UP_TO = 200_000  # run --record logs every frame up to this many particles (bench --recording,
+                                    # Rerun's threads counted: 19% at 10k, 14% at 100k; README)
 EXIT_RECORDING = 5   # run: the recording stopped early (disk full, write error, viewer gone); the run went on
 MAX_STEPS_PER_FRAME = 10**12
 
