@@ -204,6 +204,25 @@ def test_costly_instruments_are_logged_less_often(tmp_path):
         assert rec._instruments_every() == round(3e-3 / (recorder_module.INSTRUMENTS_SHARE * 1e-3))  # 300 at 1%
 
 
+def test_a_budget_counts_the_time_of_rerun_s_threads(tmp_path):
+    """A budget counts what Rerun's threads cost (they encode and write on the cores the steps use): the same
+    logging that fits the budget on its own is refused once its threads are read as costly, and the threads the
+    recording started are the ones read."""
+    sim = Simulation(Params(grid_size=10))
+    with Recorder(sim, path=tmp_path / "budget.rrd", budget=0.15) as rec:
+        assert rec._threads.tids  # Rerun's file writer and batcher, at least
+        rec.log_frame(sim, force=True)
+        rec.logged_frames.extend(range(1, 10))
+        rec._frames_sent = 10
+        rec._sim_seconds, rec._log_seconds = 1.0, 0.01  # 1% of the stepping in the logging thread...
+        rec._last_wall = time.perf_counter()
+        rec._threads.seconds = lambda: 0.0
+        assert rec.should_log()
+        rec._background_read_at = -np.inf
+        rec._threads.seconds = lambda: 0.2  # ...and 20% more in Rerun's threads: over 15%
+        assert not rec.should_log()
+
+
 def test_the_last_frame_has_the_instruments(tmp_path, monkeypatch):
     # However far apart the cost share spaces psi6 and the distributions, a recording has them at its first
     # logged frame and, on close, at its last.
