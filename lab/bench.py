@@ -221,8 +221,8 @@ def bench_recording(n_particles: int, frames: int | None = None, steps_per_frame
     `threads_s` is the CPU time, over the timed frames, of the threads each recording started (its file writer,
     batcher and stream threads; the first recording also gets the process-wide ones Rerun starts with it), and
     `overhead_charged` adds it to its run's time, as a run alone pays it: on two cores busy with the steps, a
-    second of their work is a second the steps wait (measured at 1k particles: the file writer took 80-90 us a
-    frame, 7% of the stepping, which frame-by-frame interleaving hid)."""
+    second of their work is a second the steps wait (measured at 1k particles: the file writer took 86-114 us a
+    frame, 7-9% of the stepping, which frame-by-frame interleaving hid)."""
     import pathlib
     import tempfile
 

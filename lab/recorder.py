@@ -80,8 +80,9 @@ RECORDINGS = pathlib.Path("recordings")
 BACKGROUND_FACTOR = 2.0      # a budget's guess at Rerun's threads, until they are read: as much again as the
                              # logging thread (at 10k particles its file writer ran 650 us a frame, the logging 560)
 BUDGET_RESERVE = 0.3         # of a budget, kept for what the recorder cannot time: its run's steps slowed by the
-                             # logging (caches, the pair sums taken) and the last batch written on close (2-5
-                             # points of a 15% budget in bench --recording, where the rest came to 12-15%)
+                             # logging (caches, the pair sums taken) and the last batch written on close (without
+                             # it a 15% budget came to 17-20% in bench --recording, Rerun's threads counted; with
+                             # it 9.9-14.9%)
 BACKGROUND_READ_SECONDS = 0.25  # their CPU time is read this often at most (a read costs tens of microseconds)
 ENERGY_TERMS = ("kinetic", "potential", "gravity", "spring", "ledger", "total", "total_plus_ledger")
 PRESSURES = ("virial", "wall")

@@ -6,7 +6,7 @@ threads started since `before` (a set of ids) that carry a name of their own: Re
 numba's workers, started on a first parallel call, keep the process's name. `ThreadClock(ids)`: `seconds()` is
 the CPU time those threads ran since the clock was made (a thread that ended is left out, with what it ran).
 Why: Rerun encodes, compresses and writes on its own threads, which on a machine whose cores the steps keep busy
-take their time from the steps (at 1k particles the file writer ran 80-90 us a frame, 7% of the stepping), and
+take their time from the steps (at 1k particles the file writer ran 86-114 us a frame, 7-9% of the stepping), and
 a wall clock on the logging thread does not see them.
 """
 

@@ -69,7 +69,7 @@ def thermal_square_sum(vel):
 @njit(cache=True, inline="always")
 def square_sum_about(vel, mx, my):
     """sum |v - (mx, my)|^2: thermal_square_sum's second pass, given the mean velocity (sim.ledger.state_sums
-    takes the mean in a pass of its own)."""
+    sums the velocities in its first pass, with its other sums)."""
     s = 0.0
     for i in range(vel.shape[0]):
         dx = vel[i, 0] - mx
