@@ -329,7 +329,6 @@ def cmd_run(args) -> int:
     if args.engine == "lammps":
         from .lammps_cli import cmd_run_lammps
         return cmd_run_lammps(args)
-    _note_if_compiling()
     from .headless import run_headless
     from .session import Session
     # Ctrl-C, SIGTERM and SIGHUP only ask the run to stop, from here until the recording is closed; run_headless
@@ -418,10 +417,13 @@ def _run_simulation(args):
         _usage_error("--load and --from: give one of them")
     if (args.frame is not None) != bool(args.from_recording):
         _usage_error("--from FILE.rrd and --frame K go together")
+    # The compile notice comes after every check of the flags and the file: a bad one is one line, cache or not
     if not (args.load or args.from_recording):
         from .scene_choice import build_simulation
-        return build_simulation(*scene_from_args(args))
-    from sim import RESTART_FIELDS, Simulation
+        scene = scene_from_args(args)
+        _note_if_compiling()
+        return build_simulation(*scene)
+    from sim import RESTART_FIELDS, Params, Simulation
     from sim.snapshot import SnapshotError, read
     if args.scene:
         _usage_error("--scene: a continued run keeps its own scene; drop --scene")
@@ -436,12 +438,16 @@ def _run_simulation(args):
         _usage_error(f"--{flag.replace('_', '-')}: applies on restart only; a continued run keeps its own")
     try:
         if args.load:
-            sim = Simulation.from_state(read(args.load))
+            state = read(args.load)
         else:
             if args.frame < 0:
                 _usage_error(f"--frame = {args.frame}: must be an integer >= 0")
             from .resume import read_state
-            sim = Simulation.from_state(read_state(args.from_recording, args.frame))
+            state = read_state(args.from_recording, args.frame)
+        if changes:
+            Params(**state.params).replace(**changes)  # the live flags checked before anything compiles
+        _note_if_compiling()
+        sim = Simulation.from_state(state)
         if changes:
             sim.apply_live(sim.params.replace(**changes))
     except (SnapshotError, ValueError) as e:

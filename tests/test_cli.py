@@ -57,6 +57,30 @@ def test_blowup_exits_3_and_reports_it():
     assert "particle" in r.stderr and "step" in r.stderr
 
 
+@pytest.mark.parametrize("args,field", [(["--grid-size", "0"], "grid_size"), (["--lambda", "-3"], "lambda"),
+                                        (["--load", "SNAPSHOT", "--friction", "2"], "friction")])
+def test_a_bad_argument_is_one_line_when_numba_would_compile_first(tmp_path, monkeypatch, capsys, args, field):
+    """With an empty numba cache the run says it is compiling, but only once every flag and file passed its
+    checks: a bad one is still one line (the cache is faked empty here; the suite's is warm)."""
+    import lab.warmup
+    from lab.cli import main
+    from sim import Params, Simulation
+    snapshot = Simulation(Params(grid_size=3)).save(tmp_path / "run.npz")
+    monkeypatch.setattr(lab.warmup, "kernels_cached", lambda: False)
+    with pytest.raises(SystemExit) as exit_:
+        main(["run", "--frames", "1"] + [str(snapshot) if a == "SNAPSHOT" else a for a in args])
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert exit_.value.code == 2 and len(lines) == 1 and field in lines[0], lines
+
+
+def test_the_compile_notice_is_said_when_the_cache_is_empty(monkeypatch, capsys):
+    import lab.warmup
+    from lab.cli import main
+    monkeypatch.setattr(lab.warmup, "kernels_cached", lambda: False)
+    assert main(["run", "--frames", "1", "--grid-size", "2", "--json"]) == 0
+    assert "numba is compiling" in capsys.readouterr().err
+
+
 def test_bench_json_rows():
     r = run_cli("bench", "--sizes", "100,400", "--seconds", "0.2", "--json")
     assert r.returncode == 0, r.stderr
