@@ -80,6 +80,8 @@ BUTTON_TIPS = {"button:restart": "Start the scene again with the pending edits (
 CONTROLS_PX = 500         # the control column's share of the window's width...
 BELOW_CANVAS_PX = 190     # ...and the plots' share of its height: the canvas has the rest
 MIN_CANVAS_PX = 200
+COMPACT_SPACING_PX = 2     # between the control column's rows...
+COMPACT_PADDING_PX = 2     # ...and inside its fields, vertically (theme:compact)
 BACKGROUND_FRAME_S = 1 / 12  # a frame's length while a step outlasts frames (model.stepping): 12 fps
 
 
@@ -130,6 +132,13 @@ class Panel:
         with dpg.theme(tag="theme:error"):
             with dpg.theme_component(dpg.mvAll):
                 dpg.add_theme_color(dpg.mvThemeCol_Text, RED)
+        # The control column's rows closer together (2 px between rows, 2 px inside a field, against ImGui's 4
+        # and 3): at the window's first size, 1100 x 790, the pair-potential diagram below them was a 40 px
+        # sliver; this leaves it the height of the plots under the canvas.
+        with dpg.theme(tag="theme:compact"):
+            with dpg.theme_component(dpg.mvAll):
+                dpg.add_theme_style(dpg.mvStyleVar_ItemSpacing, 8, COMPACT_SPACING_PX)
+                dpg.add_theme_style(dpg.mvStyleVar_FramePadding, 4, COMPACT_PADDING_PX)
         with dpg.window(tag="main", label="particle-lab"):
             with dpg.group(horizontal=True):
                 with dpg.group():
@@ -139,6 +148,7 @@ class Panel:
                         self._build_speed_plot()
                 with dpg.child_window(tag="controls", width=-1, height=-1, border=False):
                     self._build_controls()
+                dpg.bind_item_theme("controls", "theme:compact")
         with dpg.handler_registry():
             for key, name in ((dpg.mvKey_Spacebar, "space"), (dpg.mvKey_Period, "."), (dpg.mvKey_R, "r"),
                               (dpg.mvKey_S, "s"), (dpg.mvKey_F, "f"), (dpg.mvKey_H, "h")):

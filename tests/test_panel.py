@@ -139,6 +139,21 @@ def test_starts_with_the_demo_and_shows_particles_and_obstacles(driver, output_d
     assert bluish.sum() > 9 * 50  # nine particles of more than 50 pixels each, coloured by speed
 
 
+def test_the_potential_diagram_has_room_at_the_first_window_size(driver, output_dir):
+    """At the window's first size (1100 x 790) the control column leaves the pair-potential diagram the height of
+    the plots under the canvas, inside the window and drawn (it was a 40 px sliver)."""
+    panel, dpg = driver.panel, driver.panel.dpg
+    driver.frames(3)
+    assert (dpg.get_viewport_client_width(), dpg.get_viewport_client_height()) == (1100, 790)
+    (x, y), (w, h) = dpg.get_item_rect_min("plot:potential"), dpg.get_item_rect_size("plot:potential")
+    assert h >= 140 and w >= 400, (w, h)
+    assert y + h <= 790
+    shot = panel.screenshot(output_dir / "panel-potential.png")
+    from PIL import Image
+    diagram = np.asarray(Image.open(shot).convert("RGB"))[int(y):int(y + h), int(x):int(x + w)]
+    assert len(np.unique(diagram.reshape(-1, 3), axis=0)) > 20  # axes, the curve and its lines, not an empty box
+
+
 def test_grid_size_30_and_restart_gives_900_particles(driver, output_dir):
     driver.type_into("input:grid_size", "30")
     panel = driver.panel
