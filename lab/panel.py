@@ -133,8 +133,9 @@ class Panel:
             with dpg.theme_component(dpg.mvAll):
                 dpg.add_theme_color(dpg.mvThemeCol_Text, RED)
         # The control column's rows closer together (2 px between rows, 2 px inside a field, against ImGui's 4
-        # and 3): at the window's first size, 1100 x 790, the pair-potential diagram below them was a 40 px
-        # sliver; this leaves it the height of the plots under the canvas.
+        # and 3): at the window's first size, 1100 x 790, the pair-potential diagram below them showed 53 px
+        # of its 150 (the rest ran past the window); this leaves it all of them, level with the plots under the
+        # canvas.
         with dpg.theme(tag="theme:compact"):
             with dpg.theme_component(dpg.mvAll):
                 dpg.add_theme_style(dpg.mvStyleVar_ItemSpacing, 8, COMPACT_SPACING_PX)

@@ -141,7 +141,7 @@ def test_starts_with_the_demo_and_shows_particles_and_obstacles(driver, output_d
 
 def test_the_potential_diagram_has_room_at_the_first_window_size(driver, output_dir):
     """At the window's first size (1100 x 790) the control column leaves the pair-potential diagram the height of
-    the plots under the canvas, inside the window and drawn (it was a 40 px sliver)."""
+    the plots under the canvas, inside the window and drawn (53 px of it showed, the rest ran past the bottom)."""
     panel, dpg = driver.panel, driver.panel.dpg
     driver.frames(3)
     assert (dpg.get_viewport_client_width(), dpg.get_viewport_client_height()) == (1100, 790)
