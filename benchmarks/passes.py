@@ -36,9 +36,10 @@ from lab.bench import bench_scene  # noqa: E402
 from sim.engine import threads_for  # noqa: E402
 from sim.neighbors import listed_pair_forces, rebuild_list  # noqa: E402
 
-# The force law's arithmetic a listed pair (sim.neighbors._block_forces, sim.forces.pair_ff and limited): dx, dy,
-# r^2 (3), x = r0^2 / r^2 (1, after the division), x^3 (2), x^6 - x^3 and its scaling (4), the limit's test (3),
-# the cutoff's select (2), the pair force's components (2), i's sums (2), j's updates (2).
+# The force law's arithmetic a listed pair (sim.neighbors._block_forces, sim.forces.pair_ff and limited), besides
+# the division 1 / r^2: dx, dy and r^2 (4, one a fused multiply-add), x = r0^2 / r^2 (1), x^3 (2),
+# 12 lam (x^6 - x^3) / r^2 + 2 g_c (3, the first fused), the limit's test (3), the cutoff's select (2), the pair
+# force's components (2), i's sums (2), j's updates (2).
 PAIR_OPS = 21
 # Cycles per vector division on Skylake-class cores (Agner Fog's tables: vdivpd ymm 8, zmm 16; vdivps ymm 5, zmm 10).
 DIV_CYCLES = {("float64", 256): 8.0, ("float64", 512): 16.0, ("float32", 256): 5.0, ("float32", 512): 10.0}
@@ -73,18 +74,16 @@ def per_call(fn, seconds: float = 1.0) -> float:
     return (time.perf_counter() - t0) / calls
 
 
-def within_cutoff(sim, nl, spos) -> float:
-    """The share of listed pairs closer than the cutoff."""
+def within_cutoff(sim, nl, spos, rows: int = 20_000) -> float:
+    """The share of listed pairs closer than the cutoff (over at most `rows` slots, a fixed random sample)."""
     first, cnt, flat = nl.first, nl.cnt, nl.flat
-    rc2 = sim.params.cutoff ** 2
-    i = np.repeat(np.arange(len(cnt)), cnt)
-    j = np.concatenate([flat[f:f + c] for f, c in zip(first, cnt)]) if len(cnt) < 20_000 else None
-    if j is None:  # large lists: a sample of rows
-        rows = np.random.default_rng(0).choice(len(cnt), 20_000, replace=False)
-        i = np.repeat(rows, cnt[rows])
-        j = np.concatenate([flat[first[r]:first[r] + cnt[r]] for r in rows])
+    slots = np.arange(len(cnt))
+    if len(cnt) > rows:
+        slots = np.random.default_rng(0).choice(len(cnt), rows, replace=False)
+    i = np.repeat(slots, cnt[slots])
+    j = np.concatenate([flat[first[k]:first[k] + cnt[k]] for k in slots])
     d = spos[i] - spos[j]
-    return float(np.mean((d * d).sum(axis=1) < rc2))
+    return float(np.mean((d * d).sum(axis=1) < sim.params.cutoff ** 2))
 
 
 def measure(n: int, seconds: float) -> dict:

@@ -26,8 +26,6 @@ import numpy as np
 
 from sim import Params, Simulation
 
-from .thread_time import ThreadClock, started_threads, thread_seconds
-
 DEFAULT_SIZES = (1_000, 10_000, 100_000, 1_000_000)
 
 
@@ -218,8 +216,9 @@ def bench_recording(n_particles: int, frames: int | None = None, steps_per_frame
     RECORDING_SECONDS of stepping per run (at least 100). `budget` as in Recorder (None: every frame is logged;
     a budget counts only its own run's frames as simulating: Recorder.not_simulating). Rerun's own threads write
     while the other runs step, which the interleaving charges to all three alike, so `overhead` leaves them out:
-    `threads_s` is the CPU time, over the timed frames, of the threads each recording started (its file writer,
-    batcher and stream threads; the first recording also gets the process-wide ones Rerun starts with it), and
+    `threads_s` is the CPU time, over the timed frames, of the threads each recording started (Recorder.
+    threads_seconds: its file writer, batcher and stream threads; the first recording also gets the process-wide
+    ones Rerun starts with it), and
     `overhead_charged` adds it to its run's time, as a run alone pays it: on two cores busy with the steps, a
     second of their work is a second the steps wait (measured at 1k particles: the file writer took 86-114 us a
     frame, 7-9% of the stepping, which frame-by-frame interleaving hid)."""
@@ -237,7 +236,6 @@ def bench_recording(n_particles: int, frames: int | None = None, steps_per_frame
         per_frame = (time.perf_counter() - t0) / 5
         frames = max(100, int(RECORDING_SECONDS / max(per_frame, 1e-9)))
     modes = ("off", "no_state", "on")
-    threads = {}  # mode -> the threads its recording started (lab.thread_time)
     blocks = max(1, min(int(rounds), frames))
     timings = {mode: [0.0] * blocks for mode in modes}
     sizes, logged = {}, {}
@@ -248,11 +246,9 @@ def bench_recording(n_particles: int, frames: int | None = None, steps_per_frame
             sim.step(1)
             sessions[mode] = Session(sim)
             if mode != "off":
-                before = set(thread_seconds())
                 sessions[mode].start_recording(path=pathlib.Path(tmp) / f"bench-{mode}.rrd", budget=budget,
                                                full_state=mode == "on")
-                threads[mode] = started_threads(before)
-        clocks = {mode: ThreadClock(tids) for mode, tids in threads.items()}
+        threads_at = {mode: sessions[mode].recorder.threads_seconds() for mode in modes[1:]}
         for f in range(frames):
             block = f * blocks // frames
             for mode in modes[f % 3:] + modes[:f % 3]:
@@ -262,7 +258,7 @@ def bench_recording(n_particles: int, frames: int | None = None, steps_per_frame
                 t0 = time.perf_counter()
                 session.advance_frame(steps_per_frame)
                 timings[mode][block] += time.perf_counter() - t0
-        threads_s = {mode: clock.seconds() for mode, clock in clocks.items()}
+        threads_s = {mode: sessions[mode].recorder.threads_seconds() - threads_at[mode] for mode in modes[1:]}
         for mode in modes[1:]:
             t0 = time.perf_counter()
             recorder = sessions[mode].stop_recording()

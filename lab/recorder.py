@@ -36,8 +36,8 @@ Contract.
   logging, this frame included (estimated by the mean so far), stays under `budget` times the time spent
   simulating, so recording a run costs at most that (plus the first frame, always logged); the time spent
   logging counts the CPU time of the threads Rerun started for the recording (lab.thread_time: they encode and
-  write on the cores the steps use); `not_simulating()` leaves the time since the last frame out of the
-  simulating time.
+  write on the cores the steps use; `threads_seconds()`); `not_simulating()` leaves the time since the last
+  frame out of the simulating time.
 - `close()` flushes and closes; the recorder is a context manager, and `close()` is also what the CLI's
   SIGINT/SIGTERM handling calls, so a recording always ends at a complete frame and passes `rerun rrd verify`.
 - Faults (`RecordingError`, one line each). A file is written to `<path>.partial` (`partial_path`) under an
@@ -383,6 +383,11 @@ class Recorder:
         spent = self._log_seconds + self._background_seconds()
         return spent + spent / len(self.logged_frames) <= (1.0 - BUDGET_RESERVE) * self.budget * self._sim_seconds
 
+    def threads_seconds(self) -> float:
+        """CPU seconds the threads Rerun started for this recording have run so far (lab.thread_time; 0 where
+        they cannot be read)."""
+        return self._threads.seconds()
+
     def _background_seconds(self) -> float:
         """What Rerun's threads (encoding, compressing, writing) cost the logged frames, which compete with the
         simulation for the cores and do not show in the logging thread's time: their CPU time (lab.thread_time,
@@ -390,7 +395,7 @@ class Recorder:
         sent, or where the threads cannot be read, (BACKGROUND_FACTOR - 1) times the logging thread's time."""
         now = time.perf_counter()
         if self._threads.tids and self._frames_sent and now - self._background_read_at >= BACKGROUND_READ_SECONDS:
-            self._background_per_frame = self._threads.seconds() / self._frames_sent
+            self._background_per_frame = self.threads_seconds() / self._frames_sent
             self._background_read_at = now
         if self._background_per_frame is None:
             return (BACKGROUND_FACTOR - 1.0) * self._log_seconds
