@@ -199,29 +199,29 @@ def _per_particle(row):
 HEADER = ("particles  obst  p-steps/s     ns/p-step    steps  compile_s  rss_MB  B/pcl  path")
 
 
-RECORDING_SECONDS = 4.0  # of stepping per recording case when the frames are not given (at least 100 frames)
-RECORDING_BLOCKS = 3     # the frames are cut into this many blocks, each giving an overhead (their spread is shown)
+RECORDING_SECONDS = 6.0  # of stepping per recording case when the frames are not given (at least 100 frames)
+RECORDING_BLOCKS = 8     # the frames are cut into this many blocks a run, each giving an overhead (their spread)
 
 
 def bench_recording(n_particles: int, frames: int | None = None, steps_per_frame: int = 10,
                     budget: float | None = None, tmpdir=None, rounds: int = RECORDING_BLOCKS) -> dict:
     """Wall time of the same headless run without a recording, with one without the run's full state (lab.resume)
-    and with one carrying it (the default): three runs in one process, interleaved frame by frame (the order
-    rotating every frame), so a machine whose speed drifts from second to second slows all three alike. Each run
-    goes through a `lab.session.Session`, as `particle-lab run` does; a run's time is the sum of its own frames'
-    (step and log) and of closing its recording (the last batch written and the file renamed). The overhead is
-    (with - without) / without over all frames; `overheads` gives it for each of `rounds` blocks of frames in
-    turn (closing counted in the last), their spread. A recording's first frame (the state before the timed
-    frames) is logged before the clock starts and is not counted in `logged_frames`. `frames` None: about
-    RECORDING_SECONDS of stepping per run (at least 100). `budget` as in Recorder (None: every frame is logged;
-    a budget counts only its own run's frames as simulating: Recorder.not_simulating). Rerun's own threads write
-    while the other runs step, which the interleaving charges to all three alike, so `overhead` leaves them out:
-    `threads_s` is the CPU time, over the timed frames, of the threads each recording started (Recorder.
-    threads_seconds: its file writer, batcher and stream threads; the first recording also gets the process-wide
-    ones Rerun starts with it), and
-    `overhead_charged` adds it to its run's time, as a run alone pays it: on two cores busy with the steps, a
-    second of their work is a second the steps wait (measured at 1k particles: the file writer took 86-114 us a
-    frame, 7-9% of the stepping, which frame-by-frame interleaving hid)."""
+    and with one carrying it (the default): three runs in one process, taking turns in `rounds` blocks of frames
+    (the order rotating every block), so a machine whose speed drifts slows all three alike. Each run goes
+    through a `lab.session.Session`, as `particle-lab run` does. A recording's block ends with
+    `Recorder.drain()`: what it buffered is sent and Rerun's threads have written it before the next run's block
+    starts, and the wait is the block's. So a run's time is what it costs a run alone, its recording's threads
+    included (they encode and write on the cores the steps use), with no estimate: its frames' steps and logging,
+    the drains, and closing its recording. The overhead is (with - without) / without over all frames;
+    `overheads` gives it for each block (closing counted in the last). A recording's first frame (the state
+    before the timed frames) is logged before the clock starts and is not counted in `logged_frames`. `frames`
+    None: about RECORDING_SECONDS of stepping per run (at least 100). `budget` as in Recorder (None: every frame
+    is logged; a budget counts only its own run's frames as simulating: Recorder.not_simulating). `threads_s`:
+    the CPU time, over the timed frames and the drains, of the threads each recording started (Recorder.
+    threads_seconds: its file writer, batcher and stream threads; the first recording also gets the
+    process-wide ones Rerun starts with it): already inside the wall time, given to show Rerun's share. Why
+    blocks and not frame by frame: frame by frame, each recording's threads wrote while the other runs stepped,
+    and its flushes came three times as often as a run alone's."""
     import pathlib
     import tempfile
 
@@ -248,15 +248,20 @@ def bench_recording(n_particles: int, frames: int | None = None, steps_per_frame
             if mode != "off":
                 sessions[mode].start_recording(path=pathlib.Path(tmp) / f"bench-{mode}.rrd", budget=budget,
                                                full_state=mode == "on")
+                sessions[mode].recorder.drain()  # the first frame and the static data: before the clock starts
         threads_at = {mode: sessions[mode].recorder.threads_seconds() for mode in modes[1:]}
-        for f in range(frames):
-            block = f * blocks // frames
-            for mode in modes[f % 3:] + modes[:f % 3]:
+        for block in range(blocks):
+            block_frames = (block + 1) * frames // blocks - block * frames // blocks
+            for mode in modes[block % 3:] + modes[:block % 3]:
                 session = sessions[mode]
-                if session.recorder is not None:
-                    session.recorder.not_simulating()
+                recorder = session.recorder
+                if recorder is not None:
+                    recorder.not_simulating()
                 t0 = time.perf_counter()
-                session.advance_frame(steps_per_frame)
+                for _ in range(block_frames):
+                    session.advance_frame(steps_per_frame)
+                if recorder is not None:
+                    recorder.drain()
                 timings[mode][block] += time.perf_counter() - t0
         threads_s = {mode: sessions[mode].recorder.threads_seconds() - threads_at[mode] for mode in modes[1:]}
         for mode in modes[1:]:
@@ -275,8 +280,6 @@ def bench_recording(n_particles: int, frames: int | None = None, steps_per_frame
             "overhead_no_state": total["no_state"] / total["off"] - 1.0,
             "overheads": [on / off - 1.0 for on, off in zip(timings["on"], timings["off"])],
             "threads_s": threads_s["on"], "threads_no_state_s": threads_s["no_state"],
-            "overhead_charged": (total["on"] + threads_s["on"]) / total["off"] - 1.0,
-            "overhead_charged_no_state": (total["no_state"] + threads_s["no_state"]) / total["off"] - 1.0,
             "logged_frames": logged["on"], "logged_frames_no_state": logged["no_state"],
             "rrd_bytes": sizes["on"], "rrd_bytes_per_logged_frame": sizes["on"] / max(logged["on"], 1),
             "rrd_bytes_per_logged_frame_no_state": sizes["no_state"] / max(logged["no_state"], 1)}

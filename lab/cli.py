@@ -618,11 +618,11 @@ def _bench_recording(args, sizes) -> int:
                 rounds = ", ".join(f"{100 * o:.1f}" for o in row["overheads"])
                 print(f"{row['particles']:>9,d}  {mode:<12}  off {row['wall_off_s']:7.2f} s  on {row['wall_on_s']:7.2f} s"
                       f"  overhead {100 * row['overhead']:6.1f}% (blocks: {rounds})"
-                      f"  with Rerun's threads {100 * row['overhead_charged']:6.1f}%"
                       f"  logged {row['logged_frames']:4d}/{row['frames']}"
-                      f"  {row['rrd_bytes_per_logged_frame'] / 1024:8.1f} KiB/frame   without the full state: "
-                      f"{100 * row['overhead_no_state']:6.1f}% ({100 * row['overhead_charged_no_state']:.1f}% with its "
-                      f"threads), {row['logged_frames_no_state']:4d} frames, "
+                      f"  {row['rrd_bytes_per_logged_frame'] / 1024:8.1f} KiB/frame"
+                      f"  (Rerun's threads {1e6 * row['threads_s'] / row['frames']:6.0f} us/frame, inside)"
+                      f"   without the full state: {100 * row['overhead_no_state']:6.1f}%, "
+                      f"{row['logged_frames_no_state']:4d} frames, "
                       f"{row['rrd_bytes_per_logged_frame_no_state'] / 1024:8.1f} KiB/frame", flush=True)
     if args.json:
         print(json.dumps(rows))

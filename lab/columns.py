@@ -9,9 +9,14 @@ archetypes logged to one entity. `flush()` sends each buffer as one call on the 
 sends has a frame's marker only if its other parts are there); `nbytes` is what the buffers hold, `frames` how
 many frames the fullest holds; `add_list` is the quick form for a few numbers. `component_columns` builds the
 columns from Rerun's component batches where it can (its archetypes' `columns` check element by element);
-`time_indexes` gives a batch's two timelines as arrays. Why: one `log` call costs tens of microseconds of Python
+`time_indexes` gives a batch's two timelines as arrays. `send_frames(rec, entity, frames, times, columns_of,
+fields, lengths)` sends a batch of frames as `send_columns` calls of about SEND_BYTES each (a frame larger than
+that alone); every sender here goes through it. Why: one `log` call costs tens of microseconds of Python
 whatever it carries, which at 1,000 particles is more than a whole frame's steps; a column of many frames costs
-about what one frame did.
+about what one frame did. And Rerun's file writer encodes a large call at several times the cost per byte of a
+small one (10k particles' positions and colours, 250 frames in one call: 437-457 us a frame of its CPU time; in
+calls of 16 frames, 2 MB: 102-104; of 8 frames, 1 MB: 96-106; 100k particles, 26 frames in one call: 4.8 ms a
+frame, one frame a call: 1.1 ms), on the cores the steps use.
 """
 
 from __future__ import annotations
@@ -56,6 +61,27 @@ def _batch(batch_type, values):
             and values.dtype == arrow_type.to_pandas_dtype()):
         values = pa.array(values, type=arrow_type)
     return batch_type(values)
+
+
+SEND_BYTES = 1 << 20  # what one send_columns call carries, about: Rerun's writer is cheapest per byte from here down
+
+
+def send_frames(rec, entity: str, frames, times, columns_of, fields: dict, lengths):
+    """`fields` (arrays, one row per instance, concatenated over the frames of `lengths` rows each) of `entity`
+    at `frames` and `times`, sent in consecutive runs of frames of about SEND_BYTES (a frame over that alone)."""
+    lengths = np.asarray(lengths, np.int64)
+    offsets = np.zeros(len(lengths) + 1, np.int64)
+    np.cumsum(lengths, out=offsets[1:])
+    row_bytes = sum(a.nbytes // max(a.shape[0], 1) for a in fields.values())
+    # A run ends where the bytes so far cross a multiple of SEND_BYTES
+    runs = (offsets[1:] * row_bytes - 1) // SEND_BYTES
+    cuts = [0, *(np.flatnonzero(np.diff(runs)) + 1).tolist(), len(lengths)]
+    for a, b in zip(cuts[:-1], cuts[1:]):
+        if b == a:
+            continue
+        lo, hi = offsets[a], offsets[b]
+        rec.send_columns(entity, indexes=time_indexes(frames[a:b], times[a:b]), columns=component_columns(
+            columns_of, {name: values[lo:hi] for name, values in fields.items()}, lengths[a:b]))
 
 
 def time_indexes(frames, times) -> list:
@@ -112,8 +138,7 @@ class FrameColumns:
             if not frames:
                 continue
             joined = {name: np.concatenate(parts) for name, parts in store.items()}
-            self.rec.send_columns(entity, indexes=time_indexes(frames, times),
-                                  columns=component_columns(columns_of, joined, rows))
+            send_frames(self.rec, entity, frames, times, columns_of, joined, rows)
             frames.clear()
             times.clear()
             rows.clear()
@@ -154,11 +179,10 @@ class ScalarRows:
         k = len(self.frames)
         if k == 0:
             return
-        indexes = time_indexes(self.frames, self.times)
         at = 0
         for entity, width in self.layout:
             values = self.table[:k, at:at + width].copy().reshape(-1)
-            self.rec.send_columns(entity, indexes=indexes,
-                                  columns=component_columns(rr.Scalars.columns, {"scalars": values}, [width] * k))
+            send_frames(self.rec, entity, self.frames, self.times, rr.Scalars.columns, {"scalars": values},
+                        [width] * k)
             at += width
         self.frames, self.times = [], []

@@ -8,8 +8,8 @@ partition, `cells` the particles' cells if the caller has them) and the arrows, 
 frame (coloured by speed): the force scaled by r0^2 / lambda and clipped at 2 r0, so one clamped pair does not
 hide the rest. It returns sim.ledger.state_sums of the state it packed, taken in the same call (what
 sim.Simulation.frame_scalars takes besides the pair sums). `full` says the slabs hold `capacity` frames; `flush(rec)`
-sends what they hold (two `send_columns` calls, on the timelines `frame` and `sim_time`) and empties them;
-`nbytes` is a frame's size.
+sends what they hold (`world/particles`, then `world/forces`, each in calls of about SEND_BYTES: lab.columns.
+send_frames, on the timelines `frame` and `sim_time`) and empties them; `nbytes` is a frame's size.
 A flush hands its arrays to Rerun, which reads them on its own threads, then packs into a set Rerun has let
 go of (no view of it left) or into new ones.
 `capacity_for(n, max_arrows, nbytes)` is the number of frames that fit in `nbytes` (at least 1).
@@ -17,7 +17,7 @@ go of (no view of it left) or into new ones.
 over a step call's per-particle hits (sim.Simulation.hits), the frame's contacts (float32 points), their particle
 and obstacle ids and their normals (scaled to r0) after the frames already held, growing its arrays when a frame
 needs more room, and returns how many there were; a frame with none keeps nothing. `flush(rec)` sends them (three
-`send_columns` calls: points, ids under the key `world/collisions:ids`, `world/collisions/normals`).
+sends: points, ids under the key `world/collisions:ids`, `world/collisions/normals`).
 Why: at 1,000 particles a frame's steps take well under a millisecond, and each numpy operation or Rerun call per
 frame costs microseconds of Python; here a frame costs one compiled call (two with contacts), and Rerun one
 call per batch.
@@ -34,7 +34,7 @@ from numba import njit
 from sim.kernel_cache import use_source_keyed_cache
 from sim.ledger import NO_SUMS, add_particle, finish_state_sums, state_sums
 
-from .columns import component_columns, time_indexes
+from .columns import send_frames
 from .palette import PACKED_RAMP, PICKED_PACKED, lookup_scale, packed_colors, speed_color, speed_scale
 
 use_source_keyed_cache()  # before the kernels below are defined (sim.kernel_cache)
@@ -186,12 +186,11 @@ class ParticleSlabs:
         k = len(self.frames)
         if k == 0:
             return
-        indexes = time_indexes(self.frames, self.times)
-        rec.send_columns("world/particles", indexes=indexes, columns=component_columns(rr.Points2D.columns, {
-            "positions": self.positions[:k].reshape(-1, 2), "colors": self.colors[:k].reshape(-1)}, [self.n] * k))
-        rec.send_columns("world/forces", indexes=indexes, columns=component_columns(rr.Arrows2D.columns, {
+        send_frames(rec, "world/particles", self.frames, self.times, rr.Points2D.columns, {
+            "positions": self.positions[:k].reshape(-1, 2), "colors": self.colors[:k].reshape(-1)}, [self.n] * k)
+        send_frames(rec, "world/forces", self.frames, self.times, rr.Arrows2D.columns, {
             "origins": self.origins[:k].reshape(-1, 2), "vectors": self.vectors[:k].reshape(-1, 2)},
-            [self.arrows] * k))
+            [self.arrows] * k)
         self._sent = self._sent[-(SPARE_SETS - 1):] + [(self._arrays, self._alone)]
         self._arrays = None
         self._allocate()
@@ -241,12 +240,11 @@ class ContactSlabs:
         if not self.frames:
             return
         k = self.rows
-        indexes = time_indexes(self.frames, self.times)
         points = self.points[:k]
-        rec.send_columns("world/collisions", indexes=indexes, columns=component_columns(
-            rr.Points2D.columns, {"positions": points}, self.lengths))
-        rec.send_columns("world/collisions", indexes=indexes, columns=component_columns(
-            rr.AnyValues.columns, {"particle": self.particles[:k], "obstacle": self.obstacles[:k]}, self.lengths))
-        rec.send_columns("world/collisions/normals", indexes=indexes, columns=component_columns(
-            rr.Arrows2D.columns, {"origins": points, "vectors": self.normals[:k]}, self.lengths))
+        send_frames(rec, "world/collisions", self.frames, self.times, rr.Points2D.columns, {"positions": points},
+                    self.lengths)
+        send_frames(rec, "world/collisions", self.frames, self.times, rr.AnyValues.columns,
+                    {"particle": self.particles[:k], "obstacle": self.obstacles[:k]}, self.lengths)
+        send_frames(rec, "world/collisions/normals", self.frames, self.times, rr.Arrows2D.columns,
+                    {"origins": points, "vectors": self.normals[:k]}, self.lengths)
         self._allocate(self.points.shape[0])

@@ -15,8 +15,10 @@ Contract.
   `world/collisions/normals` (Arrows2D), `world/drag` (the spring while a particle is dragged, cleared after),
   and `metrics/...` Scalars. The particles, forces and contacts are packed into preallocated slabs by compiled
   passes (lab.frame_slabs); they, the scalars and the state's per-frame parts go to Rerun as columns
-  (`send_columns`, lab.columns) when FLUSH_FRAMES frames or FLUSH_BYTES of particles are buffered, after
-  FLUSH_SECONDS (STREAM_SECONDS when streaming to a viewer), and on close; the styling of the column entities
+  (`send_columns`, lab.columns, in calls of about lab.columns.SEND_BYTES) when FLUSH_FRAMES frames or
+  FLUSH_BYTES of particles are buffered, after FLUSH_SECONDS of the run's own time (the wall time, less what
+  `not_simulating()` gave to others; STREAM_SECONDS of wall time when streaming to a viewer), and on close;
+  `drain()` sends them now and waits until Rerun has written them; the styling of the column entities
   (radii, colours) is logged once, static. The scalars: `metrics/energy` (the terms of ENERGY_TERMS, in that
   order; the heat bath's share is inside `ledger` and `total_plus_ledger`, like the other losses),
   `metrics/counters` (collisions, clamp hits), `metrics/speed/fps`, `metrics/speed/particle_steps_per_s`,
@@ -315,6 +317,7 @@ class Recorder:
         self._state_log = resume.StateLog(self.rec, self._columns)  # keyframes of the full state (lab.resume)
         self._sim = None  # the simulation last logged (on close its last frame gets the instruments, a keyframe)
         self._flushed_at = time.perf_counter()
+        self._others_since_flush = 0.0  # of the wall time since then, what not_simulating() left out
 
         self.closed = False
         try:
@@ -367,8 +370,10 @@ class Recorder:
     # ------------------------------------------------------------------------------------------- frames
     def not_simulating(self):
         """The time since the last frame was not this simulation's stepping (another ran meanwhile, or the run
-        was paused): the budget does not count it."""
-        self._last_wall = time.perf_counter()
+        was paused): the budget does not count it, nor the flushes' clock."""
+        now = time.perf_counter()
+        self._others_since_flush += now - max(self._last_wall, self._flushed_at)
+        self._last_wall = now
 
     def should_log(self) -> bool:
         """With a budget: log a frame only if, counting what it will cost (the mean logged frame's cost),
@@ -452,8 +457,12 @@ class Recorder:
             self._state_log.log(sim)
         self._sim = sim
         self.logged_frames.append(frame)
+        # The run's own time since the last flush: the wall time, less what not_simulating() said was another's
+        # (bench --recording's three runs then flush as a run alone does: Rerun's writer costs more per byte in
+        # larger calls, lab.columns.SEND_BYTES)
         waited = time.perf_counter() - self._flushed_at
-        if (self._slabs.full or self._columns.nbytes + self._contacts.nbytes >= FLUSH_BYTES or waited >= FLUSH_SECONDS
+        if (self._slabs.full or self._columns.nbytes + self._contacts.nbytes >= FLUSH_BYTES
+                or waited - self._others_since_flush >= FLUSH_SECONDS
                 or (self.path is None and waited >= STREAM_SECONDS)):
             self._flush()
         if self._flushed_at - self._checked_at >= HEALTH_SECONDS:
@@ -480,6 +489,7 @@ class Recorder:
         self._columns.flush()  # last: the state's commit marker is in it (lab.resume)
         self._frames_sent = len(self.logged_frames)
         self._flushed_at = time.perf_counter()
+        self._others_since_flush = 0.0
 
     def _instruments_every(self) -> int:
         """Logged frames from one psi6 and distributions to the next: INSTRUMENTS_EVERY, or more where they would
@@ -618,6 +628,15 @@ class Recorder:
         self._disconnect()
         self._release()
         return False
+
+    def drain(self):
+        """Send what is buffered and wait (flush_timeout at most, as on close) until Rerun has taken it: what a
+        caller that times a recording's cost counts before it times anything else (bench --recording). A sink
+        that fails stops the recording, as a health check does."""
+        if self.closed:
+            return
+        self._flush()
+        self._check_sink(closing=True)
 
     def close(self):
         """End the recording: flush (within flush_timeout), close, and rename `<path>.partial` to `path`. Never

@@ -99,9 +99,10 @@ def test_bench_recording_times_the_same_run_with_and_without_a_recording():
     assert every["wall_on_s"] > 0 and every["wall_off_s"] > 0 and every["wall_no_state_s"] > 0
     # The full state (float64 positions, velocities, forces at keyframes, a step count each frame) adds bytes.
     assert every["rrd_bytes_per_logged_frame"] > every["rrd_bytes_per_logged_frame_no_state"]
-    # Rerun's threads' time is added to the run's, never taken from it
-    assert every["threads_s"] >= 0 and every["overhead_charged"] == pytest.approx(
-        (every["wall_on_s"] + every["threads_s"]) / every["wall_off_s"] - 1.0)
+    # Three frames in three blocks (fewer than RECORDING_BLOCKS), each giving an overhead; the overall one is
+    # over the runs' whole time
+    assert len(every["overheads"]) == every["rounds"] == 3 and every["threads_s"] >= 0
+    assert every["overhead"] == pytest.approx(every["wall_on_s"] / every["wall_off_s"] - 1.0)
 
 
 def test_bench_finds_the_threads_a_recording_starts_and_their_cpu_time():

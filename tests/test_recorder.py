@@ -76,8 +76,15 @@ def test_recording_reads_back_as_the_simulation(tmp_path):
 
 def test_frames_sent_in_many_batches_keep_their_own_positions(tmp_path, monkeypatch):
     # The slabs of a sent batch are written again once Rerun has let go of them: every frame must still read
-    # back as it was, whatever batch it went out in and whichever slab it was packed into.
+    # back as it was, whatever batch it went out in and whichever slab it was packed into. And a batch goes to
+    # Rerun in calls of about SEND_BYTES: here three frames' particles, so a batch of 7 is three calls (3, 3, 1).
+    import lab.columns as columns
     monkeypatch.setattr(recorder_module, "FLUSH_FRAMES", 7)
+    monkeypatch.setattr(columns, "SEND_BYTES", 3 * 12 * 144)
+    particle_calls = []  # frames in each call that carried the particles
+    component_columns = columns.component_columns
+    monkeypatch.setattr(columns, "component_columns", lambda of, fields, lengths: (
+        particle_calls.append(len(lengths)) if "colors" in fields else None, component_columns(of, fields, lengths))[1])
     from lab.frame_slabs import ParticleSlabs
     sent_from = []  # the positions slab of each batch, by id (a reference would keep it from being free)
     flush = ParticleSlabs.flush
@@ -100,6 +107,7 @@ def test_frames_sent_in_many_batches_keep_their_own_positions(tmp_path, monkeypa
                                    atol=1e-7)
         assert len(frames[f]["/world/forces:Arrows2D:vectors"]) == sim.n
     assert len(sent_from) >= 8 and len(set(sent_from)) < len(sent_from)  # sets Rerun let go of were taken again
+    assert sum(particle_calls) == len(truth) and max(particle_calls) == 3 and len(particle_calls) > len(sent_from)
 
 
 def test_a_slab_still_held_is_not_written_again():
@@ -221,6 +229,40 @@ def test_a_budget_counts_the_time_of_rerun_s_threads(tmp_path):
         rec._background_read_at = -np.inf
         rec._threads.seconds = lambda: 0.2  # ...and 20% more in Rerun's threads: over 15%
         assert not rec.should_log()
+
+
+def test_drain_puts_the_buffered_frames_on_disk_and_the_flush_clock_leaves_out_other_runs(tmp_path):
+    """drain() sends what is buffered and waits for Rerun's writer: a copy of the file being written then holds
+    every frame logged (before it, none of those buffered). And the time that not_simulating() says was another
+    run's does not count towards FLUSH_SECONDS (bench --recording's runs flush as a run alone does)."""
+    from lab.repair import frames_with_particles, repair
+    sim = Simulation(Params(grid_size=8, obstacles_on=False))
+    with Recorder(sim, path=tmp_path / "drained.rrd") as rec:
+        rec.log_frame(sim, force=True)
+        rec.drain()
+        for _ in range(5):
+            sim.step(5)
+            rec.log_frame(sim)
+        time.sleep(0.2)
+        (tmp_path / "before.rrd.partial").write_bytes(rec.writing_to.read_bytes())
+        rec.drain()
+        (tmp_path / "after.rrd.partial").write_bytes(rec.writing_to.read_bytes())
+        # 0.9 s of the run's own, 1.5 s of another's: under FLUSH_SECONDS (2 s) of its own, no flush
+        sent = rec._frames_sent
+        rec._flushed_at -= 2.4
+        rec._last_wall = rec._flushed_at + 0.9
+        rec.not_simulating()
+        sim.step(5)
+        rec.log_frame(sim)
+        assert rec._frames_sent == sent
+        rec._flushed_at -= 1.2  # 2.1 s of its own now
+        sim.step(5)
+        rec.log_frame(sim)
+        assert rec._frames_sent == sent + 2
+    for name in ("before", "after"):
+        repair(tmp_path / f"{name}.rrd.partial", tmp_path / f"{name}.rrd")
+    assert frames_with_particles(tmp_path / "before.rrd") == [0]
+    assert frames_with_particles(tmp_path / "after.rrd") == list(range(6))
 
 
 def test_the_last_frame_has_the_instruments(tmp_path, monkeypatch):
