@@ -20,7 +20,7 @@ use_source_keyed_cache()  # before the kernels below are defined (sim.kernel_cac
 PICKED = np.array([255, 230, 0, 255], np.uint8)  # the seed's yellow
 PICKED_PACKED = PICKED.view(">u4")[0]               # the same as 0xRRGGBBAA
 # A small qualitative palette; neighbouring cells get different entries (see cell_colors).
-_CELL_PALETTE = np.array([
+CELL_PALETTE = np.array([
     [230, 25, 75], [60, 180, 75], [0, 130, 200], [245, 130, 48], [145, 30, 180], [70, 240, 240],
     [240, 50, 230], [210, 245, 60], [250, 190, 212], [0, 128, 128], [220, 190, 255], [170, 110, 40],
 ], np.uint8)
@@ -102,7 +102,7 @@ def cell_colors(cells: np.ndarray, ncx: int) -> np.ndarray:
     cy, cx = np.divmod(cells, max(int(ncx), 1))
     idx = cx % 3 + 3 * (cy % 3)
     out = np.empty((len(cells), 4), np.uint8)
-    out[:, :3] = _CELL_PALETTE[idx]
+    out[:, :3] = CELL_PALETTE[idx]
     out[:, 3] = 255
     return out
 

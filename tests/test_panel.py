@@ -277,8 +277,12 @@ def test_show_partition_colours_by_cell_and_draws_the_grid(driver, output_dir):
     assert panel.model.sim.params.show_partition is True  # applies at once
     driver.frames(5)
     after = canvas_pixels(panel.screenshot(output_dir / "panel-partition.png"), panel)
-    distinct = lambda img: len(np.unique(img.reshape(-1, 3) // 16, axis=0))
-    assert distinct(after) > distinct(before)  # nine cell colours instead of a speed ramp, plus the grid lines
+    # The cells' palette colours, each over a good many pixels, instead of the speed ramp (which may pass near one
+    # of them, never over a particle's worth of pixels of several). The count of distinct colours this compared
+    # before depended on how fast the particles went (17 against 18 once).
+    from lab.palette import CELL_PALETTE
+    palette_pixels = lambda img: (np.abs(img[:, :, None, :] - CELL_PALETTE.astype(int)).max(-1) <= 8).sum((0, 1))
+    assert (palette_pixels(after) >= 100).sum() >= 6 and (palette_pixels(before) >= 100).sum() <= 1
     driver.click("check:show_partition")
     assert panel.model.sim.params.show_partition is False
 
