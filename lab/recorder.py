@@ -631,12 +631,15 @@ class Recorder:
 
     def drain(self):
         """Send what is buffered and wait (flush_timeout at most, as on close) until Rerun has taken it: what a
-        caller that times a recording's cost counts before it times anything else (bench --recording). A sink
-        that fails stops the recording, as a health check does."""
+        caller that times a recording's cost counts before it times anything else (bench --recording). Its time
+        is logging time, which a budget counts. A sink that fails stops the recording, as a health check does."""
         if self.closed:
             return
+        t0 = time.perf_counter()
         self._flush()
         self._check_sink(closing=True)
+        self._log_seconds += time.perf_counter() - t0
+        self._last_wall = time.perf_counter()
 
     def close(self):
         """End the recording: flush (within flush_timeout), close, and rename `<path>.partial` to `path`. Never
