@@ -19,8 +19,8 @@ and obstacle ids and their normals (scaled to r0) after the frames already held,
 needs more room, and returns how many there were; a frame with none keeps nothing. `flush(rec)` sends them (three
 sends: points, ids under the key `world/collisions:ids`, `world/collisions/normals`).
 Why: at 1,000 particles a frame's steps take well under a millisecond, and each numpy operation or Rerun call per
-frame costs microseconds of Python; here a frame costs one compiled call (two with contacts), and Rerun one
-call per batch.
+frame costs microseconds of Python; here a frame costs one compiled call (two with contacts), and Rerun a
+call per MiB of a batch.
 """
 
 from __future__ import annotations
