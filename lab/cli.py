@@ -262,7 +262,7 @@ def build_parser():
     bench.add_argument("--seconds", type=float, default=2.0, help="timed seconds per case (default 2)")
     bench.add_argument("--recording", action="store_true",
                        help="instead: the cost of recording to Rerun (on vs off, same run) at 1k, 10k, 100k")
-    bench.add_argument("--frames", type=int, help="frames per recording case (default: about 4 s of stepping, "
+    bench.add_argument("--frames", type=int, help="frames per recording case (default: about 6 s of stepping, "
                                                    "at least 100)")
     bench.add_argument("--vs-lammps", action="store_true",
                        help="instead: the same 2D LJ box in particle-lab and LAMMPS (needs the [bench] extra)")

@@ -68,7 +68,8 @@ SEND_BYTES = 1 << 20  # what one send_columns call carries, about: Rerun's write
 
 def send_frames(rec, entity: str, frames, times, columns_of, fields: dict, lengths):
     """`fields` (arrays, one row per instance, concatenated over the frames of `lengths` rows each) of `entity`
-    at `frames` and `times`, sent in consecutive runs of frames of about SEND_BYTES (a frame over that alone)."""
+    at `frames` and `times` (one frame at least), sent in consecutive runs of frames of about SEND_BYTES (a frame
+    over that alone)."""
     lengths = np.asarray(lengths, np.int64)
     offsets = np.zeros(len(lengths) + 1, np.int64)
     np.cumsum(lengths, out=offsets[1:])
@@ -77,8 +78,6 @@ def send_frames(rec, entity: str, frames, times, columns_of, fields: dict, lengt
     runs = (offsets[1:] * row_bytes - 1) // SEND_BYTES
     cuts = [0, *(np.flatnonzero(np.diff(runs)) + 1).tolist(), len(lengths)]
     for a, b in zip(cuts[:-1], cuts[1:]):
-        if b == a:
-            continue
         lo, hi = offsets[a], offsets[b]
         rec.send_columns(entity, indexes=time_indexes(frames[a:b], times[a:b]), columns=component_columns(
             columns_of, {name: values[lo:hi] for name, values in fields.items()}, lengths[a:b]))
