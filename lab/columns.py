@@ -32,7 +32,8 @@ import rerun as rr
 _DIRECT = {
     rr.Scalars.columns: {"scalars": (rr.Scalars.descriptor_scalars, rr.components.ScalarBatch)},
     rr.Points2D.columns: {"positions": (rr.Points2D.descriptor_positions, rr.components.Position2DBatch),
-                          "colors": (rr.Points2D.descriptor_colors, rr.components.ColorBatch)},
+                          "colors": (rr.Points2D.descriptor_colors, rr.components.ColorBatch),
+                          "class_ids": (rr.Points2D.descriptor_class_ids, rr.components.ClassIdBatch)},
     rr.Arrows2D.columns: {"origins": (rr.Arrows2D.descriptor_origins, rr.components.Position2DBatch),
                           "vectors": (rr.Arrows2D.descriptor_vectors, rr.components.Vector2DBatch)},
 }

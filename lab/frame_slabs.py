@@ -1,9 +1,10 @@
 """The recorder's per-particle frames, buffered in preallocated slabs and sent to Rerun as columns.
 
 Contract. `ParticleSlabs(n, max_arrows, capacity)` holds up to `capacity` frames of `world/particles` (positions
-float32 and packed 0xRRGGBBAA colours) and `world/forces` (Arrows2D: origins and vectors, every `stride`-th
+float32 and colours as uint16 class ids of lab.palette.CLASS_COLORS, which the recorder logs as the entity's
+AnnotationContext) and `world/forces` (Arrows2D: origins and vectors, every `stride`-th
 particle, at most `max_arrows`) for a run of `n` particles. `add(sim, frame, time, cells)` fills the next frame in
-place from `sim` and its params: the positions and the colours (lab.palette.packed_colors: by cell with show
+place from `sim` and its params: the positions and the colours (lab.palette.particle_classes: by cell with show
 partition, `cells` the particles' cells if the caller has them) and the arrows, in one compiled pass for the usual
 frame (coloured by speed): the force scaled by r0^2 / lambda and clipped at 2 r0, so one clamped pair does not
 hide the rest. It returns sim.ledger.state_sums of the state it packed, taken in the same call (what
@@ -35,7 +36,7 @@ from sim.kernel_cache import use_source_keyed_cache
 from sim.ledger import NO_SUMS, add_particle, finish_state_sums, state_sums
 
 from .columns import send_frames
-from .palette import PACKED_RAMP, PICKED_PACKED, lookup_scale, packed_colors, speed_color, speed_scale
+from .palette import PICKED_CLASS, SPEED_CLASS, lookup_scale, particle_classes, speed_color, speed_scale
 
 use_source_keyed_cache()  # before the kernels below are defined (sim.kernel_cache)
 
@@ -83,14 +84,14 @@ def _pack_contacts(obstacle, contact, normal, scale, start, points, normals, par
 
 
 @njit(cache=True)
-def _pack_speed_frame(pos, vel, force, inv_scale2, table, stride, scale, clip, k, positions, colors, origins,
+def _pack_speed_frame(pos, vel, force, inv_scale2, table, stride, scale, clip, k, positions, classes, origins,
                       vectors, picked):
-    """Frame `k` of the slabs, coloured by speed, in one call: the positions as float32, the colours (lab.palette,
-    the picked particle yellow: picked -1 for none) and the arrows (slab views made here: four numpy slices of
+    """Frame `k` of the slabs, coloured by speed, in one call: the positions as float32, the colours' class ids
+    (lab.palette.SPEED_CLASS as `table`, the picked particle yellow: picked -1 for none) and the arrows (slab views made here: four numpy slices of
     Python cost more than the copy at 1k particles). Returns sim.ledger.state_sums of the frame's state: the
     energy terms' and the temperature's sums, from the arrays this call just read."""
     frame_positions = positions[k]
-    frame_colors = colors[k]
+    frame_classes = classes[k]
     sums = NO_SUMS
     # One pass for the copy, the colours and the state's sums, where there were four (the thermal sum's pass about
     # the mean follows): the call took 156-175 us at 10k particles while recording, against 192-196 (four runs
@@ -99,9 +100,9 @@ def _pack_speed_frame(pos, vel, force, inv_scale2, table, stride, scale, clip, k
         frame_positions[i, 0] = pos[i, 0]
         frame_positions[i, 1] = pos[i, 1]
         sums, speed2 = add_particle(pos, vel, i, sums)
-        frame_colors[i] = speed_color(speed2, inv_scale2, table)
+        frame_classes[i] = speed_color(speed2, inv_scale2, table)
     if picked >= 0:
-        frame_colors[picked] = PICKED_PACKED
+        frame_classes[picked] = PICKED_CLASS
     _pack_arrows(pos, force, stride, scale, clip, origins[k], vectors[k])
     return finish_state_sums(vel, sums)
 
@@ -120,7 +121,7 @@ def arrow_stride(n: int, max_arrows: int) -> int:
 
 def capacity_for(n: int, max_arrows: int, nbytes: int) -> int:
     arrows = -(-n // arrow_stride(n, max_arrows))
-    return max(1, int(nbytes) // (12 * n + 16 * arrows))
+    return max(1, int(nbytes) // (10 * n + 16 * arrows))
 
 
 class ParticleSlabs:
@@ -129,7 +130,7 @@ class ParticleSlabs:
         self.stride = arrow_stride(self.n, max_arrows)
         self.arrows = len(range(0, self.n, self.stride))
         self.capacity = int(capacity)
-        self.nbytes = 12 * self.n + 16 * self.arrows
+        self.nbytes = 10 * self.n + 16 * self.arrows
         self._sent = []  # (arrays, their reference counts when free) of the last flushes, to use again
         self._scales_for = None  # (params, speed scale) the arrow and colour scales were computed for
         self._allocate()
@@ -139,19 +140,19 @@ class ParticleSlabs:
         # keep them alive): a set is used again only once no view of it is left, else a fresh one is made. Fresh
         # memory costs its first touch: writing a frame into it took 2-4 times as long (68-181 us against 44 at
         # 10k particles), a few percent of the stepping.
-        self.positions = self.colors = self.origins = self.vectors = None
+        self.positions = self.classes = self.origins = self.vectors = None
         for i, (arrays, alone) in enumerate(self._sent):
             if _ref_counts(arrays) == alone:
                 del self._sent[i]
                 self._alone = alone
                 break
         else:
-            arrays = (np.empty((self.capacity, self.n, 2), np.float32), np.empty((self.capacity, self.n), np.uint32),
+            arrays = (np.empty((self.capacity, self.n, 2), np.float32), np.empty((self.capacity, self.n), np.uint16),
                       np.empty((self.capacity, self.arrows, 2), np.float32),
                       np.empty((self.capacity, self.arrows, 2), np.float32))
             self._alone = _ref_counts(arrays)  # held by the tuple alone
         self._arrays = arrays
-        self.positions, self.colors, self.origins, self.vectors = arrays
+        self.positions, self.classes, self.origins, self.vectors = arrays
         self.frames: list[int] = []
         self.times: list[float] = []
 
@@ -170,13 +171,13 @@ class ParticleSlabs:
         arrow_scale, clip, v2_scale, show_partition = self._scales
         if show_partition:
             self.positions[k] = sim.pos
-            packed_colors(sim, True, 1.0, self.colors[k], cells)
+            particle_classes(sim, True, 1.0, self.classes[k], cells)
             _pack_arrows(sim.pos, sim.force, self.stride, arrow_scale, clip, self.origins[k], self.vectors[k])
             sums = state_sums(sim.pos, sim.vel)
         else:  # the usual frame: one compiled call
             picked = sim.picked
-            sums = _pack_speed_frame(sim.pos, sim.vel, sim.force, v2_scale, PACKED_RAMP, self.stride, arrow_scale,
-                                     clip, k, self.positions, self.colors, self.origins, self.vectors,
+            sums = _pack_speed_frame(sim.pos, sim.vel, sim.force, v2_scale, SPEED_CLASS, self.stride, arrow_scale,
+                                     clip, k, self.positions, self.classes, self.origins, self.vectors,
                                      -1 if picked is None else picked)
         self.frames.append(frame)
         self.times.append(time)
@@ -187,7 +188,7 @@ class ParticleSlabs:
         if k == 0:
             return
         send_frames(rec, "world/particles", self.frames, self.times, rr.Points2D.columns, {
-            "positions": self.positions[:k].reshape(-1, 2), "colors": self.colors[:k].reshape(-1)}, [self.n] * k)
+            "positions": self.positions[:k].reshape(-1, 2), "class_ids": self.classes[:k].reshape(-1)}, [self.n] * k)
         send_frames(rec, "world/forces", self.frames, self.times, rr.Arrows2D.columns, {
             "origins": self.origins[:k].reshape(-1, 2), "vectors": self.vectors[:k].reshape(-1, 2)},
             [self.arrows] * k)

@@ -1,9 +1,13 @@
 """Colours shared by the panel and the recorder: particles by speed, by partition cell, and the picked one.
 
 Contract: every function is vectorised or compiled over particles (no Python loop per particle) and returns uint8
-RGBA arrays of shape (N, 4), but `packed_colors`, which writes the same colours as Rerun's packed 0xRRGGBBAA
-uint32 into a given array (the recorder's frame buffers, lab.frame_slabs: by speed in one compiled pass through
-the lookup table PACKED_RAMP, which the panel's canvas reads as float RGB, SPEED_RGB).
+RGBA arrays of shape (N, 4), but `particle_classes`, which writes the colours a person sees (by speed, by cell,
+the picked one) as uint16 class ids of the table CLASS_COLORS (packed 0xRRGGBBAA, one row a class: the speed
+ramp's distinct colours slow to fast, looked up by squared speed through SPEED_CLASS; the cell palette's from
+CELL_CLASS0; the picked yellow, PICKED_CLASS), and `packed_colors`, which writes those classes' colours as
+packed uint32. The recorder logs the class ids with CLASS_COLORS as Rerun's AnnotationContext (lab.frame_slabs),
+and the panel's canvas reads the ramp (PACKED_RAMP, as float RGB: SPEED_RGB) and the palette, so both show the
+same colours.
 """
 
 from __future__ import annotations
@@ -82,46 +86,67 @@ SPEED_RGB = np.ascontiguousarray(PACKED_RAMP.astype(">u4").view(np.uint8).reshap
                                  dtype=np.float32)
 
 
+# Class ids, not packed colours, are what the recorder logs: Rerun's file writer
+# compresses what it writes (LZ4), which is at its slowest on data that compresses a little: on the packed colours
+# of 10k particles it ran 230 us a frame, on the same colours as class ids 53 (1k: 20 and 8).
+_new_colour = np.r_[True, PACKED_RAMP[1:] != PACKED_RAMP[:-1]]  # where the ramp's runs of one colour start
+SPEED_CLASS0 = 0
+SPEED_CLASS = (SPEED_CLASS0 + np.cumsum(_new_colour) - 1).astype(np.uint16)
+CELL_CLASS0 = SPEED_CLASS0 + int(np.count_nonzero(_new_colour))
+PICKED_CLASS = CELL_CLASS0 + len(CELL_PALETTE)
+CLASS_COLORS = np.concatenate([PACKED_RAMP[_new_colour],
+                               np.column_stack([CELL_PALETTE, np.full(len(CELL_PALETTE), 255, np.uint8)])
+                               .view(">u4").reshape(-1).astype(np.uint32), [PICKED_PACKED]]).astype(np.uint32)
+
+
 @njit(cache=True)
-def _speed_lookup_packed(vel, inv_scale2, table, out):
+def _speed_lookup(vel, inv_scale2, table, out):
     for k in range(vel.shape[0]):
         out[k] = speed_color(vel[k, 0] * vel[k, 0] + vel[k, 1] * vel[k, 1], inv_scale2, table)
 
 
 @njit(cache=True, inline="always")
 def speed_color(speed2, inv_scale2, table):
-    """The packed colour of a particle of squared speed `speed2` (inv_scale2: lookup_scale)."""
+    """The entry of `table` (PACKED_RAMP, SPEED_CLASS) for a particle of squared speed `speed2` (inv_scale2:
+    lookup_scale)."""
     top = table.shape[0] - 1
     return table[min(int(speed2 * inv_scale2 * top + 0.5), top)]
 
 
+def _cell_palette_index(cells, ncx: int) -> np.ndarray:
+    """The palette entry of each cell: (cx mod 3) + 3 (cy mod 3) differs between any two cells of a 3x3 block,
+    so neighbouring cells never share a colour."""
+    cy, cx = np.divmod(np.asarray(cells, np.int64), max(int(ncx), 1))
+    return cx % 3 + 3 * (cy % 3)
+
+
 def cell_colors(cells: np.ndarray, ncx: int) -> np.ndarray:
-    """Colour by partition cell. The colour index (cx mod 3) + 3 (cy mod 3) differs between any two cells of
-    a 3x3 block, so neighbouring cells never share a colour."""
-    cells = np.asarray(cells, np.int64)
-    cy, cx = np.divmod(cells, max(int(ncx), 1))
-    idx = cx % 3 + 3 * (cy % 3)
-    out = np.empty((len(cells), 4), np.uint8)
+    """Colour by partition cell (_cell_palette_index)."""
+    idx = _cell_palette_index(cells, ncx)
+    out = np.empty((len(idx), 4), np.uint8)
     out[:, :3] = CELL_PALETTE[idx]
     out[:, 3] = 255
     return out
 
 
-def packed_colors(sim, show_partition: bool, speed_scale: float, out: np.ndarray, cells=None):
-    """The colours a person sees, by cell with show partition, else by speed (PACKED_RAMP), the picked particle
-    yellow, as packed 0xRRGGBBAA into `out` (uint32, (N,)); Rerun's own conversion of (N, 4) bytes costs 2 ms per
-    1,000 particles."""
+def particle_classes(sim, show_partition: bool, speed_scale: float, out: np.ndarray, cells=None):
+    """The colours a person sees, as class ids of CLASS_COLORS into `out` (uint16, (N,)): by cell with show
+    partition, else by speed (through SPEED_CLASS), the picked particle yellow."""
     if show_partition:
-        colors = cell_colors(sim.cell_of() if cells is None else cells, sim.grid[2])
-        if sim.picked is not None:
-            colors[sim.picked] = PICKED
-        out[:] = colors.view(">u4").reshape(-1)
-        return
-    _speed_lookup_packed(sim.vel, lookup_scale(speed_scale), PACKED_RAMP, out)
+        out[:] = CELL_CLASS0 + _cell_palette_index(sim.cell_of() if cells is None else cells, sim.grid[2])
+    else:
+        _speed_lookup(sim.vel, lookup_scale(speed_scale), SPEED_CLASS, out)
     if sim.picked is not None:
-        out[sim.picked] = PICKED_PACKED
+        out[sim.picked] = PICKED_CLASS
+
+
+def packed_colors(sim, show_partition: bool, speed_scale: float, out: np.ndarray, cells=None):
+    """particle_classes' colours, packed 0xRRGGBBAA into `out` (uint32, (N,)): what a recording shows."""
+    classes = np.empty(len(out), np.uint16)
+    particle_classes(sim, show_partition, speed_scale, classes, cells)
+    out[:] = CLASS_COLORS[classes]
 
 
 def lookup_scale(speed_scale: float) -> float:
-    """What `_speed_lookup_packed` multiplies v^2 by: 1 / speed_scale^2."""
+    """What `_speed_lookup` multiplies v^2 by: 1 / speed_scale^2."""
     return 1.0 / max(speed_scale, 1e-150) ** 2

@@ -7,7 +7,8 @@ Contract.
 - `log_frame(sim, fps=..., particle_steps_per_s=...)` logs the current frame on the timelines `frame` (sequence:
   `sim.frame`) and `sim_time` (seconds), one batch per entity, and only what changed where that is cheaper:
   `world/particles` (Points2D: positions and colours by speed or by partition cell, the picked one yellow, every
-  frame; radii when the picked particle changes), `world/forces` (Arrows2D of the net force, scaled by
+  frame, the colours as class ids of its static AnnotationContext, lab.palette.CLASS_COLORS; radii when the
+  picked particle changes), `world/forces` (Arrows2D of the net force, scaled by
   r0^2/lambda and thinned to at most `max_arrows`), `world/partition` (LineStrips2D of the partition's lattice,
   cells of 2 r0, over the box and wherever the run's grid reaches: logged when that grows), `world/collisions`
   (Points2D at the contacts of the frame with `particle` and `obstacle` ids, an empty batch once after the last
@@ -57,6 +58,7 @@ from __future__ import annotations
 
 import datetime
 import fcntl
+import functools
 import math
 import os
 import pathlib
@@ -75,6 +77,7 @@ from . import resume
 from .columns import FrameColumns, ScalarRows
 from .frame_slabs import ContactSlabs, ParticleSlabs, capacity_for
 from .instrument_plots import speed_plot
+from .palette import CLASS_COLORS
 from .thread_time import ThreadClock, started_threads, thread_seconds
 
 APP_ID = "particle_lab"
@@ -226,6 +229,12 @@ def _snake(a0, h, cells, b0, b1) -> np.ndarray:
     return np.column_stack([np.repeat(a, 2), ends.ravel()])
 
 
+@functools.cache
+def class_context() -> rr.AnnotationContext:
+    """The particles' colours by class id (lab.palette.CLASS_COLORS), logged once: made once a process (20 ms)."""
+    return rr.AnnotationContext([(class_id, None, int(color)) for class_id, color in enumerate(CLASS_COLORS)])
+
+
 def _first_line(error) -> str:
     text = str(error).strip() or type(error).__name__
     return text.splitlines()[0]
@@ -359,6 +368,7 @@ class Recorder:
         text = "\n".join(f"{k} = {v}" for k, v in sim.params.to_dict().items())
         # The styling of the entities whose frames go out as columns (positions and vectors only), once.
         r0 = sim.params.spacing
+        rec.log("world/particles", class_context(), static=True)
         rec.log("world/forces", rr.Arrows2D.from_fields(radii=0.05 * r0, colors=[[200, 200, 255, 160]]), static=True)
         rec.log("world/collisions", rr.Points2D.from_fields(radii=0.3 * r0, colors=[[255, 80, 80]]), static=True)
         rec.log("world/collisions/normals", rr.Arrows2D.from_fields(colors=[[255, 120, 120]]), static=True)

@@ -14,6 +14,7 @@ import rerun as rr
 
 from conftest import ROOT, run_cli
 import lab.recorder as recorder_module
+from lab.palette import PACKED_RAMP, cell_colors, lookup_scale, speed_scale
 from lab.recorder import ENERGY_TERMS, G_OF_R_RANGE, INSTRUMENTS_EVERY, Recorder, partial_path
 from sim import Params, Simulation, matter
 from xvfb import image_stats, xvfb_display
@@ -40,6 +41,14 @@ def read_frames(path):
         table = reader.to_arrow_table()
     rows = table.to_pylist()
     return {row["frame"]: row for row in rows}
+
+
+def recorded_colors(row) -> np.ndarray:
+    """The particles' packed 0xRRGGBBAA colours a viewer shows for a row: its class ids through the entity's
+    recorded AnnotationContext."""
+    context = {entry["class_id"]: entry["class_description"]["info"]["color"]
+               for entry in row["/world/particles:AnnotationContext:context"][0]}
+    return np.array([context[c] for c in row["/world/particles:Points2D:class_ids"]], np.uint32)
 
 
 def test_recording_reads_back_as_the_simulation(tmp_path):
@@ -80,11 +89,11 @@ def test_frames_sent_in_many_batches_keep_their_own_positions(tmp_path, monkeypa
     # Rerun in calls of about SEND_BYTES: here three frames' particles, so a batch of 7 is three calls (3, 3, 1).
     import lab.columns as columns
     monkeypatch.setattr(recorder_module, "FLUSH_FRAMES", 7)
-    monkeypatch.setattr(columns, "SEND_BYTES", 3 * 12 * 144)
+    monkeypatch.setattr(columns, "SEND_BYTES", 3 * 10 * 144)  # positions (8 bytes) and class ids (2)
     particle_calls = []  # frames in each call that carried the particles
     component_columns = columns.component_columns
     monkeypatch.setattr(columns, "component_columns", lambda of, fields, lengths: (
-        particle_calls.append(len(lengths)) if "colors" in fields else None, component_columns(of, fields, lengths))[1])
+        particle_calls.append(len(lengths)) if "class_ids" in fields else None, component_columns(of, fields, lengths))[1])
     from lab.frame_slabs import ParticleSlabs
     sent_from = []  # the positions slab of each batch, by id (a reference would keep it from being free)
     flush = ParticleSlabs.flush
@@ -170,6 +179,21 @@ def test_the_instruments_are_recorded(tmp_path, monkeypatch):
     assert frames[0]["/metrics/pressure:SeriesLines:names"] == ["virial", "wall"]
 
 
+def test_speed_colours_recorded_are_the_ramp_the_panel_draws(tmp_path):
+    sim = Simulation(Params(grid_size=10))
+    path = tmp_path / "speeds.rrd"
+    with Recorder(sim, path=path) as rec:
+        sim.step(400)  # falling and spreading: many speeds
+        rec.log_frame(sim)
+        vel = sim.vel.copy()
+    colors = recorded_colors(read_frames(path)[1])
+    # The panel's lookup (lab.palette.SPEED_RGB is PACKED_RAMP as float RGB), by |v|^2 against the top speed
+    top = len(PACKED_RAMP) - 1
+    index = np.minimum((np.sum(vel ** 2, axis=1) * lookup_scale(speed_scale(sim.params)) * top + 0.5).astype(int), top)
+    np.testing.assert_array_equal(colors, PACKED_RAMP[index])
+    assert len(set(colors)) >= 10  # many speeds, not one colour
+
+
 def test_partition_colours_and_picked_particle_are_recorded(tmp_path):
     sim = Simulation(Params(grid_size=10, show_partition=True))
     sim.pick(*sim.pos[42])
@@ -180,13 +204,15 @@ def test_partition_colours_and_picked_particle_are_recorded(tmp_path):
         rec.log_frame(sim)
     verify(path)
     row = read_frames(path)[1]
-    colors = np.array(row["/world/particles:Points2D:colors"], dtype=np.uint32)
+    colors = recorded_colors(row)
     assert colors[42] == 0xFFE600FF  # yellow, RGBA packed
     cells = sim.cell_of()
     others = np.delete(np.arange(sim.n), 42)
     # Same cell, same colour; the partition's grid lines are logged too (one per row and column boundary).
     same = others[cells[others] == cells[others[0]]]
     assert len(set(colors[same])) == 1
+    panel = cell_colors(cells, sim.grid[2]).view(">u4").reshape(-1).astype(np.uint32)  # what the canvas draws
+    np.testing.assert_array_equal(colors[others], panel[others])
     # The partition's lattice: every line of the run's grid is on it (two strips: the vertical lines, the
     # horizontal ones), and it covers the unit box.
     ix0, iy0, ncx, ncy, h = sim.collision_grid
