@@ -83,7 +83,8 @@ from .thread_time import ThreadClock, started_threads, thread_seconds
 APP_ID = "particle_lab"
 RECORDINGS = pathlib.Path("recordings")
 BACKGROUND_FACTOR = 2.0      # a budget's guess at Rerun's threads, until they are read: as much again as the
-                             # logging thread (at 10k particles its file writer ran 650 us a frame, the logging 560)
+                             # logging thread (at 10k particles, in a run alone, they ran 297 us a frame and the
+                             # logging 492 with its waits: the guess errs towards logging fewer frames)
 BUDGET_RESERVE = 0.3         # of a budget, kept for what the recorder cannot time: its run's steps slowed by the
                              # logging (caches, the pair sums taken) and the last batch written on close (without
                              # it a 15% budget came to 17-20% in bench --recording, Rerun's threads counted; with
