@@ -170,15 +170,24 @@ def draw_line(img, x0, y0, x1, y1, rgba):
 
 @njit(cache=True)
 def draw_grid(img, x_start, y_start, step, count_x, count_y, rgba):
-    """Faint partition grid: count_x + 1 vertical and count_y + 1 horizontal lines, in pixels."""
+    """Faint partition grid: count_x + 1 vertical and count_y + 1 horizontal lines, in pixels, from the corner
+    (x_start, y_start) right and up. Only what is on the canvas is drawn: each line clipped to it on both axes,
+    and only the lines that cross it (a deep zoom has most of a large grid off the canvas, and a line beside the
+    canvas clipped along its own length alone left stray pixels on its edge)."""
     h = img.shape[0]
     w = img.shape[1]
-    for k in range(count_x + 1):
+    top, bottom = max(y_start - count_y * step, 0.0), min(y_start, h - 1.0)
+    left, right = max(x_start, 0.0), min(x_start + count_x * step, w - 1.0)
+    if top > bottom or left > right or not step > 0.0:
+        return
+    first, last = max(0, int(math.ceil(-x_start / step))), min(count_x, int(math.floor((w - 1.0 - x_start) / step)))
+    for k in range(first, last + 1):
         x = x_start + k * step
-        draw_line(img, x, max(y_start - count_y * step, 0.0), x, min(y_start, h - 1.0), rgba)
-    for k in range(count_y + 1):
+        draw_line(img, x, top, x, bottom, rgba)
+    first, last = max(0, int(math.ceil((y_start - (h - 1.0)) / step))), min(count_y, int(math.floor(y_start / step)))
+    for k in range(first, last + 1):
         y = y_start - k * step
-        draw_line(img, max(x_start, 0.0), y, min(x_start + count_x * step, w - 1.0), y, rgba)
+        draw_line(img, left, y, right, y, rgba)
 
 
 def draw_rect_outline(img, view: View, xmin, ymin, xmax, ymax, color, fill=None):

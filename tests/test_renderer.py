@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from lab.palette import packed_colors
-from lab.raster import View, blank
+from lab.raster import View, blank, draw_grid
 from lab.renderer import OBSTACLE_FILL, SceneRenderer, disc_radius_px, speed_scale, surface_offset
 from sim import Params, Rect, Simulation
 
@@ -95,6 +95,20 @@ def test_show_partition_draws_the_grid_and_colours_by_cell():
         if k < grid.ncx:
             between = int(col + 0.5 * grid.h * view.scale)
             np.testing.assert_array_equal(parted[int(row), between], plain[int(row), between])
+
+
+def test_the_partition_grid_draws_only_what_is_on_the_canvas():
+    line = (1.0, 1.0, 1.0, 0.5)
+    # A 5 x 5 grid of 20 px cells wholly beside the canvas, on each side: nothing on it
+    for corner in ((10.0, -10.0), (-500.0, 50.0), (900.0, 50.0), (10.0, 2000.0)):
+        img = blank(100)
+        draw_grid(img, *corner, 20.0, 5, 5, line)
+        assert np.array_equal(img, blank(100)), corner
+    # A deep zoom into a 1,000 x 1,000 grid of 400 px cells: the same pixels as the 3 x 3 cells around the canvas
+    whole, block = blank(800), blank(800)
+    draw_grid(whole, -200_000.0, 200_000.0, 400.0, 1000, 1000, line)
+    draw_grid(block, -200_000.0 + 499 * 400.0, 200_000.0 - 498 * 400.0, 400.0, 3, 3, line)
+    assert np.array_equal(whole, block) and not np.array_equal(whole, blank(800))
 
 
 def test_a_disc_resting_on_the_floor_touches_the_drawn_floor_and_does_not_sink_into_it():
