@@ -209,10 +209,12 @@ def bench_recording(n_particles: int, frames: int | None = None, steps_per_frame
     and with one carrying it (the default): three runs in one process, taking turns in `rounds` blocks of frames
     (the order rotating every block), so a machine whose speed drifts slows all three alike. Each run goes
     through a `lab.session.Session`, as `particle-lab run` does. A recording's block ends with
-    `Recorder.drain()`: what it buffered is sent and Rerun's threads have written it before the next run's block
-    starts, and the wait is the block's. So a run's time is what it costs a run alone, its recording's threads
-    included (they encode and write on the cores the steps use), with no estimate: its frames' steps and logging,
-    the drains, and closing its recording. The overhead is (with - without) / without over all frames;
+    `Recorder.drain(send=False)`: Rerun's threads have written what the recorder sent before the next run's block
+    starts, and the wait is the block's; what it still buffers is sent when a run alone would send it (a drain
+    that sent it too flushed every block: 8 flushes a run besides the first frame's and the close, where these
+    runs make 2-3 at 1k and 10k particles). So a run's time is what it costs a run alone, its recording's
+    threads included (they encode and write on the cores the steps use), with no estimate: its frames' steps and
+    logging, the drains, and closing its recording. The overhead is (with - without) / without over all frames;
     `overheads` gives it for each block (closing counted in the last). A recording's first frame (the state
     before the timed frames) is logged before the clock starts and is not counted in `logged_frames`. `frames`
     None: about RECORDING_SECONDS of stepping per run (at least 100). `budget` as in Recorder (None: every frame
@@ -261,7 +263,7 @@ def bench_recording(n_particles: int, frames: int | None = None, steps_per_frame
                 for _ in range(block_frames):
                     session.advance_frame(steps_per_frame)
                 if recorder is not None:
-                    recorder.drain()
+                    recorder.drain(send=False)
                 timings[mode][block] += time.perf_counter() - t0
         threads_s = {mode: sessions[mode].recorder.threads_seconds() - threads_at[mode] for mode in modes[1:]}
         for mode in modes[1:]:

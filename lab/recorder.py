@@ -19,8 +19,8 @@ Contract.
   (`send_columns`, lab.columns, in calls of about lab.columns.SEND_BYTES) when FLUSH_FRAMES frames or
   FLUSH_BYTES of particles are buffered, after FLUSH_SECONDS of the run's own time (the wall time, less what
   `not_simulating()` gave to others; STREAM_SECONDS of wall time when streaming to a viewer), and on close;
-  `drain()` sends them now and waits until Rerun has written them; the styling of the column entities
-  (radii, colours) is logged once, static. The scalars: `metrics/energy` (the terms of ENERGY_TERMS, in that
+  `drain()` sends them now and waits until Rerun has written them (`drain(send=False)`: waits only for what was
+  sent); the styling of the column entities (radii, colours) is logged once, static. The scalars: `metrics/energy` (the terms of ENERGY_TERMS, in that
   order; the heat bath's share is inside `ledger` and `total_plus_ledger`, like the other losses),
   `metrics/counters` (collisions, clamp hits), `metrics/speed/fps`, `metrics/speed/particle_steps_per_s`,
   `metrics/temperature` (T, energy units), `metrics/pressure` (virial and wall, named by SeriesLines; the wall
@@ -85,10 +85,12 @@ RECORDINGS = pathlib.Path("recordings")
 BACKGROUND_FACTOR = 2.0      # a budget's guess at Rerun's threads, until they are read: as much again as the
                              # logging thread (at 10k particles, in a run alone, they ran 297 us a frame and the
                              # logging 492 with its waits: the guess errs towards logging fewer frames)
-BUDGET_RESERVE = 0.3         # of a budget, kept for what the recorder cannot time: its run's steps slowed by the
-                             # logging (caches, the pair sums taken) and the last batch written on close (without
-                             # it a 15% budget came to 17-20% in bench --recording, Rerun's threads counted; with
-                             # it 9.9-14.9%)
+BUDGET_RESERVE = 0.4         # of a budget, kept for what the recorder cannot time: its run's steps slowed by the
+                             # logging (caches, the pair sums taken, Rerun's threads beside the steps) and the last
+                             # batch written on close (bench --recording, a 15% budget, its blocks waiting only for
+                             # what was sent, two runs each: with 0.3 14.2-20.2% at 1k and 10k; with 0.5 3.6-10.0%,
+                             # 5-32% of the frames logged; with 0.4 6.6-14.8%, 17-55%, and 0.7% in one 1.3 s run at
+                             # 1k: the recording's start counts, 14-28 ms, 140 ms for a process's first)
 BACKGROUND_READ_SECONDS = 0.25  # their CPU time is read this often at most (a read costs tens of microseconds)
 ENERGY_TERMS = ("kinetic", "potential", "gravity", "spring", "ledger", "total", "total_plus_ledger")
 PRESSURES = ("virial", "wall")
@@ -640,14 +642,17 @@ class Recorder:
         self._release()
         return False
 
-    def drain(self):
-        """Send what is buffered and wait (flush_timeout at most, as on close) until Rerun has taken it: what a
-        caller that times a recording's cost counts before it times anything else (bench --recording). Its time
-        is logging time, which a budget counts. A sink that fails stops the recording, as a health check does."""
+    def drain(self, send: bool = True):
+        """Send what is buffered (send=False: leave it buffered, to go out when the recorder would send it anyway)
+        and wait (flush_timeout at most, as on close) until Rerun has written what was sent: what a caller that
+        times a recording's cost counts before it times anything else (bench --recording: send=False, so its runs
+        flush as a run alone does). Its time is logging time, which a budget counts. A sink that fails stops the
+        recording, as a health check does."""
         if self.closed:
             return
         t0 = time.perf_counter()
-        self._flush()
+        if send:
+            self._flush()
         self._check_sink(closing=True)
         self._log_seconds += time.perf_counter() - t0
         self._last_wall = time.perf_counter()

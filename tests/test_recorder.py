@@ -259,7 +259,7 @@ def test_a_budget_counts_the_time_of_rerun_s_threads(tmp_path):
 
 def test_drain_puts_the_buffered_frames_on_disk_and_the_flush_clock_leaves_out_other_runs(tmp_path):
     """drain() sends what is buffered and waits for Rerun's writer: a copy of the file being written then holds
-    every frame logged (before it, none of those buffered). And the time that not_simulating() says was another
+    every frame logged (before it, and after drain(send=False), none of those buffered). And the time that not_simulating() says was another
     run's does not count towards FLUSH_SECONDS (bench --recording's runs flush as a run alone does)."""
     from lab.repair import frames_with_particles, repair
     sim = Simulation(Params(grid_size=8, obstacles_on=False))
@@ -270,6 +270,8 @@ def test_drain_puts_the_buffered_frames_on_disk_and_the_flush_clock_leaves_out_o
             sim.step(5)
             rec.log_frame(sim)
         time.sleep(0.2)
+        rec.drain(send=False)  # waits for what was sent: the frames buffered stay buffered
+        assert rec._frames_sent == 1
         (tmp_path / "before.rrd.partial").write_bytes(rec.writing_to.read_bytes())
         rec.drain()
         (tmp_path / "after.rrd.partial").write_bytes(rec.writing_to.read_bytes())
