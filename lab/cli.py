@@ -37,7 +37,7 @@ EXIT_USAGE = 2
 EXIT_BLOWUP = 3
 EXIT_INACCURATE = 4  # run --strict: the accuracy watchdog raised a warning
 RECORD_EVERY_FRAME_UP_TO = 200_000  # run --record logs every frame up to this many particles (bench --recording,
-                                    # 19-22% at 10k, 10-13% at 100k, Rerun's threads inside; README)
+                                    # 11-23% at 10k, 9-16% at 100k, Rerun's threads inside; README)
 EXIT_RECORDING = 5   # run: the recording stopped early (disk full, write error, viewer gone); the run went on
 MAX_STEPS_PER_FRAME = 10**12
 
