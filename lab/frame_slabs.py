@@ -2,8 +2,8 @@
 
 Contract. `ParticleSlabs(n, max_arrows, capacity)` holds up to `capacity` frames of `world/particles` (positions
 float32 and colours as uint16 class ids of lab.palette.CLASS_COLORS, which the recorder logs as the entity's
-AnnotationContext) and `world/forces` (Arrows2D: origins and vectors, every `stride`-th
-particle, at most `max_arrows`) for a run of `n` particles. `add(sim, frame, time, cells)` fills the next frame in
+AnnotationContext) and `world/forces` (Arrows2D: origins and vectors, every `stride`-th particle, at most
+`max_arrows`) for a run of `n` particles. `add(sim, frame, time, cells)` fills the next frame in
 place from `sim` and its params: the positions and the colours (lab.palette.particle_classes: by cell with show
 partition, `cells` the particles' cells if the caller has them) and the arrows, in one compiled pass for the usual
 frame (coloured by speed): the force scaled by r0^2 / lambda and clipped at 2 r0, so one clamped pair does not
@@ -87,9 +87,10 @@ def _pack_contacts(obstacle, contact, normal, scale, start, points, normals, par
 def _pack_speed_frame(pos, vel, force, inv_scale2, table, stride, scale, clip, k, positions, classes, origins,
                       vectors, picked):
     """Frame `k` of the slabs, coloured by speed, in one call: the positions as float32, the colours' class ids
-    (lab.palette.SPEED_CLASS as `table`, the picked particle yellow: picked -1 for none) and the arrows (slab views made here: four numpy slices of
-    Python cost more than the copy at 1k particles). Returns sim.ledger.state_sums of the frame's state: the
-    energy terms' and the temperature's sums, from the arrays this call just read."""
+    (lab.palette.SPEED_CLASS as `table`, the picked particle yellow: picked -1 for none) and the arrows (slab
+    views made here: four numpy slices of Python cost more than the copy at 1k particles). Returns
+    sim.ledger.state_sums of the frame's state: the energy terms' and the temperature's sums, from the arrays this
+    call just read."""
     frame_positions = positions[k]
     frame_classes = classes[k]
     sums = NO_SUMS

@@ -86,9 +86,9 @@ SPEED_RGB = np.ascontiguousarray(PACKED_RAMP.astype(">u4").view(np.uint8).reshap
                                  dtype=np.float32)
 
 
-# Class ids, not packed colours, are what the recorder logs: Rerun's file writer
-# compresses what it writes (LZ4), which is at its slowest on data that compresses a little: on the packed colours
-# of 10k particles it ran 230 us a frame, on the same colours as class ids 53 (1k: 20 and 8).
+# Class ids, not packed colours, are what the recorder logs: Rerun's file writer compresses what it writes (LZ4),
+# and is at its slowest on data that compresses a little: on the packed colours of 10k particles it ran 230 us a
+# frame, on the same colours as class ids 53 (1k: 20-27 and 8).
 _new_colour = np.r_[True, PACKED_RAMP[1:] != PACKED_RAMP[:-1]]  # where the ramp's runs of one colour start
 SPEED_CLASS0 = 0
 SPEED_CLASS = (SPEED_CLASS0 + np.cumsum(_new_colour) - 1).astype(np.uint16)

@@ -8,8 +8,8 @@ Contract.
   `sim.frame`) and `sim_time` (seconds), one batch per entity, and only what changed where that is cheaper:
   `world/particles` (Points2D: positions and colours by speed or by partition cell, the picked one yellow, every
   frame, the colours as class ids of its static AnnotationContext, lab.palette.CLASS_COLORS; radii when the
-  picked particle changes), `world/forces` (Arrows2D of the net force, scaled by
-  r0^2/lambda and thinned to at most `max_arrows`), `world/partition` (LineStrips2D of the partition's lattice,
+  picked particle changes), `world/forces` (Arrows2D of the net force, scaled by r0^2/lambda and thinned to at
+  most `max_arrows`), `world/partition` (LineStrips2D of the partition's lattice,
   cells of 2 r0, over the box and wherever the run's grid reaches: logged when that grows), `world/collisions`
   (Points2D at the contacts of the frame with `particle` and `obstacle` ids, an empty batch once after the last
   contact) with
@@ -20,8 +20,9 @@ Contract.
   FLUSH_BYTES of particles are buffered, after FLUSH_SECONDS of the run's own time (the wall time, less what
   `not_simulating()` gave to others; STREAM_SECONDS of wall time when streaming to a viewer), and on close;
   `drain()` sends them now and waits until Rerun has written them (`drain(send=False)`: waits only for what was
-  sent); the styling of the column entities (radii, colours) is logged once, static. The scalars: `metrics/energy` (the terms of ENERGY_TERMS, in that
-  order; the heat bath's share is inside `ledger` and `total_plus_ledger`, like the other losses),
+  sent); the styling of the column entities (radii, colours) is logged once, static. The scalars:
+  `metrics/energy` (the terms of ENERGY_TERMS, in that order; the heat bath's share is inside `ledger` and
+  `total_plus_ledger`, like the other losses),
   `metrics/counters` (collisions, clamp hits), `metrics/speed/fps`, `metrics/speed/particle_steps_per_s`,
   `metrics/temperature` (T, energy units), `metrics/pressure` (virial and wall, named by SeriesLines; the wall
   figure is NaN before the first step), from `sim.frame_scalars()` (measure()'s numbers, the pair sums of the

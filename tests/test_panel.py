@@ -444,6 +444,10 @@ def test_keys_pause_step_restart_and_save_but_not_while_typing(driver, tmp_path)
 def test_the_energy_plot_fits_its_lines_with_a_margin(driver):
     panel = driver.panel
     driver.frames(40)
+    # Paused, so the lines stop growing: the plot fits its axes to what it drew a frame before (its last series
+    # update could fall on the last frame, and a slow machine's did: 1.43 s against an axis to 1.35 s)
+    panel.toggle_pause()
+    driver.frames(3)
     lo, hi = panel.dpg.get_axis_limits("axis:y")
     values = [v for name in ("conserved", "kinetic", "potential") for v in panel.dpg.get_value(f"series:{name}")[1]]
     assert values and lo < min(values) and max(values) < hi          # every line inside, none on the frame
