@@ -32,7 +32,6 @@ import rerun as rr
 _DIRECT = {
     rr.Scalars.columns: {"scalars": (rr.Scalars.descriptor_scalars, rr.components.ScalarBatch)},
     rr.Points2D.columns: {"positions": (rr.Points2D.descriptor_positions, rr.components.Position2DBatch),
-                          "colors": (rr.Points2D.descriptor_colors, rr.components.ColorBatch),
                           "class_ids": (rr.Points2D.descriptor_class_ids, rr.components.ClassIdBatch)},
     rr.Arrows2D.columns: {"origins": (rr.Arrows2D.descriptor_origins, rr.components.Position2DBatch),
                           "vectors": (rr.Arrows2D.descriptor_vectors, rr.components.Vector2DBatch)},
@@ -55,8 +54,8 @@ def component_columns(columns_of, fields: dict, lengths) -> list:
 
 def _batch(batch_type, values):
     """`batch_type(values)`, a flat numpy array of the batch's own primitive type handed over as an Arrow array
-    (no copy): ColorBatch flattens a numpy array into a copy first (10 ms for a flush of 233 frames at 10k
-    particles, against 0.03 ms)."""
+    (no copy): a batch may convert a numpy array into a copy first (ColorBatch, when the colours were packed
+    RGBA: 10 ms for a flush of 233 frames at 10k particles, against 0.03 ms)."""
     arrow_type = batch_type._ARROW_DATATYPE
     if (isinstance(values, np.ndarray) and values.ndim == 1 and pa.types.is_primitive(arrow_type)
             and values.dtype == arrow_type.to_pandas_dtype()):

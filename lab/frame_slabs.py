@@ -13,7 +13,8 @@ sends what they hold (`world/particles`, then `world/forces`, each in calls of a
 send_frames, on the timelines `frame` and `sim_time`) and empties them; `nbytes` is a frame's size.
 A flush hands its arrays to Rerun, which reads them on its own threads, then packs into a set Rerun has let
 go of (no view of it left) or into new ones.
-`capacity_for(n, max_arrows, nbytes)` is the number of frames that fit in `nbytes` (at least 1).
+`capacity_for(n, max_arrows, nbytes)` is the number of frames of `frame_bytes(n, max_arrows)` that fit in
+`nbytes` (at least 1).
 `ContactSlabs()` does the same for `world/collisions`: `add(hits, frame, time, r0)` packs, in one compiled pass
 over a step call's per-particle hits (sim.Simulation.hits), the frame's contacts (float32 points), their particle
 and obstacle ids and their normals (scaled to r0) after the frames already held, growing its arrays when a frame
@@ -120,9 +121,14 @@ def arrow_stride(n: int, max_arrows: int) -> int:
     return max(1, -(-n // max_arrows))
 
 
+def frame_bytes(n: int, max_arrows: int) -> int:
+    """A frame's bytes in the slabs: float32 positions and uint16 class ids a particle, float32 origins and
+    vectors an arrow."""
+    return 10 * n + 16 * -(-n // arrow_stride(n, max_arrows))
+
+
 def capacity_for(n: int, max_arrows: int, nbytes: int) -> int:
-    arrows = -(-n // arrow_stride(n, max_arrows))
-    return max(1, int(nbytes) // (10 * n + 16 * arrows))
+    return max(1, int(nbytes) // frame_bytes(n, max_arrows))
 
 
 class ParticleSlabs:
@@ -131,7 +137,7 @@ class ParticleSlabs:
         self.stride = arrow_stride(self.n, max_arrows)
         self.arrows = len(range(0, self.n, self.stride))
         self.capacity = int(capacity)
-        self.nbytes = 10 * self.n + 16 * self.arrows
+        self.nbytes = frame_bytes(self.n, max_arrows)
         self._sent = []  # (arrays, their reference counts when free) of the last flushes, to use again
         self._scales_for = None  # (params, speed scale) the arrow and colour scales were computed for
         self._allocate()

@@ -90,9 +90,8 @@ SPEED_RGB = np.ascontiguousarray(PACKED_RAMP.astype(">u4").view(np.uint8).reshap
 # and is at its slowest on data that compresses a little: on the packed colours of 10k particles it ran 230 us a
 # frame, on the same colours as class ids 53 (1k: 20-27 and 8).
 _new_colour = np.r_[True, PACKED_RAMP[1:] != PACKED_RAMP[:-1]]  # where the ramp's runs of one colour start
-SPEED_CLASS0 = 0
-SPEED_CLASS = (SPEED_CLASS0 + np.cumsum(_new_colour) - 1).astype(np.uint16)
-CELL_CLASS0 = SPEED_CLASS0 + int(np.count_nonzero(_new_colour))
+SPEED_CLASS = (np.cumsum(_new_colour) - 1).astype(np.uint16)  # the speed classes come first, from 0
+CELL_CLASS0 = int(np.count_nonzero(_new_colour))
 PICKED_CLASS = CELL_CLASS0 + len(CELL_PALETTE)
 CLASS_COLORS = np.concatenate([PACKED_RAMP[_new_colour],
                                np.column_stack([CELL_PALETTE, np.full(len(CELL_PALETTE), 255, np.uint8)])
