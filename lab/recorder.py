@@ -15,10 +15,12 @@ Contract.
   contact) with
   `world/collisions/normals` (Arrows2D), `world/drag` (the spring while a particle is dragged, cleared after),
   and `metrics/...` Scalars. The particles, forces and contacts are packed into preallocated slabs by compiled
-  passes (lab.frame_slabs); they, the scalars and the state's per-frame parts go to Rerun as columns
-  (`send_columns`, lab.columns, in calls of about lab.columns.SEND_BYTES) when FLUSH_FRAMES frames or
-  FLUSH_BYTES of particles are buffered, after FLUSH_SECONDS of the run's own time (the wall time, less what
-  `not_simulating()` gave to others; STREAM_SECONDS of wall time when streaming to a viewer), and on close;
+  passes (lab.frame_slabs) and go to Rerun as columns (`send_columns`, lab.columns, in calls of about
+  lab.columns.SEND_BYTES) whenever SLAB_BYTES of particles and forces are buffered; they, the contacts, the
+  scalars and the state's per-frame parts when FLUSH_FRAMES frames or FLUSH_BYTES of the rest are buffered,
+  after FLUSH_SECONDS of the run's own time (the wall time, less what `not_simulating()` gave to others;
+  STREAM_SECONDS of wall time when streaming to a viewer), and on close (a frame's particles may go out before
+  its other parts, never after: the state's commit marker comes last);
   `drain()` sends them now and waits until Rerun has written them (`drain(send=False)`: waits only for what was
   sent); the styling of the column entities (radii, colours) is logged once, static. The scalars:
   `metrics/energy` (the terms of ENERGY_TERMS, in that order; the heat bath's share is inside `ledger` and
@@ -106,8 +108,16 @@ INSTRUMENTS_SHARE = 0.01   # ...and more where that keeps them under this share 
                            # last logged frame has them too, on close: a short run gets its start and its end); at
                            # 10k particles 1% is every 60th frame, twice a second at 8 ms a frame: they are derived
                            # data, which the positions of every frame, recorded, give again
+SLAB_BYTES = 8 << 20       # the particles and forces go out alone whenever this much of them is buffered: their
+                           # slabs are then written again once Rerun lets go of them (lab.frame_slabs), where slabs
+                           # of FLUSH_BYTES were fresh memory for the first two flushes, and writing a frame into
+                           # fresh memory took about twice as long (packing a frame, over runs of 3,000 frames
+                           # at 1k particles: 58-65 us against 32-41; of 500 at 10k: 298-334 against 136-142).
+                           # Not smaller: a flush's first Rerun call after the steps costs several times the next
+                           # (a frame's logging at 10k: 415-423 us with 8 MiB, 478-483 with 4 MiB, 502-572 with
+                           # 32). Four sets at most: 32 MiB, not 128 (a recording at 10k: 42 MB less memory)
 FLUSH_FRAMES = 1000        # logged frames that go out together (send_columns) at most...
-FLUSH_BYTES = 32 << 20     # ...fewer when their particles and forces fill this (a frame at 1M particles: alone)...
+FLUSH_BYTES = 32 << 20     # ...fewer when the rest (the contacts, the state's keyframes) fill this...
                            # (what a full disk can cut: the batch being written)
 FLUSH_SECONDS = 2.0        # ...and whatever is buffered after this long (what a kill can lose), and on close
                            # (a flush's Rerun calls cost 4-13 ms, growing slowly with the frames: at 1k, 8 MiB was
@@ -303,7 +313,8 @@ class Recorder:
         self.logged_frames: list[int] = []
         self._log_seconds = 0.0
         self._sim_seconds = 0.0
-        self._frames_sent = 0              # logged frames handed to Rerun (flushed)
+        self._frames_sent = 0              # logged frames whose particles were handed to Rerun
+        self._flushed_frames = 0           # logged frames at the last flush of everything
         self._background_per_frame = None  # CPU seconds Rerun's threads spent a frame sent, as last read
         self._background_read_at = -math.inf
         self._last_wall = time.perf_counter()
@@ -438,7 +449,7 @@ class Recorder:
             if self._slabs is not None:  # another simulation's frames: sent before they are replaced
                 self._slabs.flush(self.rec)
             self._slabs = ParticleSlabs(sim.n, self.max_arrows, min(FLUSH_FRAMES, capacity_for(
-                sim.n, self.max_arrows, FLUSH_BYTES)))
+                sim.n, self.max_arrows, SLAB_BYTES)))
         sums = self._slabs.add(sim, frame, now, cells)  # ...and the state's sums, taken in the same pass
         picked = sim.picked
         if (picked, p) != self._radii_for:  # radii change only with the picked particle (and r0): logged then
@@ -471,11 +482,15 @@ class Recorder:
             self._state_log.log(sim)
         self._sim = sim
         self.logged_frames.append(frame)
+        if self._slabs.full:  # the particles and forces go out alone, ahead of the rest (SLAB_BYTES)
+            self._slabs.flush(self.rec)
+            self._frames_sent = len(self.logged_frames)
         # The run's own time since the last flush: the wall time, less what not_simulating() said was another's
         # (bench --recording's three runs then flush as a run alone does: Rerun's writer costs more per byte in
         # larger calls, lab.columns.SEND_BYTES)
         waited = time.perf_counter() - self._flushed_at
-        if (self._slabs.full or self._columns.nbytes + self._contacts.nbytes >= FLUSH_BYTES
+        if (len(self.logged_frames) - self._flushed_frames >= FLUSH_FRAMES
+                or self._columns.nbytes + self._contacts.nbytes >= FLUSH_BYTES
                 or waited - self._others_since_flush >= FLUSH_SECONDS
                 or (self.path is None and waited >= STREAM_SECONDS)):
             self._flush()
@@ -501,7 +516,7 @@ class Recorder:
         self._scalars.flush()
         self._scalars_and_speeds.flush()
         self._columns.flush()  # last: the state's commit marker is in it (lab.resume)
-        self._frames_sent = len(self.logged_frames)
+        self._frames_sent = self._flushed_frames = len(self.logged_frames)
         self._flushed_at = time.perf_counter()
         self._others_since_flush = 0.0
 

@@ -126,7 +126,7 @@ def cpu_seconds(proc) -> float:
 # ------------------------------------------------------------------------------------------------- the disk
 def small_disk():
     signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # a write past the limit then fails (EFBIG), as on a full disk
-    resource.setrlimit(resource.RLIMIT_FSIZE, (24_000_000, 24_000_000))  # two batches of frames (FLUSH_BYTES) and more
+    resource.setrlimit(resource.RLIMIT_FSIZE, (24_000_000, 24_000_000))  # about 1,000 frames at 30 x 30: full mid-run
 
 
 def test_a_full_disk_stops_the_recording_keeps_the_summary_and_leaves_a_repairable_partial(tmp_path):
@@ -204,10 +204,10 @@ def test_sigkill_leaves_a_partial_that_repair_recovers_with_every_frame_on_disk_
     # The repaired recording continues like any other, from its last frame whose state reached the disk.
     from lab.resume import logged_frames
     resumable = logged_frames(target)
-    from lab.frame_slabs import capacity_for
-    from lab.recorder import FLUSH_BYTES, FLUSH_FRAMES
-    batch = min(FLUSH_FRAMES, capacity_for(900, 2000, FLUSH_BYTES))  # frames a flush sends at 30 x 30
-    assert len(resumable) >= len(recovered) - batch   # all but the last flush's (its state may not be there)
+    from lab.recorder import FLUSH_FRAMES
+    # All but the last flush's (its state may not be there): a flush of everything sends FLUSH_FRAMES frames at
+    # most, and the particles may go out ahead of it (lab.recorder.SLAB_BYTES), never after
+    assert len(resumable) >= len(recovered) - FLUSH_FRAMES
     r = run_cli("run", "--from", target, "--frame", resumable[-1], "--frames", "2")
     assert r.returncode == 0, r.stderr
 

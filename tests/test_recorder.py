@@ -88,7 +88,8 @@ def test_frames_sent_in_many_batches_keep_their_own_positions(tmp_path, monkeypa
     # back as it was, whatever batch it went out in and whichever slab it was packed into. And a batch goes to
     # Rerun in calls of about SEND_BYTES: here three frames' particles, so a batch of 7 is three calls (3, 3, 1).
     import lab.columns as columns
-    monkeypatch.setattr(recorder_module, "FLUSH_FRAMES", 7)
+    from lab.frame_slabs import frame_bytes
+    monkeypatch.setattr(recorder_module, "SLAB_BYTES", 7 * frame_bytes(144, 2000))
     monkeypatch.setattr(columns, "SEND_BYTES", 3 * 10 * 144)  # positions (8 bytes) and class ids (2)
     particle_calls = []  # frames in each call that carried the particles
     component_columns = columns.component_columns
