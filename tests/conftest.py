@@ -2,6 +2,7 @@
 
 import os
 import pathlib
+import signal
 import subprocess
 import sys
 
@@ -10,6 +11,16 @@ import pytest
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 OUTPUT = pathlib.Path(os.environ.get("PARTICLE_LAB_TEST_OUTPUT", ROOT / "test-output"))
+
+
+@pytest.fixture(autouse=True, scope="session")
+def sigint_raises():
+    """Ctrl-C raises KeyboardInterrupt in the suite however it was started: a suite started in the background by a
+    shell without job control inherits SIGINT ignored, and a test that stops a billion-step call with SIGINT
+    (test_faults) then waited forever."""
+    if signal.getsignal(signal.SIGINT) == signal.SIG_IGN:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+    yield
 
 
 @pytest.fixture(scope="session")

@@ -44,8 +44,16 @@ def no_child_left_behind():
 
 
 def start(*args, preexec=None):
+    """The CLI in a child process, with the signal dispositions a run started from a terminal has."""
+    def child():
+        # A suite started in the background (`cmd &` without job control ignores SIGINT; nohup, SIGHUP) passes
+        # the ignored signals on, and the tests that stop a run with them would wait for nothing.
+        for s in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
+            signal.signal(s, signal.SIG_DFL)
+        if preexec is not None:
+            preexec()
     proc = subprocess.Popen([*PYTHON, *map(str, args)], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True, preexec_fn=preexec)
+                            text=True, preexec_fn=child)
     STARTED.append(proc)
     return proc
 
