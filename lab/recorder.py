@@ -109,10 +109,11 @@ INSTRUMENTS_SHARE = 0.01   # ...and more where that keeps them under this share 
                            # 10k particles 1% is every 60th frame, twice a second at 8 ms a frame: they are derived
                            # data, which the positions of every frame, recorded, give again
 SLAB_BYTES = 8 << 20       # the particles and forces go out alone whenever this much of them is buffered: their
-                           # slabs are then written again once Rerun lets go of them (lab.frame_slabs), where slabs
-                           # of FLUSH_BYTES were fresh memory for the first two flushes, and writing a frame into
-                           # fresh memory took about twice as long (packing a frame, over runs of 3,000 frames
-                           # at 1k particles: 58-65 us against 32-41; of 500 at 10k: 298-334 against 136-142).
+                           # slabs are then written again once Rerun lets go of them (lab.frame_slabs), where one
+                           # set held a whole flush (up to FLUSH_FRAMES, FLUSH_BYTES) and was fresh memory for the
+                           # first two flushes, and writing a frame into fresh memory took about twice as long
+                           # (packing a frame, over runs of 3,000 frames at 1k particles: 58-65 us against 32-41;
+                           # of 500 at 10k: 298-334 against 136-142).
                            # Not smaller: a flush's first Rerun call after the steps costs several times the next
                            # (a frame's logging at 10k: 415-423 us with 8 MiB, 478-483 with 4 MiB, 502-572 with
                            # 32). Four sets at most: 32 MiB, not 128 (a recording at 10k: 42 MB less memory)
