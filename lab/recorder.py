@@ -315,7 +315,6 @@ class Recorder:
         self._log_seconds = 0.0
         self._sim_seconds = 0.0
         self._frames_sent = 0              # logged frames whose particles were handed to Rerun
-        self._flushed_frames = 0           # logged frames at the last flush of everything
         self._background_per_frame = None  # CPU seconds Rerun's threads spent a frame sent, as last read
         self._background_read_at = -math.inf
         self._last_wall = time.perf_counter()
@@ -490,7 +489,7 @@ class Recorder:
         # (bench --recording's three runs then flush as a run alone does: Rerun's writer costs more per byte in
         # larger calls, lab.columns.SEND_BYTES)
         waited = time.perf_counter() - self._flushed_at
-        if (len(self.logged_frames) - self._flushed_frames >= FLUSH_FRAMES
+        if (len(self._scalars.frames) + len(self._scalars_and_speeds.frames) >= FLUSH_FRAMES  # a row a frame
                 or self._columns.nbytes + self._contacts.nbytes >= FLUSH_BYTES
                 or waited - self._others_since_flush >= FLUSH_SECONDS
                 or (self.path is None and waited >= STREAM_SECONDS)):
@@ -517,7 +516,7 @@ class Recorder:
         self._scalars.flush()
         self._scalars_and_speeds.flush()
         self._columns.flush()  # last: the state's commit marker is in it (lab.resume)
-        self._frames_sent = self._flushed_frames = len(self.logged_frames)
+        self._frames_sent = len(self.logged_frames)
         self._flushed_at = time.perf_counter()
         self._others_since_flush = 0.0
 
