@@ -13,6 +13,8 @@ symmetric, unrepresentative case. The time step is the one molecular dynamics us
 0.005 tau with tau = sigma sqrt(m / lambda) and sigma = r0 / 2^(1/6) (`lj_time_step`): the same physics at every
 size (a fixed dt would be 14 times too coarse for the 1M block, whose r0 is 10 times smaller). After the
 compile call, a warm-up of a few steps, then steps in calls of `steps_per_call` until `seconds` have passed.
+`bench_precision(n)` runs the scene in both precisions (Params.precision) in alternating rounds and gives their
+rates, the ratio and the mixed forces' error against float64 at one state (of the rms force: `force_errors`).
 Figures are wall-clock on a shared machine: compare rows of one run with each other, as ratios.
 """
 
@@ -24,7 +26,7 @@ import time
 
 import numpy as np
 
-from sim import Params, Simulation
+from sim import PRECISIONS, Params, Simulation
 
 DEFAULT_SIZES = (1_000, 10_000, 100_000, 1_000_000)
 
@@ -143,6 +145,33 @@ def bench_interrupt(n_particles: int, seconds: float = 6.0, rounds: int = 6, see
     return {"particles": sims[False].n, "steps_per_call": per_call, "pieces_per_call": -(-per_call //
             sims[True]._clock.piece()), "rate_one_piece": rates[False], "rate_pieces": rates[True],
             "ratio_pieces_one": rates[True] / rates[False]}
+
+
+def force_errors(forces, reference) -> tuple[float, float]:
+    """(max, rms) over the particles of |F - F_ref|, as fractions of the reference's rms force."""
+    rms = np.sqrt(np.mean(np.sum(reference ** 2, axis=1)))
+    err = np.linalg.norm(forces - reference, axis=1)
+    return float(err.max() / rms), float(np.sqrt(np.mean(err ** 2)) / rms)
+
+
+def bench_precision(n_particles: int, seconds: float = 4.0, rounds: int = 8, seed: int = 0) -> dict:
+    """The mixed precision against float64 on the bench scene (Params.precision), interleaved, and the mixed
+    forces' error at the float64 run's final state (`force_errors`)."""
+    sims = {}
+    for precision in PRECISIONS:
+        sim = bench_scene(n_particles, False, seed)
+        sim.apply_live(sim.params.replace(precision=precision))
+        sims[precision] = sim
+    rates = interleaved_rates(sims, seconds, rounds)
+    state = sims["float64"]
+    forces = {}
+    for precision in PRECISIONS:
+        state.apply_live(state.params.replace(precision=precision))
+        forces[precision] = state.forces()
+    worst, rms = force_errors(forces["mixed"], forces["float64"])
+    return {"particles": state.n, "rate_float64": rates["float64"], "rate_mixed": rates["mixed"],
+            "ratio_mixed_float64": rates["mixed"] / rates["float64"], "force_error_max": worst,
+            "force_error_rms": rms}
 
 
 def bench(sizes=DEFAULT_SIZES, seconds: float = 2.0, obstacles_compare=(10_000,), progress=None) -> list[dict]:

@@ -7,7 +7,9 @@ for the spring, in phase space, else the RMS position error against the same sce
 times smaller than the finest run; the energy error at the horizon and the largest over the run, and the energy
 the collisions put in, all over the energy in play) and cost (`cost_task`: seconds per step from interleaved,
 repeated, equally chunked timings, so doubling dt halves the cost per simulated second; also particle-steps/s).
-The `auto` time step's verlet row is one more row per scene (`mode` "auto"). It measures the order of
+The `auto` time step's verlet row is one more row per scene (`mode` "auto"), and the verlet sweep runs again in the
+mixed precision (Params.precision; `mode` "mixed", dashed on the chart; every row has its `precision`). It
+measures the order of
 convergence of every integrator on the smooth scenes over sim.scenes.ORDER_DTS, bisects the largest stable dt of
 every scene x integrator (`sim.scenes.stable`) and compares the `spring` scene with theory, and runs the
 reversibility test (sim.scenes.reversal_distances). Every run is an independent task on dask.distributed: a
@@ -69,19 +71,19 @@ def reference_task(scene: str, dt_min: float):
     return sim.pos.copy()
 
 
-def _time_steps(scene: str, integrator: str, dt: float, runs: dict) -> tuple[float, int]:
+def _time_steps(scene: str, integrator: str, dt: float, runs: dict, precision: str = "float64") -> tuple[float, int]:
     """(wall seconds, steps) of calls of COST_CALL steps, at least COST_STEPS of them and COST_BLOCK_S of wall time
     (a tiny scene's steps take nanoseconds: a block that short would time the machine's jitter), from the run
     kept in `runs` for this dt (a
     fresh one from the scene's start when there is none, or after a blow-up; a blown-up call is not counted: its
     guard replays the good steps, which would time the guard, not the steps)."""
     from sim import BlowUp
-    from sim.scenes import SCENES
+    from sim.scenes import make_run
     done, wall = 0, 0.0
     while done < COST_STEPS or wall < COST_BLOCK_S:
         fresh = dt not in runs
         if fresh:
-            runs[dt] = SCENES[scene].make(dt, integrator)
+            runs[dt] = make_run(scene, dt, integrator, precision)
             runs[dt].step(1)  # the first call (cache load, first force evaluation) outside the timing
         sim = runs[dt]
         t0 = time.perf_counter()
@@ -97,7 +99,7 @@ def _time_steps(scene: str, integrator: str, dt: float, runs: dict) -> tuple[flo
     return wall, done
 
 
-def cost_task(scene: str, integrator: str, dts):
+def cost_task(scene: str, integrator: str, dts, precision: str = "float64"):
     """Wall seconds per step for each dt of one scene x integrator: the least of interleaved timings (a round
     times every dt once, so a busy spell of a shared machine hits them alike), until COST_REPEATS rounds and
     COST_SECONDS per dt have been spent. Every dt is timed over the same calls of COST_CALL steps, so the
@@ -112,18 +114,20 @@ def cost_task(scene: str, integrator: str, dts):
         for dt in dts:
             if math.isinf(best[dt]) and rounds > 0:
                 continue  # blew up at once last round too
-            wall, steps = _time_steps(scene, integrator, dt, runs)
+            wall, steps = _time_steps(scene, integrator, dt, runs, precision)
             best[dt] = min(best[dt], wall / steps)
             spent[dt] += wall if math.isfinite(wall) else COST_SECONDS
         rounds += 1
-    return {"scene": scene, "integrator": integrator, "cost": best}
+    return {"scene": scene, "integrator": integrator, "precision": precision, "cost": best}
 
 
 def sweep_task(scene: str, integrator: str, dt: float, reference, label: str = "fixed"):
-    """One accuracy row (the cost is added from `cost_task`)."""
+    """One accuracy row (the cost is added from `cost_task`); `label` "mixed": in the mixed precision."""
     from sim.scenes import SCENES, accuracy_run
-    acc = accuracy_run(scene, integrator, dt, reference)
+    precision = "mixed" if label == "mixed" else "float64"
+    acc = accuracy_run(scene, integrator, dt, reference, precision)
     row = {"scene": scene, "integrator": integrator, "dt": acc.dt, "dt_requested": dt, "mode": label,
+           "precision": precision,
            "steps": acc.steps, "sim_time": acc.sim_time, "particles": SCENES[scene].make(acc.dt, integrator).n,
            "error": acc.error, "energy_drift": acc.energy_drift, "energy_error_max": acc.energy_error_max,
            "collision_gain": acc.collision_gain, "blowup": acc.blowup}
@@ -134,9 +138,9 @@ def sweep_task(scene: str, integrator: str, dt: float, reference, label: str = "
 
 def add_costs(rows, costs):
     """Into each row: cost per step, per simulated second, and particle-steps/s, from `cost_task` results."""
-    by_key = {(c["scene"], c["integrator"]): c["cost"] for c in costs}
+    by_key = {(c["scene"], c["integrator"], c["precision"]): c["cost"] for c in costs}
     for r in rows:
-        per_step = by_key[(r["scene"], r["integrator"])][r["dt"]]
+        per_step = by_key[(r["scene"], r["integrator"], r["precision"])][r["dt"]]
         r.update(cost_per_step_s=per_step, wall_per_sim_s=per_step / r["dt"],
                  particle_steps_per_s=r["particles"] / per_step)
 
@@ -231,6 +235,10 @@ def run_chart(scenes=("spring", "crystal", "drop"), integrators=INTEGRATORS, dts
         futures += [client.submit(sweep_task, s, "verlet", autos[s], refs[s], "auto", pure=False) for s in scenes]
         futures += [client.submit(cost_task, s, i, dts_of[s] + ((autos[s],) if i == "verlet" else ()), pure=False)
                     for s in scenes for i in integrators]
+        if "verlet" in integrators:  # the verlet sweep again in the mixed precision, costs and all
+            futures += [client.submit(sweep_task, s, "verlet", dt, refs[s], "mixed", pure=False)
+                        for s in scenes for dt in dts_of[s]]
+            futures += [client.submit(cost_task, s, "verlet", dts_of[s], "mixed", pure=False) for s in scenes]
         futures += [client.submit(order_task, s, i, refs[s], pure=False)
                     for s in scenes if s in ORDER_DTS for i in integrators]
         stab = [client.submit(stability_task, s, i, pure=False) for s in scenes for i in integrators]
@@ -381,6 +389,12 @@ def plot_work_precision(rows, scenes, integrators, out):
                 if pts:
                     x, y = zip(*sorted(pts))
                     ax.loglog(x, y, "o-", color=COLORS[integ], label=integ)
+            pts = [(r["wall_per_sim_s"], r[key]) for r in rows
+                   if r["scene"] == scene and r["mode"] == "mixed" and math.isfinite(r[key]) and r[key] > 0
+                   and math.isfinite(r["wall_per_sim_s"])]
+            if pts:
+                x, y = zip(*sorted(pts))
+                ax.loglog(x, y, "s--", color=COLORS["verlet"], mfc="none", label="verlet, mixed precision")
             for r in rows:
                 if r["scene"] == scene and r["mode"] == "auto" and math.isfinite(r[key]) and r[key] > 0:
                     ax.loglog([r["wall_per_sim_s"]], [r[key]], "*", ms=16, color="black",
@@ -453,7 +467,7 @@ def log_to_rerun(rows, stability, path):
     for (scene, integ, mode), rs in groups.items():
         rs.sort(key=lambda r: r["wall_per_sim_s"])
         pts = [[math.log10(r["wall_per_sim_s"]), math.log10(r["error"])] for r in rs]
-        color = COLORS[integ] if mode == "fixed" else "#000000"
+        color = "#000000" if mode == "auto" else COLORS[integ]
         rgb = [int(color[k:k + 2], 16) for k in (1, 3, 5)]
         rec.log(f"chart/{scene}/{integ}/{mode}", rr.Points2D(pts, labels=[f"dt={r['dt']:.3g}" for r in rs],
                                                               colors=[rgb], radii=0.03), static=True)

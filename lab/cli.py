@@ -31,7 +31,7 @@ import os
 import signal
 import sys
 
-from sim import INTEGRATORS, Params, matter
+from sim import INTEGRATORS, PRECISIONS, Params, matter
 
 EXIT_USAGE = 2
 EXIT_BLOWUP = 3
@@ -57,13 +57,15 @@ def _usage_error(message: str):
 PARAM_FLAGS = {
     "lambda": "lambda_", "r0": "r0", "force_limit": "force_limit", "gravity": "gravity", "friction": "friction",
     "spring_k": "spring_k", "spring_damping": "spring_damping", "spring_rest_length": "spring_rest_length",
-    "grid_size": "grid_size", "dt": "dt", "integrator": "integrator",
+    "grid_size": "grid_size", "dt": "dt", "integrator": "integrator", "precision": "precision",
 }
 
 
 def _add_param_args(p):
     p.add_argument("--grid-size", type=int, help="n for the n x n block (default 3)")
     p.add_argument("--integrator", choices=INTEGRATORS, help="time integrator (default verlet)")
+    p.add_argument("--precision", choices=PRECISIONS,
+                   help="the pair forces' arithmetic: float64 (default) or mixed (the law in float32)")
     p.add_argument("--dt", type=_dt_arg, help="time step in seconds, or 'auto' (see sim.timestep)")
     p.add_argument("--lambda", type=float, help="pair potential depth")
     p.add_argument("--r0", type=_r0_arg, help="equilibrium distance, or 'auto' (default: fits the block)")
@@ -553,11 +555,20 @@ def cmd_bench(args) -> int:
     if not args.json:
         print(HEADER)
     rows = bench(sizes, args.seconds, progress=None if args.json else (lambda r: print(format_row(r), flush=True)))
-    from .bench import bench_interrupt, bench_obstacles, bench_thermostat
+    from .bench import bench_interrupt, bench_obstacles, bench_precision, bench_thermostat
+    precisions = {}
+    for n in sizes:  # both precisions at every size, interleaved (the rows above are float64)
+        precisions[n] = bench_precision(n, seconds=max(1.0, 2 * args.seconds))
+        if not args.json:
+            _print_precision(precisions[n])
     pair = bench_obstacles(10_000) if 10_000 in sizes else None
     bath = bench_thermostat(10_000) if 10_000 in sizes else None
     cut = bench_interrupt(10_000) if 10_000 in sizes else None
     if args.json:
+        for r in rows:
+            mixed = precisions[r["particles"]] if r["particles"] in precisions else None
+            if mixed is not None and not r["obstacles"]:
+                r.update({f"precision_{k}": v for k, v in mixed.items() if k != "particles"})
         if pair is not None:  # the interleaved comparisons go with the 10k rows they compare
             for r in rows:
                 if r["particles"] == pair["particles"]:
@@ -578,6 +589,12 @@ def cmd_bench(args) -> int:
     return 0
 
 
+def _print_precision(r):
+    print(f"precision at {r['particles']:,d}, interleaved rounds: mixed {r['rate_mixed']:.3e}, float64 "
+          f"{r['rate_float64']:.3e} particle-steps/s, ratio {r['ratio_mixed_float64']:.3f}; mixed forces' error "
+          f"{r['force_error_max']:.1e} max, {r['force_error_rms']:.1e} rms (of the rms force)", flush=True)
+
+
 def _bench_vs_lammps(args, sizes) -> int:
     from .vs_lammps import find_lammps, vs_lammps
     if find_lammps() is None:
@@ -596,6 +613,8 @@ def _bench_vs_lammps(args, sizes) -> int:
         print(f"{r['particles']:>9,d}   {r['particle_lab_steps_per_s']:>12.3e}        {r['lammps_steps_per_s']:>12.3e}"
               f"    {r['ratio']:5.2f} ({spread})   {r['particle_lab_ke']:.4f}|{r['lammps_ke']:.4f}"
               f"     {r['particle_lab_pe']:.3f}|{r['lammps_pe']:.3f}")
+        print(f"{'(mixed)':>9}   {r['particle_lab_mixed_steps_per_s']:>12.3e}        {'':>12}    "
+              f"{r['ratio_mixed']:5.2f}          {r['particle_lab_mixed_ke']:.4f}        {r['particle_lab_mixed_pe']:.3f}")
     if len(rows) >= 2:
         print(f"cost per particle-step at {rows[-1]['particles']:,d} / at {rows[0]['particles']:,d}: "
               f"{rows[-1]['particle_lab_ns_per_step'] / rows[0]['particle_lab_ns_per_step']:.2f}")

@@ -16,12 +16,14 @@ HEAT_BATH_FIELDS = ("thermostat_target", "thermostat_tau")  # numeric, live; the
 NUMERIC_FIELDS = ("lambda_", "r0", "force_limit", "gravity", "friction", "spring_k", "spring_damping",
                   "spring_rest_length", "grid_size", "dt") + HEAT_BATH_FIELDS
 BOOL_FIELDS = ("gravity_on", "boundary_on", "obstacles_on", "show_partition", "thermostat_on")
+CHOICE_FIELDS = ("integrator", "precision")  # a combo each: a name from Params' choices
 LABELS = {
     "lambda_": "lambda", "r0": "r0", "force_limit": "force limit", "gravity": "gravity constant",
     "friction": "friction", "spring_k": "spring stiffness", "spring_damping": "spring damping",
     "spring_rest_length": "spring natural length", "grid_size": "grid size", "dt": "time step",
     "gravity_on": "Add Gravity", "boundary_on": "Add boundary", "obstacles_on": "Add obstacles",
-    "show_partition": "Show partition", "integrator": "integrator", "thermostat_on": "Heat bath",
+    "show_partition": "Show partition", "integrator": "integrator", "precision": "precision",
+    "thermostat_on": "Heat bath",
     "thermostat_target": "bath temperature", "thermostat_tau": "bath time constant",
 }
 
@@ -44,7 +46,7 @@ def parse(field: str, text):
         if isinstance(text, bool):
             return text
         raise ValueError(f"{field} = {text!r}: must be True or False")
-    if field == "integrator":
+    if field in CHOICE_FIELDS:
         return str(text)
     raw = str(text).strip()
     if field == "r0" and raw.lower() in ("", "auto", "none"):

@@ -20,11 +20,11 @@ nearest LAMMPS feature it maps to (MAPPED): the lab's collision rule at the floo
 walls and ceiling (a particle past a face is projected onto it, its old normal velocity reversed and scaled by
 the friction; `fix wall/reflect` mirrors it with its new velocity, elastic), friction below 1 (wall/reflect has
 none), the box obstacles (`fix wall/region` with a stiff harmonic wall), the drag spring (`fix spring tether`,
-without the spring's damping), the heat bath (`fix temp/csvr`: the same method, Bussi's, its own random draws)
-and an integrator other than velocity Verlet. Without `approximate`, `export` raises `Unsupported` with those
-lines and writes nothing; with it, every one is mapped and listed in the script's header. The exact part is the
-pair law, gravity and the integration: a scene whose particles touch no wall agrees to rounding (a test runs
-both on 1 and 2 MPI ranks).
+without the spring's damping), the heat bath (`fix temp/csvr`: the same method, Bussi's, its own random draws),
+an integrator other than velocity Verlet and the mixed precision (LAMMPS' table is in double precision). Without
+`approximate`, `export` raises `Unsupported` with those lines and writes nothing; with it, every one is mapped and
+listed in the script's header. The exact part is the pair law, gravity and the integration: a scene whose
+particles touch no wall agrees to rounding (a test runs both on 1 and 2 MPI ranks).
 """
 
 from __future__ import annotations
@@ -80,6 +80,9 @@ def unsupported(params, picked=None) -> list[str]:
                      "draws: the same temperature, another trajectory)")
     if params.integrator != "verlet":
         lines.append(f"integrator {params.integrator}: LAMMPS integrates with velocity Verlet (fix nve)")
+    if params.precision != "float64":
+        lines.append(f"precision {params.precision}: LAMMPS' pair style table computes in double precision (the "
+                     "lab's float64 forces)")
     return lines
 
 

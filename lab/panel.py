@@ -3,8 +3,8 @@
 Contract. `Panel(params, steps_per_frame, vsync, scene)` builds a window with the canvas (drawn by
 `lab.renderer.SceneRenderer` into a float32 buffer that a raw texture shows in place) and, under it, a live energy
 plot and the speed histogram with the 2D Maxwell-Boltzmann curve at the measured temperature; on the right the
-controls: an edit box per numeric attribute, the four checkboxes, the integrator, the scene (seed demo, solid,
-liquid, gas), steps per frame (auto or a number), Restart, Pause/Resume, Step and Reverse, the rewind slider
+controls: an edit box per numeric attribute, the four checkboxes, the integrator, the precision, the scene (seed
+demo, solid, liquid, gas), steps per frame (auto or a number), Restart, Pause/Resume, Step and Reverse, the rewind slider
 (the last seconds of states: scrubbing pauses and shows one, Resume goes on from it), Save and Load (a snapshot
 file, or a recording at a frame, named in the box beside them), the heat bath (on/off, Heat,
 Cool, its temperature and time constant), a Record toggle (to a file or a spawned Rerun viewer), the statistics
@@ -28,7 +28,7 @@ The canvas grows and shrinks with the window (`follow_window`: what is left besi
 BELOW_CANVAS_PX); the wheel over it zooms about the pointer, a drag that starts on empty space pans, "Fit all"
 (key f) shows every particle and "Box" (key h) the box again (PanelModel's view).
 Item tags are stable for tests: `input:<field>`, `msg:<field>`, `mark:<field>`, `check:<field>`, `input:integrator`,
-`input:steps_per_frame`, `input:speed`, `input:scene`, `msg:scene`, `button:restart`, `button:defaults`,
+`input:precision`, `input:steps_per_frame`, `input:speed`, `input:scene`, `msg:scene`, `button:restart`, `button:defaults`,
 `button:pause`, `button:step`, `button:fit`, `button:home`,
 `button:heat`, `button:cool`, `button:reverse`, `slider:rewind`, `button:save`, `button:load`,
 `input:snapshot`, `input:snapshot_frame`, `text:snapshot`, `check:record`, `radio:record_to`, `text:record`, `text:stats`, `text:status`,
@@ -43,9 +43,9 @@ import pathlib
 import sys
 import time
 
-from sim import INTEGRATORS, Params
+from sim import INTEGRATORS, PRECISIONS, Params
 
-from .controls import BOOL_FIELDS, HEAT_BATH_FIELDS, LABELS, NUMERIC_FIELDS, tooltip
+from .controls import BOOL_FIELDS, CHOICE_FIELDS, HEAT_BATH_FIELDS, LABELS, NUMERIC_FIELDS, tooltip
 from .panel_model import CANVAS_PX, EDIT_FIELDS, PanelModel
 from .raster import blank
 from .renderer import SceneRenderer
@@ -172,12 +172,14 @@ class Panel:
             with dpg.group(horizontal=True):
                 for field in row:
                     self._add_checkbox(field, width=150)
-        with dpg.group(horizontal=True):
-            dpg.add_text(f"{'integrator':<22}")
-            dpg.add_combo(list(INTEGRATORS), tag="input:integrator", default_value=model.shown_value("integrator"),
-                          width=160, callback=self._on_edit, user_data="integrator")
-            self._add_mark("integrator")
-        self._add_tooltip("input:integrator", "integrator")
+        with dpg.group(horizontal=True):  # one row for both: the column's height is spoken for
+            dpg.add_text(f"{'integrator, precision':<22}")
+            for field, choices, width in (("integrator", INTEGRATORS, 130), ("precision", PRECISIONS, 80)):
+                dpg.add_combo(list(choices), tag=f"input:{field}", default_value=model.shown_value(field),
+                              width=width, callback=self._on_edit, user_data=field)
+                self._add_mark(field)
+        for field in CHOICE_FIELDS:
+            self._add_tooltip(f"input:{field}", field)
         with dpg.group(horizontal=True):
             dpg.add_text(f"{'scene':<22}")
             dpg.add_combo(list(SCENE_CHOICES), tag="input:scene", default_value=model.scene, width=160,
@@ -463,7 +465,7 @@ class Panel:
         if field in BOOL_FIELDS:
             tag = f"check:{field}"
         else:
-            tag = f"input:{field}"  # the edit boxes and the integrator's combo
+            tag = f"input:{field}"  # the edit boxes and the combos (integrator, precision)
         self.dpg.set_value(tag, self.model.shown_value(field))
         self._show_message(field)
         if field in ("lambda_", "r0", "force_limit"):

@@ -74,7 +74,7 @@ from sim import BlowUp, Params, Simulation
 from sim import snapshot
 from sim.watchdog import Watchdog
 
-from .controls import BOOL_FIELDS, NUMERIC_FIELDS, Controls
+from .controls import BOOL_FIELDS, CHOICE_FIELDS, NUMERIC_FIELDS, Controls
 from .history import History
 from .instrument_plots import PotentialPlot, SpeedPlot, potential_plot, speed_plot
 from .raster import View
@@ -105,7 +105,7 @@ READOUT_FREE_S = 0.02       # a read-out dearer than this (psi6 and the pair sum
 READOUT_SHARE = 0.1         # ...waits until it is at most this share of the wall time since the last one
 ENERGY_HISTORY = 600        # samples kept for the plot (40 s at 15 Hz)
 FPS_WINDOW = 60             # frames the fps is averaged over
-EDIT_FIELDS = NUMERIC_FIELDS + BOOL_FIELDS + ("integrator",)
+EDIT_FIELDS = NUMERIC_FIELDS + BOOL_FIELDS + CHOICE_FIELDS
 ENERGY_SERIES = ("conserved", "kinetic", "potential")  # total + ledger, kinetic, potential + gravity
 RECORD_TO = ("file", "viewer")
 HEAT_FACTOR = 1.25             # one press of Heat (Cool): the bath's target times (divided by) this
@@ -200,7 +200,8 @@ class PanelModel:
     # ------------------------------------------------------------------------------------------- edits
     def edit(self, field: str, value) -> tuple[bool, str]:
         """One edit as a person makes it: text for the numeric fields, a bool for the checkboxes, a name for the
-        integrator. Returns (ok, message) and keeps the message in `messages[field]`."""
+        integrator and the precision (CHOICE_FIELDS). Returns (ok, message) and keeps the message in
+        `messages[field]`."""
         self.settle()  # a live edit changes the simulation: never under a background step
         ok, msg = self._controls.edit(field, value)
         self.messages[field] = Message(msg, error=not ok)
@@ -208,7 +209,7 @@ class PanelModel:
 
     def shown_value(self, field: str):
         """What the field's widget shows: the value Restart will use (text for the numeric fields)."""
-        if field in BOOL_FIELDS or field == "integrator":
+        if field in BOOL_FIELDS or field in CHOICE_FIELDS:
             return getattr(self._controls.desired, field)
         return self._controls.text_of(field)
 

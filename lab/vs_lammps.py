@@ -2,7 +2,8 @@
 
 Contract. For each size, the same scene runs in both codes, one after the other, `repeats` times; the report
 gives medians of particle-steps/s, their ratio, and the physics after the run from both (kinetic and potential
-energy per particle in LJ units) so a reader can check it is the same physics.
+energy per particle in LJ units) so a reader can check it is the same physics. particle-lab runs each repeat in
+both precisions (Params.precision: `particle_lab_mixed_steps_per_s`, `ratio_mixed`, and its energies).
 
 The scene: an n x n square-lattice block at spacing r0 in the closed unit box (reflecting walls, no gravity, no
 obstacles), the pair law of this project with cutoff 2 r0, velocity Verlet, time step 0.005 tau, a small random
@@ -48,9 +49,9 @@ def find_lammps():
     return mpiexec, lmp
 
 
-def scene(n: int, seed: int = 7):
+def scene(n: int, seed: int = 7, precision: str = "float64"):
     params = Params(grid_size=n, gravity_on=False, obstacles_on=False, boundary_on=True, friction=1.0,
-                    force_limit=1e12)
+                    force_limit=1e12, precision=precision)
     params = params.replace(dt=lj_time_step(params))
     sim = Simulation(params)
     rng = np.random.default_rng(seed)
@@ -107,10 +108,10 @@ def run_lammps(sim, steps, ranks, workdir):
             "temp": float(last[1]), "pe_per_particle": float(last[2]), "ke_per_particle": float(last[3])}
 
 
-def run_ours(n, steps):
-    sim = scene(n)
+def run_ours(n, steps, precision="float64"):
+    sim = scene(n, precision=precision)
     sim.step(1)  # compile / load numba's cache outside the timing
-    sim = scene(n)
+    sim = scene(n, precision=precision)
     sim.step(0, count_frame=False)  # the set-up (first list, first forces): LAMMPS' loop time leaves it out too
     t0 = time.perf_counter()
     left = steps
@@ -139,14 +140,17 @@ def vs_lammps(sizes=(10_000, 1_000_000), repeats: int = 3, progress=print) -> li
     for n_particles in sizes:
         n = int(round(math.sqrt(n_particles)))
         steps = steps_for_size(n * n)
-        ours, theirs = [], []
+        ours, mixed, theirs = [], [], []
         with tempfile.TemporaryDirectory() as tmp:
             for k in range(repeats):
                 ours.append(run_ours(n, steps))
+                mixed.append(run_ours(n, steps, "mixed"))
                 theirs.append(run_lammps(scene(n), steps, ranks, tmp))
                 if progress:
                     progress(f"{n * n:>9,d} particles, repeat {k + 1}/{repeats}: particle-lab "
-                             f"{ours[-1]['particle_steps_per_s']:.3e}, LAMMPS {theirs[-1]['particle_steps_per_s']:.3e}")
+                             f"{ours[-1]['particle_steps_per_s']:.3e} (mixed precision "
+                             f"{mixed[-1]['particle_steps_per_s']:.3e}), LAMMPS "
+                             f"{theirs[-1]['particle_steps_per_s']:.3e}")
         med = lambda rs, key: statistics.median(r[key] for r in rs)
         rows.append({
             "particles": n * n, "steps": steps, "repeats": repeats, "cores": ranks,
@@ -156,6 +160,9 @@ def vs_lammps(sizes=(10_000, 1_000_000), repeats: int = 3, progress=print) -> li
             # Each repeat's own ratio (its two runs ran back to back): how much one noisy moment can move it.
             "ratio_per_repeat": [a["particle_steps_per_s"] / b["particle_steps_per_s"] for a, b in zip(ours, theirs)],
             "particle_lab_ns_per_step": 1e9 / med(ours, "particle_steps_per_s"),
+            "particle_lab_mixed_steps_per_s": med(mixed, "particle_steps_per_s"),
+            "ratio_mixed": med(mixed, "particle_steps_per_s") / med(theirs, "particle_steps_per_s"),
+            "particle_lab_mixed_ke": mixed[-1]["ke_per_particle"], "particle_lab_mixed_pe": mixed[-1]["pe_per_particle"],
             "particle_lab_ke": ours[-1]["ke_per_particle"], "lammps_ke": theirs[-1]["ke_per_particle"],
             "particle_lab_pe": ours[-1]["pe_per_particle"], "lammps_pe": theirs[-1]["pe_per_particle"],
             "particle_lab_temp": ours[-1]["temp"], "lammps_temp": theirs[-1]["temp"],

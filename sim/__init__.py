@@ -15,12 +15,13 @@ from .collision import CollisionEvents, handle_collision, handle_collision_refer
 from .forces import PairLaw, pair_law
 from .guard import BlowUp
 from .ledger import EnergyTerms, StepStats
-from .params import INTEGRATORS, LIVE_FIELDS, RESTART_FIELDS, Params, default_spacing
+from .params import INTEGRATORS, LIVE_FIELDS, PRECISIONS, RESTART_FIELDS, Params, default_spacing
 from .partition import Grid
 from .shapes import Plane2D, Rect, Shape2D
 from .simulation import FORCE_PATHS, Simulation
 
 __all__ = ["Params", "Simulation", "BlowUp", "Shape2D", "Plane2D", "Rect", "handle_collision",
-           "handle_collision_reference", "INTEGRATORS", "LIVE_FIELDS", "RESTART_FIELDS", "default_spacing",
+           "handle_collision_reference", "INTEGRATORS", "PRECISIONS", "LIVE_FIELDS", "RESTART_FIELDS",
+           "default_spacing",
            "StepStats", "EnergyTerms", "CollisionEvents", "Grid", "PairLaw", "pair_law", "Integrator", "ForcePath",
            "FORCE_PATHS"]

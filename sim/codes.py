@@ -1,4 +1,5 @@
-"""The named choices the kernels branch on, with one source each: integrator, force path, shape kind, status.
+"""The named choices the kernels branch on, with one source each: integrator, force path, precision, shape kind,
+status.
 
 Contract. Each is an `IntEnum`; numba compiles a comparison with a member (`mode == Integrator.VERLET`) to a
 constant, so kernels branch on names, not literals. The user-facing spelling of a member is its lower-case name
@@ -25,6 +26,14 @@ class ForcePath(IntEnum):
     BRUTE = 0
     CELLS = 1
     NEIGHBOR_LIST = 2
+
+
+class Precision(IntEnum):
+    """How the neighbour list's pair kernel computes a pair's force: all in float64, or the law in float32 on
+    separations taken in float64 and narrowed (exact to float32's relative precision in any box), the sums into
+    float64 (sim.neighbors)."""
+    FLOAT64 = 0
+    MIXED = 1
 
 
 class ShapeKind(IntEnum):

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 from numba import njit, prange
 
-from .codes import StepStatus
+from .codes import Precision, StepStatus
 from .collision import Motion, PassResult, collide_particle, collider, is_sane, record_hit
 from .force_paths import add_spring
 from .forces import Spring
@@ -144,6 +144,7 @@ def advance_verlet_sorted(s, ws, p, bath, nsteps, stats, sums=False):
     nl = ws.nlist
     st = nl.status[0]
     half = 0.5 * p.skin
+    mixed = p.precision == Precision.MIXED
     if not st.slots_current:
         if st.valid:
             gather(s.pos, order, slots.pos)
@@ -162,7 +163,7 @@ def advance_verlet_sorted(s, ws, p, bath, nsteps, stats, sums=False):
             resort_and_rebuild(ws, s.old_pos, s.old_vel, p)
             sp = slot_of(order, spring.particle)
         more = step + 1 < nsteps
-        clamps, pair_energy, pair_virial, summed = listed_pair_forces(ws, p.law, sums and not more)
+        clamps, pair_energy, pair_virial, summed = listed_pair_forces(ws, p.law, sums and not more, mixed)
         if sp >= 0:
             slots.force[sp, 1] -= p.gravity  # as on every path: pair, then gravity, then the spring
         add_spring(in_slots, Spring(sp, spring.tx, spring.ty, spring.k, spring.damping, spring.rest), 0.0, False)

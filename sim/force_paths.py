@@ -16,7 +16,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
-from .codes import ForcePath
+from .codes import ForcePath, Precision
 from .forces import brute_pair_forces, grid_pair_forces, spring_force
 from .neighbors import gather_and_check, gather_cells, listed_pair_forces, rebuild_list
 from .partition import grid_geometry, set_obstacle_grid, sort_into_cells
@@ -73,7 +73,7 @@ def compute_forces(s, ws, p, kick=0.0):
     kicked = False
     if p.path == ForcePath.BRUTE:
         set_obstacle_grid(ws.obstacles, grid_geometry(s.pos, p.cutoff, p.max_cells))
-        clamps = brute_pair_forces(s.pos, p.law, s.force)
+        clamps = brute_pair_forces(s.pos, p.law, s.force, p.precision == Precision.MIXED)
         add_gravity(s.force, p.gravity)
     elif p.path == ForcePath.NEIGHBOR_LIST:
         fresh = False
@@ -82,7 +82,7 @@ def compute_forces(s, ws, p, kick=0.0):
             fresh = gather_and_check(s.pos, ws.sort.order, ws.nlist.ref_pos, ws.slots.pos) <= half * half
         if not fresh:
             rebuild_list(s.pos, ws, p)
-        clamps, _, _, _ = listed_pair_forces(ws, p.law, np.bool_(False))  # a bool, not a literal: sim.integrators
+        clamps, _, _, _ = listed_pair_forces(ws, p.law, np.bool_(False), p.precision == Precision.MIXED)  # a bool, not a literal: sim.integrators
         scatter_and_kick(ws.slots.force, ws.sort.order, p.gravity, s.force, s.vel, kick)
         kicked = True
     else:

@@ -168,6 +168,28 @@ def limited(ff, r2, limit2):
     return ff, False
 
 
+@njit(cache=True, inline="always")
+def mixed_law(lam, c, limit2):
+    """The float32 constants of mixed_ff: 12 lambda, r0^2, 2 G_c and limit^2 (capped at float32's largest)."""
+    return np.float32(12.0 * lam), np.float32(c.r0sq), np.float32(2.0 * c.g_c), np.float32(min(limit2, 3.0e38))
+
+
+@njit(cache=True, inline="always")
+def mixed_ff(r2, l12, r0sq, gc2, limit2_32, limit2):
+    """pair_ff and the force limit (`limited`) in float32, of r2 (float64) narrowed; the float32 constants are
+    mixed_law's. Returns (ff as float64, clamped). The clamp's rare branch is in float64 (limit^2 / r^2 of a
+    close pair overflows float32), so a clamped pair's force is the limit to float64's precision."""
+    r2_32 = np.float32(r2)
+    inv = np.float32(1.0) / r2_32
+    x = r0sq * inv
+    x3 = x * x * x
+    ff = l12 * (x3 * x3 - x3) * inv + gc2
+    if ff * ff * r2_32 > limit2_32:
+        lim = np.sqrt(limit2 / r2)
+        return (lim if ff > np.float32(0.0) else -lim), True
+    return np.float64(ff), False
+
+
 @njit(cache=True)
 def limited_energy(r, law):
     """U_L(r) of the clamped law, 0 at and beyond the cutoff 2 r0."""
@@ -227,14 +249,16 @@ def grid_pair_forces(spos, scell, cell_start, grid, law, sforce):
 
 
 @njit(cache=True, parallel=True, error_model="numpy")
-def brute_pair_forces(pos, law, force):
-    """The same pair forces by looking at all N^2 pairs (the reference path)."""
+def brute_pair_forces(pos, law, force, mixed=False):
+    """The same pair forces by looking at all N^2 pairs (the reference path; `mixed`: the law in float32,
+    mixed_ff, as sim.neighbors' kernel does, for the brute-force path of a small run)."""
     lam = law.lam
     c = smoothing(lam, law.r0)
     r0sq = c.r0sq
     rc2 = c.rc2
     g_c = c.g_c
     limit2 = law.limit * law.limit
+    l12_32, r0sq_32, gc2_32, limit2_32 = mixed_law(lam, c, limit2)
     n = pos.shape[0]
     clamps = 0
     for i in prange(n):
@@ -247,7 +271,10 @@ def brute_pair_forces(pos, law, force):
             dy = yi - pos[j, 1]
             r2 = dx * dx + dy * dy
             if r2 < rc2 and j != i:
-                ff, hit = limited(pair_ff(r2, lam, r0sq, g_c), r2, limit2)
+                if mixed:
+                    ff, hit = mixed_ff(r2, l12_32, r0sq_32, gc2_32, limit2_32, limit2)
+                else:
+                    ff, hit = limited(pair_ff(r2, lam, r0sq, g_c), r2, limit2)
                 fx += ff * dx
                 fy += ff * dy
                 if hit:

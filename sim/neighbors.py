@@ -34,7 +34,8 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit, prange
 
-from .forces import grid_pair_forces, limited, pair_energy_and_virial, pair_energy_limited, pair_ff, smoothing
+from .forces import (grid_pair_forces, limited, mixed_ff, mixed_law, pair_energy_and_virial, pair_energy_limited,
+                     pair_ff, smoothing)
 from .partition import (CellSort, Grid, axis_cell, build_cells, grid_geometry, neighbour_rows, row_span,
                         set_obstacle_grid)
 
@@ -119,14 +120,19 @@ def build_list(spos, scell, cell_start, grid, rl2, nl):
 
 
 @njit(cache=True, inline="always")
-def _block_forces(spos, flat, first, cnt, force, sd, lo, hi, law, c, limit2, sums):
+def _block_forces(spos, flat, first, cnt, force, sd, lo, hi, law, c, limit2, sums, mixed):
     """One thread block's rows of half_list_forces; returns (clamped pairs, pair energy, pair virial). Inlined
-    into its two call sites with `sums` a constant, so the compiler removes the sums from the loop that does
-    not take them (a branch tested per pair cost 10-20% of the whole step: `benchmarks/interleaved.py`)."""
+    into its call sites with `sums` and `mixed` constants, so the compiler removes the sums from the loop that
+    does not take them (a branch tested per pair cost 10-20% of the whole step: `benchmarks/interleaved.py`) and
+    keeps one law. `mixed` (sim.codes.Precision.MIXED): the law in float32 (sim.forces.mixed_ff) on r^2 taken
+    in float64 from the float64 positions, so a separation is exact to float32's precision whatever the box size
+    (absolute float32 coordinates in a box 1,000 r0 wide leave 14 bits); which pairs lie within the cutoff, the
+    energy and the sums stay float64."""
     lam = law.lam
     r0sq = c.r0sq
     rc2 = c.rc2
     g_c = c.g_c
+    l12_32, r0sq_32, gc2_32, limit2_32 = mixed_law(lam, c, limit2)
     hits = 0
     e_block = 0.0
     w_block = 0.0
@@ -143,7 +149,10 @@ def _block_forces(spos, flat, first, cnt, force, sd, lo, hi, law, c, limit2, sum
             dx = xi - spos[m, 0]
             dy = yi - spos[m, 1]
             r2 = dx * dx + dy * dy
-            ff, hit = limited(pair_ff(r2, lam, r0sq, g_c), r2, limit2)  # a rare, well-predicted branch
+            if mixed:
+                ff, hit = mixed_ff(r2, l12_32, r0sq_32, gc2_32, limit2_32, limit2)
+            else:
+                ff, hit = limited(pair_ff(r2, lam, r0sq, g_c), r2, limit2)  # a rare, well-predicted branch
             hits += 1 if hit and r2 < rc2 else 0
             # Pairs between rc and rc + skin get zero, by a select rather than a branch: which side of rc a
             # listed pair is on is a coin toss, and a mispredicted branch costs more than the arithmetic.
@@ -172,10 +181,11 @@ def _block_forces(spos, flat, first, cnt, force, sd, lo, hi, law, c, limit2, sum
 # contract (fused multiply-add) and arcp (x / y as x * (1 / y)) only: no reassociation, so sums keep their order
 # and the result stays deterministic. error_model="numpy" as for every pair kernel (sim.forces).
 @njit(cache=True, parallel=True, fastmath={"contract", "arcp"}, error_model="numpy")
-def half_list_forces(spos, nl, law, force, sums=False):
+def half_list_forces(spos, nl, law, force, sums=False, mixed=False):
     """Pair forces from the half list into force (slot order). Returns (clamped pairs, pair energy, pair
     virial): with `sums` the pair energy U_L and the virial r . F of the same pairs are summed in the same pass
-    (what the recorder and the panel read after a call: no pass of their own), else both are 0."""
+    (what the recorder and the panel read after a call: no pass of their own), else both are 0. `mixed`: the
+    law in float32 (see _block_forces)."""
     flat = nl.flat
     first = nl.first
     cnt = nl.cnt
@@ -198,10 +208,19 @@ def half_list_forces(spos, nl, law, force, sums=False):
         for m in range(spans[t, 1] - hi):
             sd[m, 0] = 0.0
             sd[m, 1] = 0.0
-        if sums:
-            hits, e_block, w_block = _block_forces(spos, flat, first, cnt, force, sd, lo, hi, law, c, limit2, True)
+        if mixed:
+            if sums:
+                hits, e_block, w_block = _block_forces(spos, flat, first, cnt, force, sd, lo, hi, law, c, limit2,
+                                                       True, True)
+            else:
+                hits, e_block, w_block = _block_forces(spos, flat, first, cnt, force, sd, lo, hi, law, c, limit2,
+                                                       False, True)
+        elif sums:
+            hits, e_block, w_block = _block_forces(spos, flat, first, cnt, force, sd, lo, hi, law, c, limit2, True,
+                                                   False)
         else:
-            hits, e_block, w_block = _block_forces(spos, flat, first, cnt, force, sd, lo, hi, law, c, limit2, False)
+            hits, e_block, w_block = _block_forces(spos, flat, first, cnt, force, sd, lo, hi, law, c, limit2, False,
+                                                   False)
         clamps += hits
         energy += e_block
         virial += w_block
@@ -359,15 +378,15 @@ def resort_and_rebuild(ws, old_pos, old_vel, p):
 
 
 @njit(cache=True)
-def listed_pair_forces(ws, law, sums=False):
+def listed_pair_forces(ws, law, sums=False, mixed=False):
     """Pair forces over the neighbour list into ws.slots.force (slot order). With an incomplete list (overflow)
-    the cell list over the list's (larger) cells is used, still exact. Returns (clamped pairs, pair energy,
-    pair virial, whether the two sums were taken): with `sums` and a valid list they come from the same pass
-    (half_list_forces); the fallback does not take them (NaN, False)."""
+    the cell list over the list's (larger) cells is used, still exact (and float64). Returns (clamped pairs,
+    pair energy, pair virial, whether the two sums were taken): with `sums` and a valid list they come from the
+    same pass (half_list_forces, `mixed` its precision); the fallback does not take them (NaN, False)."""
     st = ws.nlist.status[0]
     slots = ws.slots
     if st.valid:
-        clamps, energy, virial = half_list_forces(slots.pos, ws.nlist, law, slots.force, sums)
+        clamps, energy, virial = half_list_forces(slots.pos, ws.nlist, law, slots.force, sums, mixed)
         return clamps, energy, virial, sums
     grid = Grid(0, 0, st.ncx, st.ncy, 0.0)  # the fallback reads only the list grid's shape
     return grid_pair_forces(slots.pos, slots.cell, ws.sort.cell_start, grid, law, slots.force), np.nan, np.nan, False

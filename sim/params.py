@@ -1,5 +1,5 @@
-"""The 14 attributes of the seed's particle system, plus the integrator and the heat bath, validated where they
-enter.
+"""The 14 attributes of the seed's particle system, plus the integrator, the heat bath and the pair kernel's
+precision, validated where they enter.
 
 Contract: a `Params` is immutable and always valid. Constructing one with a bad value (NaN, inf, a value outside
 its range, a wrong type, an unknown integrator) raises `ValueError` whose message names the field and its
@@ -11,7 +11,7 @@ simulated time. Energies are in mass * length^2 / s^2.
 
 Which fields apply when (seed section I): `dt`, `gravity_on`, `gravity` and `show_partition` apply at once to a
 running simulation; `friction`, `spring_k`, `spring_damping`, `spring_rest_length` and the heat bath
-(`thermostat_on`, `thermostat_target`, `thermostat_tau`) are also safe to apply live (they change no array shape
+(`thermostat_on`, `thermostat_target`, `thermostat_tau`) and `precision` are also safe to apply live (they change no array shape
 and no initial condition). Everything else (`lambda_`, `r0`, `force_limit`, `boundary_on`, `obstacles_on`,
 `grid_size`, `integrator`, `seed`) applies on restart. `LIVE_FIELDS` and `RESTART_FIELDS` say so for the panel.
 """
@@ -23,9 +23,10 @@ import math
 import numbers
 from dataclasses import dataclass, field, fields
 
-from .codes import Integrator, names
+from .codes import Integrator, Precision, names
 
 INTEGRATORS = names(Integrator)
+PRECISIONS = names(Precision)
 
 # 2000 x 2000 = 4M particles needs roughly 1 GB of state and work arrays; more is not a lab on a 24 GiB laptop.
 MAX_GRID_SIZE = 2000
@@ -106,6 +107,11 @@ class Params:
         False, "Colour particles by partition cell and draw the grid.", when="live")
     integrator: str = field(default="verlet", metadata=dict(
         kind="choice", choices=INTEGRATORS, doc="Time integration method.", when="restart"))
+    precision: str = field(default="float64", metadata=dict(
+        kind="choice", choices=PRECISIONS, when="live",
+        doc="The pair forces' arithmetic on the neighbour list (16 particles and more): float64, or mixed (the "
+            "pair law in float32 on separations exact to float32's precision; positions, velocities, "
+            "integration, collisions and the energy sums stay float64)."))
     thermostat_on: bool = _bool_field(
         False, "Heat bath (stochastic velocity rescaling, sim.thermostat) at thermostat_target.", when="live")
     thermostat_target: float = _number_field(

@@ -4,7 +4,8 @@ Contract. `SCENES[name]` is a `Scene`: `make(dt, integrator)` returns a ready Si
 simulated time every run goes to, and `exact(t)` / `exact_vel(t)` (where there is one) the closed-form positions
 and velocities. `horizon_steps(horizon, dt)` is (steps, the time step that makes them end exactly at the horizon):
 every run of the chart ends at its horizon, or the error would measure a time offset, not the integrator.
-`accuracy_run(scene, integrator, dt, reference)` runs one scene to its horizon and returns an `Accuracy`: the
+`accuracy_run(scene, integrator, dt, reference, precision)` runs one scene (`make_run`: its pair forces in
+`precision`, Params.precision) to its horizon and returns an `Accuracy`: the
 error (for the spring the phase-space distance |(x, v / omega) - exact| in length units, which, unlike the
 position alone, does not pass through zero where the error's phase and amplitude parts cancel; else the RMS
 position error against `reference`), and the energy error, final and largest over the run, with the energy the
@@ -169,11 +170,19 @@ class Accuracy(NamedTuple):
     blowup: str
 
 
-def accuracy_run(scene: str, integrator: str, dt: float, reference=None) -> Accuracy:
+def make_run(scene: str, dt: float, integrator: str, precision: str = "float64") -> Simulation:
+    """The scene's Simulation with its pair forces in `precision` (Params.precision)."""
+    sim = SCENES[scene].make(dt, integrator)
+    if precision != sim.params.precision:
+        sim.apply_live(sim.params.replace(precision=precision))
+    return sim
+
+
+def accuracy_run(scene: str, integrator: str, dt: float, reference=None, precision: str = "float64") -> Accuracy:
     """See the module docstring."""
     sc = SCENES[scene]
     steps, dt = horizon_steps(sc.horizon, dt)
-    sim = sc.make(dt, integrator)
+    sim = make_run(scene, dt, integrator, precision)
     dog = Watchdog()
     dog.check(sim)
     chunk = max(1, steps // SAMPLES)

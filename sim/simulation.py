@@ -41,7 +41,7 @@ from typing import NamedTuple
 import numpy as np
 
 from . import forces as F
-from .codes import ForcePath, Integrator, code, names
+from .codes import ForcePath, Integrator, Precision, code, names
 from .collision import CollisionEvents
 from .drag import Drag
 from .engine import SKIN, Engine, choose_path
@@ -258,7 +258,7 @@ class Simulation:
             dt=p.dt, gravity=p.gravity if p.gravity_on else 0.0, friction=p.friction, cutoff=p.cutoff,
             skin=SKIN * p.spacing, far=FAR, vfar=1.0 / p.dt,  # vfar: one box width per step
             max_cells=self._engine.max_cells, integrator=int(code(Integrator, p.integrator)),
-            path=int(self._engine.path), law=self._law, spring=spring)
+            path=int(self._engine.path), precision=int(code(Precision, p.precision)), law=self._law, spring=spring)
 
     def apply_live(self, params: Params):
         """Take the live fields of `params` at once (see module); energy that switching gravity or the spring

@@ -74,6 +74,7 @@ class StepParams(NamedTuple):
     max_cells: int
     integrator: int       # sim.codes.Integrator
     path: int             # sim.codes.ForcePath
+    precision: int        # sim.codes.Precision: the neighbour list's pair kernel (sim.neighbors)
     law: PairLaw
     spring: Spring        # particle -1: nothing picked
 

@@ -87,6 +87,10 @@ def test_bench_json_rows():
     rows = json.loads(r.stdout)
     assert [row["particles"] for row in rows] == [100, 400]
     assert all(row["particle_steps_per_s"] > 0 and row["compile_s"] >= 0 for row in rows)
+    # Both precisions at every size, interleaved: the mixed forces within float32's precision of float64's
+    for row in rows:
+        assert row["precision_rate_mixed"] > 0 and row["precision_ratio_mixed_float64"] > 0
+        assert 1e-9 < row["precision_force_error_max"] <= 1e-4 and row["precision_force_error_rms"] <= 1e-4
 
 
 def test_bench_recording_times_the_same_run_with_and_without_a_recording():
@@ -162,6 +166,9 @@ def test_bench_vs_lammps_runs_both_codes_or_says_what_is_missing():
     assert row["particle_lab_ke"] == pytest.approx(row["lammps_ke"], rel=0.5)
     assert row["particle_lab_pe"] < 0 and row["lammps_pe"] < 0
     assert row["particle_lab_pe"] == pytest.approx(row["lammps_pe"], rel=0.3)
+    # particle-lab in the mixed precision too: the same crystal (its trajectory parts from float64's: chaos)
+    assert row["particle_lab_mixed_steps_per_s"] > 0 and row["ratio_mixed"] > 0
+    assert row["particle_lab_mixed_pe"] == pytest.approx(row["particle_lab_pe"], rel=0.05)  # (measured: 0.2%)
 
 
 # ---------------------------------------------------------------------------------------------------- instruments

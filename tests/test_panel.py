@@ -175,6 +175,24 @@ def test_toggle_gravity_applies_at_once(driver):
     assert panel.model.sim.params.gravity_on is True
 
 
+def test_the_precision_combo_applies_at_once(driver, output_dir):
+    # A real click opens the combo and another picks "mixed", the second of its items, below it
+    panel = driver.panel
+    assert panel.model.sim.params.precision == "float64" and panel.dpg.get_value("input:precision") == "float64"
+    float64 = panel.model.sim.forces()
+    x, y = driver.screen_of("input:precision")
+    height = panel.dpg.get_item_rect_size("input:precision")[1]  # (0 while its list is open)
+    driver.click("input:precision")
+    panel.screenshot(output_dir / "panel-precision-combo.png")
+    xdo("mousemove", x, int(y + 2 * height + 4))  # below the combo's row: float64's, then mixed's
+    driver.frames(2)
+    xdo("click", 1)
+    driver.frames(4)
+    assert panel.model.sim.params.precision == "mixed" and panel.model.pending == {}  # live: no Restart
+    assert panel.dpg.get_value("input:precision") == "mixed" and panel.dpg.get_value("msg:precision") == ""
+    assert not np.array_equal(panel.model.sim.forces(), float64)
+
+
 def test_invalid_time_step_keeps_the_old_value_and_says_why(driver, output_dir):
     panel = driver.panel
     old = panel.model.sim.params.dt

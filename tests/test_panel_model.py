@@ -62,6 +62,15 @@ def test_editing_back_to_the_value_in_force_clears_the_pending_mark(model):
     assert ok and msg == "" and model.pending == {}
 
 
+def test_the_precision_applies_at_once_and_a_bad_one_names_the_choices(model):
+    ok, msg = model.edit("precision", "mixed")
+    assert ok and msg == "" and model.sim.params.precision == "mixed" and model.pending == {}
+    assert model.shown_value("precision") == "mixed"
+    ok, msg = model.edit("precision", "float16")
+    assert not ok and msg == "precision = 'float16': must be one of float64, mixed"
+    assert model.sim.params.precision == "mixed" and model.messages["precision"].error
+
+
 @pytest.mark.parametrize("field,text,shown,range_", [
     ("dt", "-1", "0.0001", "(0, 0.01]"), ("dt", "abc", "0.0001", "(0, 0.01]"), ("dt", "nan", "0.0001", "(0, 0.01]"),
     ("grid_size", "5000", "3", "[1, 2000]"), ("lambda_", "-3", None, "[0, 10000]"), ("friction", "2", None, "[0, 1]"),
@@ -462,7 +471,7 @@ def test_time_shows_one_step_and_particles_outside_the_box_are_counted():
         model.close()
 
 
-@pytest.mark.parametrize("field", ["dt", "grid_size", "gravity_on", "integrator", "thermostat_tau", "r0"])
+@pytest.mark.parametrize("field", ["dt", "grid_size", "gravity_on", "integrator", "precision", "thermostat_tau", "r0"])
 def test_every_field_has_a_tooltip_with_its_meaning_unit_range_and_when_it_applies(field):
     from lab.controls import tooltip
     from sim import LIVE_FIELDS

@@ -9,7 +9,7 @@ from sim import INTEGRATORS, LIVE_FIELDS, RESTART_FIELDS, Params, default_spacin
 
 FIELDS = ["lambda_", "r0", "force_limit", "gravity_on", "gravity", "boundary_on", "obstacles_on", "friction",
           "spring_k", "spring_damping", "spring_rest_length", "grid_size", "dt", "show_partition", "integrator",
-          "thermostat_on", "thermostat_target", "thermostat_tau", "seed"]
+          "precision", "thermostat_on", "thermostat_target", "thermostat_tau", "seed"]
 
 
 def test_default_is_the_seed_demo():
@@ -22,10 +22,10 @@ def test_default_is_the_seed_demo():
 
 def test_field_names_and_the_14_attributes():
     assert list(Params().to_dict()) == FIELDS
-    assert len(FIELDS) == 19  # the seed's 14 attributes, the integrator and the heat bath's four
+    assert len(FIELDS) == 20  # the seed's 14 attributes, the integrator, the precision and the heat bath's four
     assert set(LIVE_FIELDS) | set(RESTART_FIELDS) == set(FIELDS)
     assert {"dt", "gravity_on", "gravity", "show_partition", "thermostat_on", "thermostat_target",
-            "thermostat_tau"} <= set(LIVE_FIELDS)
+            "thermostat_tau", "precision"} <= set(LIVE_FIELDS)
     assert {"lambda_", "r0", "grid_size", "force_limit", "boundary_on", "obstacles_on", "seed"} <= set(RESTART_FIELDS)
 
 
