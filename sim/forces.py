@@ -175,15 +175,21 @@ def mixed_law(lam, c, limit2):
 
 
 @njit(cache=True, inline="always")
-def mixed_ff(r2, l12, r0sq, gc2, limit2_32, limit2):
+def mixed_ff(r2, l12, r0sq, gc2, limit2_32, limit2, r0sq64):
     """pair_ff and the force limit (`limited`) in float32, of r2 (float64) narrowed; the float32 constants are
-    mixed_law's. Returns (ff as float64, clamped). The clamp's rare branch is in float64 (limit^2 / r^2 of a
-    close pair overflows float32), so a clamped pair's force is the limit to float64's precision."""
+    mixed_law's, r0sq64 the law's r0^2. Returns (ff as float64, clamped). The law is written without its
+    cancellation, x^6 - x^3 = x^3 (x - 1)(x^2 + x + 1) with x = r0^2 / r^2 and x - 1 from r0^2 - r^2 taken in
+    float64 and narrowed: near r0 both powers are about 1, and their float32 difference kept only 6e-8 of
+    absolute precision whatever the force (benchmarks/float32_forces.py; in the bench scene the mixed forces'
+    error fell from 2.6e-5 to 4.8e-6 of the rms force at 1M, rms, and from 6.0e-7 to 2.4e-7 at 10k). The
+    clamp's rare branch is in float64 (limit^2 / r^2 of a close pair overflows float32), so a clamped pair's
+    force is the limit to float64's precision."""
     r2_32 = np.float32(r2)
     inv = np.float32(1.0) / r2_32
     x = r0sq * inv
     x3 = x * x * x
-    ff = l12 * (x3 * x3 - x3) * inv + gc2
+    xm1 = np.float32(r0sq64 - r2) * inv
+    ff = l12 * x3 * xm1 * (x * x + x + np.float32(1.0)) * inv + gc2
     if ff * ff * r2_32 > limit2_32:
         lim = np.sqrt(limit2 / r2)
         return (lim if ff > np.float32(0.0) else -lim), True
@@ -272,7 +278,7 @@ def brute_pair_forces(pos, law, force, mixed=False):
             r2 = dx * dx + dy * dy
             if r2 < rc2 and j != i:
                 if mixed:
-                    ff, hit = mixed_ff(r2, l12_32, r0sq_32, gc2_32, limit2_32, limit2)
+                    ff, hit = mixed_ff(r2, l12_32, r0sq_32, gc2_32, limit2_32, limit2, c.r0sq)
                 else:
                     ff, hit = limited(pair_ff(r2, lam, r0sq, g_c), r2, limit2)
                 fx += ff * dx

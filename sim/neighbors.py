@@ -150,7 +150,7 @@ def _block_forces(spos, flat, first, cnt, force, sd, lo, hi, law, c, limit2, sum
             dy = yi - spos[m, 1]
             r2 = dx * dx + dy * dy
             if mixed:
-                ff, hit = mixed_ff(r2, l12_32, r0sq_32, gc2_32, limit2_32, limit2)
+                ff, hit = mixed_ff(r2, l12_32, r0sq_32, gc2_32, limit2_32, limit2, r0sq)
             else:
                 ff, hit = limited(pair_ff(r2, lam, r0sq, g_c), r2, limit2)  # a rare, well-predicted branch
             hits += 1 if hit and r2 < rc2 else 0

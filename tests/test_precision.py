@@ -29,7 +29,7 @@ def forces_of(pos, precision, path="neighbor_list"):
 
 @pytest.mark.parametrize("path", ["neighbor_list", "brute"])  # the list from 16 particles, all pairs below
 def test_mixed_forces_agree_with_float64_to_float32_precision(rng, path):
-    # (measured on the list: 2.9e-6 of the rms force at most, 5.0e-7 rms; 7,820 of the pairs clamped)
+    # (measured on the list: 6.5e-7 of the rms force at most, 1.6e-7 rms; 7,820 of the pairs clamped)
     pos = clustered(rng, 4000, (0.5, 0.5))
     reference, sim = forces_of(pos, "float64", path)
     mixed, _ = forces_of(pos, "mixed", path)
@@ -42,7 +42,7 @@ def test_mixed_forces_agree_with_float64_to_float32_precision(rng, path):
 def test_mixed_forces_keep_their_precision_far_from_the_origin(rng):
     # The same block 1,000 r0 from the origin: absolute float32 coordinates there would keep 14 bits of a
     # separation (an error of 1e-3 of r0); separations narrowed from float64 keep float32's relative precision
-    # (measured: 2.7e-6 of the rms force at both places; the positions rounded to float32 give 1.1e-4 and 4.0e-3)
+    # (measured: 4.9e-7 of the rms force at both places; the positions rounded to float32 give 1.1e-4 and 4.0e-3)
     near = clustered(rng, 2000, (0.5, 0.5))
     far = near + (20.0, -20.0)
     errors = []
