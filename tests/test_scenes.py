@@ -136,10 +136,10 @@ def test_chart_quick_writes_every_row(tmp_path):
     error = lambda table, dt: float(table[("crystal", dt)]["error"])
     assert error(mixed, crystal_dts[-1]) == pytest.approx(error(fixed, crystal_dts[-1]), rel=0.01)
     assert error(mixed, crystal_dts[0]) > error(fixed, crystal_dts[0])
-    for (scene, dt), r in mixed.items():
+    for (scene, dt), row in mixed.items():
         if scene == "spring":
-            assert r["error"] == fixed[(scene, dt)]["error"]
-        assert math.isfinite(float(r["wall_per_sim_s"]))
+            assert row["error"] == fixed[(scene, dt)]["error"]
+        assert math.isfinite(float(row["wall_per_sim_s"]))
     stab = list(csv.DictReader(open(out / "stability.csv")))
     assert len(stab) == 12
     # Doubling dt halves the cost: every pair within 20% of 2 on this machine in one quick run (the README's
@@ -242,5 +242,6 @@ def test_the_chart_on_a_real_cluster_gives_the_local_clusters_rows(tmp_path):
     def rows(name):
         return sorted(tuple(r[k] for k in physics) for r in csv.DictReader(open(tmp_path / name / "sweep.csv")))
 
-    assert rows("cluster") == rows("local") and len(rows("local")) == 4 * 5 + 1
+    # four integrators at five dts, the auto row, and verlet's five again in mixed precision
+    assert rows("cluster") == rows("local") and len(rows("local")) == 4 * 5 + 1 + 5
     assert open(tmp_path / "cluster" / "orders.csv").read() == open(tmp_path / "local" / "orders.csv").read()
