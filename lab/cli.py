@@ -614,7 +614,8 @@ def _bench_vs_lammps(args, sizes) -> int:
               f"    {r['ratio']:5.2f} ({spread})   {r['particle_lab_ke']:.4f}|{r['lammps_ke']:.4f}"
               f"     {r['particle_lab_pe']:.3f}|{r['lammps_pe']:.3f}")
         print(f"{'(mixed)':>9}   {r['particle_lab_mixed_steps_per_s']:>12.3e}        {'':>12}    "
-              f"{r['ratio_mixed']:5.2f}          {r['particle_lab_mixed_ke']:.4f}        {r['particle_lab_mixed_pe']:.3f}")
+              f"{r['ratio_mixed']:5.2f}          {r['particle_lab_mixed_ke']:.4f}"
+              f"        {r['particle_lab_mixed_pe']:.3f}")
     if len(rows) >= 2:
         print(f"cost per particle-step at {rows[-1]['particles']:,d} / at {rows[0]['particles']:,d}: "
               f"{rows[-1]['particle_lab_ns_per_step'] / rows[0]['particle_lab_ns_per_step']:.2f}")

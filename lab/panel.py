@@ -4,8 +4,8 @@ Contract. `Panel(params, steps_per_frame, vsync, scene)` builds a window with th
 `lab.renderer.SceneRenderer` into a float32 buffer that a raw texture shows in place) and, under it, a live energy
 plot and the speed histogram with the 2D Maxwell-Boltzmann curve at the measured temperature; on the right the
 controls: an edit box per numeric attribute, the four checkboxes, the integrator, the precision, the scene (seed
-demo, solid, liquid, gas), steps per frame (auto or a number), Restart, Pause/Resume, Step and Reverse, the rewind slider
-(the last seconds of states: scrubbing pauses and shows one, Resume goes on from it), Save and Load (a snapshot
+demo, solid, liquid, gas), steps per frame (auto or a number), Restart, Pause/Resume, Step and Reverse, the rewind
+slider (the last seconds of states: scrubbing pauses and shows one, Resume goes on from it), Save and Load (a snapshot
 file, or a recording at a frame, named in the box beside them), the heat bath (on/off, Heat,
 Cool, its temperature and time constant), a Record toggle (to a file or a spawned Rerun viewer), the statistics
 (temperature, pressures and psi6 among them) and the pair-potential diagram (`lab.instrument_plots`: U(r) with r0,
@@ -28,7 +28,8 @@ The canvas grows and shrinks with the window (`follow_window`: what is left besi
 BELOW_CANVAS_PX); the wheel over it zooms about the pointer, a drag that starts on empty space pans, "Fit all"
 (key f) shows every particle and "Box" (key h) the box again (PanelModel's view).
 Item tags are stable for tests: `input:<field>`, `msg:<field>`, `mark:<field>`, `check:<field>`, `input:integrator`,
-`input:precision`, `input:steps_per_frame`, `input:speed`, `input:scene`, `msg:scene`, `button:restart`, `button:defaults`,
+`input:precision`, `input:steps_per_frame`, `input:speed`, `input:scene`, `msg:scene`, `button:restart`,
+`button:defaults`,
 `button:pause`, `button:step`, `button:fit`, `button:home`,
 `button:heat`, `button:cool`, `button:reverse`, `slider:rewind`, `button:save`, `button:load`,
 `input:snapshot`, `input:snapshot_frame`, `text:snapshot`, `check:record`, `radio:record_to`, `text:record`, `text:stats`, `text:status`,

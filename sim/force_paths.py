@@ -82,7 +82,9 @@ def compute_forces(s, ws, p, kick=0.0):
             fresh = gather_and_check(s.pos, ws.sort.order, ws.nlist.ref_pos, ws.slots.pos) <= half * half
         if not fresh:
             rebuild_list(s.pos, ws, p)
-        clamps, _, _, _ = listed_pair_forces(ws, p.law, np.bool_(False), p.precision == Precision.MIXED)  # a bool, not a literal: sim.integrators
+        mixed = p.precision == Precision.MIXED
+        # (a bool, not a literal: sim.integrators)
+        clamps, _, _, _ = listed_pair_forces(ws, p.law, np.bool_(False), mixed)
         scatter_and_kick(ws.slots.force, ws.sort.order, p.gravity, s.force, s.vel, kick)
         kicked = True
     else:

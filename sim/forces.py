@@ -23,7 +23,9 @@ in or out and the ledger has nothing to book for it.
 
 `PairLaw` carries lambda, r0, L and the constants of U_L; `pair_law(lambda, r0, L)` makes one (by bisection,
 once per restart). `smoothed_energy`/`smoothed_force` (U and F without the limit) and `limited_energy`/
-`limited_force` (with it) evaluate the law at one distance, for tests, tables and plots.
+`limited_force` (with it) evaluate the law at one distance, for tests, tables and plots. `mixed_ff` is the law
+and the limit in float32 (Params.precision "mixed"; `mixed_law` its constants), for the pair kernels here and in
+sim.neighbors.
 
 Gravity adds (0, -g) to every particle (unit mass). The drag spring (`Spring`: particle, target, k, damping c,
 natural length L) joins the picked particle p to a target t:

@@ -24,7 +24,8 @@ Contract.
 - The lifecycle over a `sim.workspace.Workspace`: `rebuild_list` (from particle order), `resort_and_rebuild`
   (in slot order, carrying the state and `order` along), `listed_pair_forces` (the list, or the cell list over
   the list's cells while it is incomplete).
-Forces equal the brute-force reference to rounding (tests hold them to 1e-10 relative).
+Forces equal the brute-force reference to rounding (tests hold them to 1e-10 relative); in the mixed precision
+(sim.forces.mixed_ff) to float32's (tests/test_precision.py).
 """
 
 from __future__ import annotations

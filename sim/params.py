@@ -10,10 +10,11 @@ Units: the box is the unit square [0, 1]^2 (length unit), particles have unit ma
 simulated time. Energies are in mass * length^2 / s^2.
 
 Which fields apply when (seed section I): `dt`, `gravity_on`, `gravity` and `show_partition` apply at once to a
-running simulation; `friction`, `spring_k`, `spring_damping`, `spring_rest_length` and the heat bath
-(`thermostat_on`, `thermostat_target`, `thermostat_tau`) and `precision` are also safe to apply live (they change no array shape
-and no initial condition). Everything else (`lambda_`, `r0`, `force_limit`, `boundary_on`, `obstacles_on`,
-`grid_size`, `integrator`, `seed`) applies on restart. `LIVE_FIELDS` and `RESTART_FIELDS` say so for the panel.
+running simulation; `friction`, `spring_k`, `spring_damping`, `spring_rest_length`, the heat bath
+(`thermostat_on`, `thermostat_target`, `thermostat_tau`) and `precision` are also safe to apply live (they change
+no array shape and no initial condition). Everything else (`lambda_`, `r0`, `force_limit`, `boundary_on`,
+`obstacles_on`, `grid_size`, `integrator`, `seed`) applies on restart. `LIVE_FIELDS` and `RESTART_FIELDS` say so
+for the panel.
 """
 
 from __future__ import annotations
