@@ -123,12 +123,15 @@ def build_list(spos, scell, cell_start, grid, rl2, nl):
 @njit(cache=True, inline="always")
 def _block_forces(spos, flat, first, cnt, force, sd, lo, hi, law, c, limit2, sums, mixed):
     """One thread block's rows of half_list_forces; returns (clamped pairs, pair energy, pair virial). Inlined
-    into its call sites with `sums` and `mixed` constants, so the compiler removes the sums from the loop that
-    does not take them (a branch tested per pair cost 10-20% of the whole step: `benchmarks/interleaved.py`) and
-    keeps one law. `mixed` (sim.codes.Precision.MIXED): the law in float32 (sim.forces.mixed_ff) on r^2 taken
-    in float64 from the float64 positions, so a separation is exact to float32's precision whatever the box size
-    (absolute float32 coordinates in a box 1,000 r0 wide leave 14 bits); which pairs lie within the cutoff, the
-    energy and the sums stay float64."""
+    into its two call sites with `sums` a constant, so the compiler removes the sums from the loop that does not
+    take them (a branch tested per pair cost 10-20% of the whole step: `benchmarks/interleaved.py`). `mixed`
+    (sim.codes.Precision.MIXED): the law in float32 (sim.forces.mixed_ff) on r^2 taken in float64 from the
+    float64 positions, so a separation is exact to float32's precision whatever the box size (absolute float32
+    coordinates in a box 1,000 r0 wide leave 14 bits); which pairs lie within the cutoff, the energy and the
+    sums stay float64. `mixed` is tested per pair, not inlined as a constant too: four inlined copies made a
+    first start's compile 164 s against 119 s without the dial, this 133 s, and the float64 force pass alone
+    measured the same (best of 15, three runs each: 27.3-28.5 against 26.5-27.4 ns a particle at 10k,
+    25.1-25.8 against 26.4-26.5 at 100k)."""
     lam = law.lam
     r0sq = c.r0sq
     rc2 = c.rc2
@@ -209,19 +212,12 @@ def half_list_forces(spos, nl, law, force, sums=False, mixed=False):
         for m in range(spans[t, 1] - hi):
             sd[m, 0] = 0.0
             sd[m, 1] = 0.0
-        if mixed:
-            if sums:
-                hits, e_block, w_block = _block_forces(spos, flat, first, cnt, force, sd, lo, hi, law, c, limit2,
-                                                       True, True)
-            else:
-                hits, e_block, w_block = _block_forces(spos, flat, first, cnt, force, sd, lo, hi, law, c, limit2,
-                                                       False, True)
-        elif sums:
+        if sums:
             hits, e_block, w_block = _block_forces(spos, flat, first, cnt, force, sd, lo, hi, law, c, limit2, True,
-                                                   False)
+                                                   mixed)
         else:
             hits, e_block, w_block = _block_forces(spos, flat, first, cnt, force, sd, lo, hi, law, c, limit2, False,
-                                                   False)
+                                                   mixed)
         clamps += hits
         energy += e_block
         virial += w_block
