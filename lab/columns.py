@@ -150,27 +150,28 @@ class ScalarRows:
     """Frames of Scalars entities that come together every frame, one row each of a table kept between flushes.
 
     `ScalarRows(rec, layout)`: `layout` the entities and their widths, in order. `add(frame, time, values)` takes
-    one frame's values, all entities' in layout order, flat; `flush()` sends one `send_columns` call per entity
-    and empties the rows (the columns sent are copies: the table is written again). Why: six `add_list` calls a
-    frame cost 30-60 us of Python at 1k particles, more than a tenth of the frame's stepping; one row costs a
-    few."""
+    one frame's values, all entities' in layout order, flat (a tuple of numbers, kept as it is until the flush);
+    `flush()` sends one `send_columns` call per entity and empties the rows. Why: six `add_list` calls a frame
+    cost 30-60 us of Python at 1k particles, more than a tenth of the frame's stepping; one row costs a few (and
+    a row kept as the caller's tuple less than one written into a numpy table: 9 us a frame at 1k particles while
+    recording, for the conversion of 14 numbers)."""
 
     def __init__(self, rec, layout):
         self.rec = rec
         self.layout = tuple((entity, int(width)) for entity, width in layout)
-        self.table = np.empty((64, sum(width for _, width in self.layout)))
+        self.width = sum(width for _, width in self.layout)
+        self.rows: list[tuple] = []
         self.frames: list[int] = []
         self.times: list[float] = []
 
     @property
     def nbytes(self) -> int:
-        return self.table.shape[1] * 8 * len(self.frames)
+        return self.width * 8 * len(self.frames)
 
     def add(self, frame: int, time: float, values):
-        k = len(self.frames)
-        if k == self.table.shape[0]:
-            self.table = np.concatenate([self.table, np.empty_like(self.table)])
-        self.table[k] = values
+        if len(values) != self.width:  # refused before anything is kept: a flush would fail on the whole table
+            raise ValueError(f"a row of {len(values)} values, the layout needs {self.width}")
+        self.rows.append(values)
         self.frames.append(frame)
         self.times.append(time)
 
@@ -178,10 +179,11 @@ class ScalarRows:
         k = len(self.frames)
         if k == 0:
             return
+        table = np.array(self.rows, np.float64)
         at = 0
         for entity, width in self.layout:
-            values = self.table[:k, at:at + width].copy().reshape(-1)
+            values = np.ascontiguousarray(table[:, at:at + width]).reshape(-1)
             send_frames(self.rec, entity, self.frames, self.times, rr.Scalars.columns, {"scalars": values},
                         [width] * k)
             at += width
-        self.frames, self.times = [], []
+        self.rows, self.frames, self.times = [], [], []

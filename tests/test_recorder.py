@@ -142,6 +142,33 @@ def test_a_slab_still_held_is_not_written_again():
     assert second != first
 
 
+def test_scalar_rows_send_each_entity_its_own_columns_and_refuse_a_short_row():
+    from lab.columns import ScalarRows
+
+    class Keeper:  # stands for Rerun: keeps what each call carried
+        def __init__(self):
+            self.calls = []
+
+        def send_columns(self, entity, indexes, columns):
+            frames = indexes[0].as_arrow_array().to_pylist()
+            values = [np.asarray(c.as_arrow_array().to_pylist()) for c in columns]
+            self.calls.append((entity, frames, values))
+
+    keeper = Keeper()
+    rows = ScalarRows(keeper, [("metrics/a", 2), ("metrics/b", 1)])
+    rows.add(3, 0.1, (1.5, 2.5, 7))
+    rows.add(4, 0.2, (np.float64(-1.0), 0.25, np.int64(9)))
+    with pytest.raises(ValueError, match="layout needs 3"):
+        rows.add(5, 0.3, (1.0, 2.0))
+    assert rows.frames == [3, 4] and rows.nbytes == 2 * 3 * 8  # the short row left nothing behind
+    rows.flush()
+    (a, a_frames, a_values), (b, b_frames, b_values) = keeper.calls
+    assert (a, a_frames, b, b_frames) == ("metrics/a", [3, 4], "metrics/b", [3, 4])
+    np.testing.assert_array_equal(np.concatenate(a_values[0]), [1.5, 2.5, -1.0, 0.25])
+    np.testing.assert_array_equal(np.concatenate(b_values[0]), [7.0, 9.0])
+    rows.flush()  # empty: nothing more sent
+    assert len(keeper.calls) == 2 and rows.frames == [] and rows.nbytes == 0
+
 def test_the_instruments_are_recorded(tmp_path, monkeypatch):
     monkeypatch.setattr(recorder_module, "INSTRUMENTS_SHARE", 1e9)  # every INSTRUMENTS_EVERY-th frame, however slow
     sim = matter.make("liquid", n_side=10)
