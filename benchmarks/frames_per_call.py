@@ -32,8 +32,8 @@ import numba
 import numpy as np
 from numba import njit
 
-from lab.frame_slabs import ARROW_CLIP, ParticleSlabs, _pack_speed_frame, capacity_for
-from lab.palette import SPEED_CLASS, lookup_scale, speed_scale
+from lab.frame_slabs import ParticleSlabs, _pack_speed_frame, capacity_for, frame_scales
+from lab.palette import SPEED_CLASS
 from lab.recorder import SLAB_BYTES, Recorder
 from sim import Params, Simulation
 from sim.engine import NO_BATH
@@ -67,15 +67,13 @@ class Run:
         self.recorder = Recorder(self.sim, path=folder / f"run-{record}.rrd") if record else None
         n = self.sim.n
         self.slabs = ParticleSlabs(n, 2000, capacity_for(n, 2000, SLAB_BYTES))
-        params = self.sim.params
-        r0 = params.spacing
-        self.scales = (lookup_scale(speed_scale(params)), r0 * r0 / max(params.lambda_, 1e-12), ARROW_CLIP * r0)
+        self.scales = frame_scales(self.sim.params)
         self.frame = 0
 
     def frames(self, count: int, per_call: int):
         e = self.sim._engine
         stats = new_call_stats()
-        v2_scale, arrow_scale, clip = self.scales
+        arrow_scale, clip, v2_scale = self.scales
         sl = self.slabs
         done = 0
         while done < count:

@@ -13,6 +13,7 @@ sends what they hold (`world/particles`, then `world/forces`, each in calls of a
 send_frames, on the timelines `frame` and `sim_time`) and empties them; `nbytes` is a frame's size.
 A flush hands its arrays to Rerun, which reads them on its own threads, then packs into a set Rerun has let
 go of (no view of it left) or into new ones.
+`frame_scales(params)` gives the arrows' scale and clip and the colours' lookup scale that packing uses.
 `capacity_for(n, max_arrows, nbytes)` is the number of frames of `frame_bytes(n, max_arrows)` that fit in
 `nbytes` (at least 1).
 `ContactSlabs()` does the same for `world/collisions`: `add(hits, frame, time, r0)` packs, in one compiled pass
@@ -127,6 +128,13 @@ def frame_bytes(n: int, max_arrows: int) -> int:
     return 10 * n + 16 * -(-n // arrow_stride(n, max_arrows))
 
 
+def frame_scales(params) -> tuple[float, float, float]:
+    """(the arrows' scale r0^2 / lambda, their clip ARROW_CLIP r0, the speed colours' lookup_scale) under
+    `params`: what a frame's packing pass takes besides the arrays."""
+    r0 = params.spacing
+    return r0 * r0 / max(params.lambda_, 1e-12), ARROW_CLIP * r0, lookup_scale(speed_scale(params))
+
+
 def capacity_for(n: int, max_arrows: int, nbytes: int) -> int:
     return max(1, int(nbytes) // frame_bytes(n, max_arrows))
 
@@ -171,9 +179,7 @@ class ParticleSlabs:
         k = len(self.frames)
         params = sim.params
         if self._scales_for is not params:  # the arrows' and colours' scales: new with the params
-            r0 = params.spacing
-            self._scales = (r0 * r0 / max(params.lambda_, 1e-12), ARROW_CLIP * r0,
-                            lookup_scale(speed_scale(params)), params.show_partition)
+            self._scales = (*frame_scales(params), params.show_partition)
             self._scales_for = params
         arrow_scale, clip, v2_scale, show_partition = self._scales
         if show_partition:
