@@ -394,10 +394,16 @@ def test_rewind_reverse_save_and_load_from_real_clicks(driver, output_dir, tmp_p
     driver.click("button:pause")  # Resume: on from the scrubbed state
     driver.frames(10)
     assert not model.paused and scrubbed < model.sim.frame < latest
+    # Paused around the reversal: the frames a click renders step a running block, which could reach the floor
+    # and bounce between the two readings (seen once in CI: the mean after the reversal was already falling)
+    driver.click("button:pause")
+    assert model.paused
     falling = model.sim.vel[:, 1].mean()
     driver.click("button:reverse")
     assert "velocity Verlet is time-symmetric" in panel.dpg.get_value("text:status")
     assert falling < 0 < model.sim.vel[:, 1].mean()  # it was falling; reversed, it rises
+    driver.click("button:pause")  # on again
+    assert not model.paused
     path = tmp_path / "panel.npz"
     driver.type_into("input:snapshot", str(path))
     driver.click("button:save")
