@@ -4,6 +4,7 @@ code, and no recording is left corrupt under its own name."""
 
 import math
 import os
+import re
 import resource
 import signal
 import socket
@@ -176,7 +177,12 @@ def test_a_second_writer_to_the_same_file_is_refused(tmp_path):
     assert first.returncode == 130, err
     frames = frames_with_particles(target)    # ...whose recording is whole, and only its own
     assert verify(target) is None and frames == list(range(len(frames))) and len(frames) > 21
-    assert f"frames, {10 * (len(frames) - 1)} steps" in out
+    # Its summary counts the frames recorded; a SIGINT between two pieces of the last frame's call (a loaded
+    # machine's step clock cuts a frame into pieces) ends that frame short, at a complete step (seen in CI:
+    # 909 frames, 9088 steps)
+    summary = re.search(r"(\d+) frames, (\d+) steps", out)
+    frames_run, steps_run = int(summary[1]), int(summary[2])
+    assert frames_run == len(frames) - 1 and 10 * (frames_run - 1) < steps_run <= 10 * frames_run
 
 
 def test_a_cut_recording_left_behind_is_never_overwritten(tmp_path):
