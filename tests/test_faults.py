@@ -109,12 +109,13 @@ def test_a_viewer_that_goes_away_stops_the_recording_and_the_run_goes_on(tmp_pat
     try:
         wait_for(listening(port), 60, "the viewer to listen")
         run = start("run", "--frames", "10000000", "--grid-size", "10", "--connect",
-                    f"rerun+http://127.0.0.1:{port}/proxy", "--flush-timeout", "1")
+                    f"rerun+http://127.0.0.1:{port}/proxy", "--flush-timeout", "3")
+        # 3 s, not 1: the first flush (the viewer taking the recording) ran past 1 s once on a loaded CI machine
         wait_for(lambda: cpu_seconds(run) > 3.0, 240, "the run to stream")
     finally:
         os.killpg(viewer.pid, signal.SIGKILL)
         viewer.wait()
-    time.sleep(8)       # the recorder's next check finds the viewer gone; the run goes on
+    time.sleep(15)      # the recorder's next check (within HEALTH_SECONDS + 3 s) finds the viewer gone; the run goes on
     alive = run.poll() is None
     run.send_signal(signal.SIGINT)
     out, err = run.communicate(timeout=240)
