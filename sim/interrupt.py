@@ -21,9 +21,15 @@ import math
 import signal
 import threading
 
+try:  # the C module under `signal`: its functions without the enum wrappers (below)
+    import _signal as _handlers
+except ImportError:  # not CPython
+    _handlers = signal
+
 CHUNK_SECONDS = 0.1
 PROBE_STEPS = 16
 SIGNALS = tuple(s for s in (getattr(signal, name, None) for name in ("SIGINT", "SIGTERM", "SIGHUP")) if s)
+_SIGNAL_NUMBERS = tuple(int(s) for s in SIGNALS)
 
 
 class StepClock:
@@ -44,6 +50,9 @@ class StepClock:
 
 
 class DeferredSignals:
+    # Set and put back through `_signal`: `signal.getsignal` and `signal.signal` look a Python handler up among
+    # the Handlers enum's values and catch the miss, which made a step call's deferral 85 us of its 1.25 ms at
+    # 1k particles (10 steps); the same calls without the wrappers take about 5 us.
     def __init__(self):
         self.pending: list[int] = []
         self._previous = {}
@@ -53,20 +62,20 @@ class DeferredSignals:
 
     def __enter__(self):
         if threading.current_thread() is threading.main_thread():
-            for s in SIGNALS:
-                previous = signal.getsignal(s)
-                if previous in (signal.SIG_IGN, None):  # ignored (nohup), or not set from Python: left alone
-                    continue
-                signal.signal(s, self._record)
+            for s in _SIGNAL_NUMBERS:
+                previous = _handlers.getsignal(s)
+                if previous is None or previous == signal.SIG_IGN:  # not set from Python, or ignored (nohup):
+                    continue                                         # left alone
+                _handlers.signal(s, self._record)
                 self._previous[s] = previous
         return self
 
     def __exit__(self, *exc):
         for s, handler in self._previous.items():
             try:
-                signal.signal(s, handler)
+                _handlers.signal(s, handler)
             except (TypeError, ValueError, OSError):
-                signal.signal(s, signal.SIG_DFL)
+                _handlers.signal(s, signal.SIG_DFL)
         # Each once; SIGINT last, since its default handler raises (and a SIGTERM after it would be lost).
         for s in sorted(dict.fromkeys(self.pending), key=lambda s: s == signal.SIGINT):
             signal.raise_signal(s)

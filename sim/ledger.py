@@ -36,6 +36,13 @@ STEP_STATS = np.dtype([
     ("pair_energy", np.float64), ("pair_virial", np.float64), ("sums_valid", np.int64)], align=True)
 
 
+# The fields StepStats takes, by position in the record's tuple (`item()`: one conversion, where reading eight
+# fields of a structured scalar one by one took 10 us a call, this 2.6)
+_STEP_STATS_AT = tuple(STEP_STATS.names.index(name) for name in (
+    "steps", "clamps", "collisions", "max_penetration", "loss_collision", "loss_damping", "loss_thermostat",
+    "wall_impulse"))
+
+
 def new_call_stats() -> np.ndarray:
     """A zeroed one-row STEP_STATS record for one call of the kernels."""
     return np.zeros(1, STEP_STATS)
@@ -61,10 +68,8 @@ class StepStats(NamedTuple):
 
     @staticmethod
     def from_record(stats: np.ndarray) -> "StepStats":
-        s = stats[0]
-        return StepStats(int(s["steps"]), int(s["clamps"]), int(s["collisions"]), float(s["max_penetration"]),
-                         float(s["loss_collision"]), float(s["loss_damping"]), float(s["loss_thermostat"]),
-                         float(s["wall_impulse"]))
+        s = stats[0].item()  # Python ints and floats
+        return StepStats(*(s[k] for k in _STEP_STATS_AT))
 
 
 @njit(cache=True)

@@ -630,6 +630,8 @@ MAX_STEPS = 10**15  # steps in one call: far beyond any run (10^15 steps of 1e-4
 
 def steps_count(n) -> int:
     """`n` as a number of steps: a whole number in [0, MAX_STEPS] (2.7 is refused, not truncated)."""
+    if type(n) is int and 0 <= n <= MAX_STEPS:  # the usual call, without the ABC checks (7 us)
+        return n
     if isinstance(n, bool) or not isinstance(n, numbers.Real) or (
             not isinstance(n, numbers.Integral) and not (math.isfinite(n) and int(n) == n)):
         raise ValueError(f"n = {n!r}: must be a whole number of steps in [0, {MAX_STEPS:.0e}]")

@@ -108,12 +108,13 @@ class Thermostat:
     def __init__(self, seed: int):
         self.rng = np.random.default_rng(seed)
 
-    def bath(self, params: Params, n_particles: int, steps_done: int, nsteps: int) -> tuple[Bath, dict]:
+    def bath(self, params: Params, n_particles: int, steps_done: int, nsteps: int) -> tuple[Bath, dict | None]:
         """The Bath for a call of `nsteps` steps after `steps_done`, and the generator state before its draws
-        (to `rewind` to, should the call be rolled back)."""
-        saved = self.rng.bit_generator.state
+        (to `rewind` to, should the call be rolled back; None when the bath is off: it draws nothing)."""
         phase = steps_done % EVERY
         on = params.thermostat_on and n_particles >= 2
+        # Reading the generator's state builds a dict of Python ints: 10 us of a 1k particles' step call
+        saved = self.rng.bit_generator.state if on else None
         count = (phase + nsteps) // EVERY if on else 0
         draws = np.empty((count, 2))
         df = degrees_of_freedom(n_particles) - 1  # S: the chi-squared of the N_f - 1 other degrees of freedom
@@ -123,8 +124,9 @@ class Thermostat:
         c = math.exp(-EVERY * params.dt / params.thermostat_tau)
         return Bath(on, params.thermostat_target, c, phase, draws), saved
 
-    def rewind(self, saved: dict, params: Params, n_particles: int, steps_done: int, nsteps: int) -> Bath:
+    def rewind(self, saved: dict | None, params: Params, n_particles: int, steps_done: int, nsteps: int) -> Bath:
         """The generator back to `saved`, and the Bath of a shorter call (its draws are a prefix of the
         longer call's)."""
-        self.rng.bit_generator.state = saved
+        if saved is not None:
+            self.rng.bit_generator.state = saved
         return self.bath(params, n_particles, steps_done, nsteps)[0]
