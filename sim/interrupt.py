@@ -7,7 +7,7 @@ Contract.
   acted on (`pending`; a signal set to be ignored, as under nohup, stays ignored); on exit the previous handlers are put back and each recorded signal is raised again, so
   it then does what it would have done (KeyboardInterrupt for Ctrl-C's default, a CLI's stop flag, the default
   termination), with the state at a complete step. Off the main thread (where handlers cannot be set) it records
-  nothing and the signals keep their handlers.
+  nothing and the signals keep their handlers. `ctrl_c_raises()`: whether SIGINT has Python's default handler.
 
 Why pieces and not a flag the kernel polls: a signal reaches Python only between bytecodes, so a compiled call
 of 10^9 steps used to hold Ctrl-C until it returned. Cutting the call costs one dispatch (~25 us) per piece of
@@ -47,6 +47,11 @@ class StepClock:
         if self.seconds_per_step is None:
             return PROBE_STEPS
         return max(1, int(self.chunk_seconds / self.seconds_per_step))
+
+
+def ctrl_c_raises() -> bool:
+    """Whether Ctrl-C would raise KeyboardInterrupt now (Python's default SIGINT handler is installed)."""
+    return _handlers.getsignal(int(signal.SIGINT)) is signal.default_int_handler
 
 
 class DeferredSignals:

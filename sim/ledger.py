@@ -111,8 +111,11 @@ def finish_state_sums(vel, sums):
     return v2, y, np.isfinite(v2 + x + y + thermal), thermal
 
 
+_BLOWUP = int(StepStatus.BLOWUP)  # an int: comparing with the enum member costs a microsecond a call
+
+
 def blew_up(stats: np.ndarray) -> bool:
-    return int(stats[0]["status"]) == StepStatus.BLOWUP
+    return stats["status"].item(0) == _BLOWUP
 
 
 @njit(cache=True)

@@ -34,7 +34,6 @@ import functools
 import math
 import numbers
 import pathlib
-import signal
 import time
 from typing import NamedTuple
 
@@ -46,7 +45,7 @@ from .collision import CollisionEvents
 from .drag import Drag
 from .engine import SKIN, Engine, choose_path
 from .guard import FAR, BlowUp, reason, roll_back
-from .interrupt import DeferredSignals, StepClock
+from .interrupt import DeferredSignals, StepClock, ctrl_c_raises
 from . import instruments as I
 from .ledger import EnergyTerms, Ledger, StepStats, blew_up, new_call_stats, state_sums
 from .neighbors import gather_cells
@@ -400,7 +399,7 @@ class Simulation:
         piece = self._clock.piece()
         # Deferred for a call in pieces, and for any call while Ctrl-C would raise KeyboardInterrupt (Python's
         # default handler): raised right after the compiled call, it would land before the steps are accounted.
-        defer = n > piece or signal.getsignal(signal.SIGINT) is signal.default_int_handler
+        defer = n > piece or ctrl_c_raises()
         with DeferredSignals() if defer else contextlib.nullcontext() as signals:
             while True:
                 k = min(n - done, piece)
@@ -421,7 +420,7 @@ class Simulation:
         rolled back to the last good step, accounted, and raised."""
         p = self.step_params()
         bath, drawn_from = self._thermostat.bath(self.params, self.n, self.steps + done, k)
-        before = stats.copy()
+        before = StepStats.from_record(stats)  # the pieces before this one (a record's copy costs twice as much)
         t0 = time.perf_counter()
         self._engine.run(p, k, bath, stats, grow=False, sums=self._sums_wanted)
         self._clock.observe(k, time.perf_counter() - t0)
@@ -430,7 +429,7 @@ class Simulation:
             why = reason(self.pos, self.vel, particle, self.params.dt)
             good, good_steps = roll_back(self._engine, p, stats, lambda m: self._thermostat.rewind(
                 drawn_from, self.params, self.n, self.steps + done, m))
-            self._account(StepStats.from_record(before).merged(StepStats.from_record(good)), done + good_steps)
+            self._account(before.merged(StepStats.from_record(good)), done + good_steps)
             raise BlowUp(particle, self.steps + 1, why, self.time + self.params.dt)
 
     def _account(self, call: StepStats, n: int):
