@@ -28,8 +28,8 @@ except ImportError:  # not CPython
 
 CHUNK_SECONDS = 0.1
 PROBE_STEPS = 16
-SIGNALS = tuple(s for s in (getattr(signal, name, None) for name in ("SIGINT", "SIGTERM", "SIGHUP")) if s)
-_SIGNAL_NUMBERS = tuple(int(s) for s in SIGNALS)
+# As plain numbers: what `_signal` takes and gives back
+SIGNALS = tuple(int(s) for s in (getattr(signal, name, None) for name in ("SIGINT", "SIGTERM", "SIGHUP")) if s)
 
 
 class StepClock:
@@ -67,7 +67,7 @@ class DeferredSignals:
 
     def __enter__(self):
         if threading.current_thread() is threading.main_thread():
-            for s in _SIGNAL_NUMBERS:
+            for s in SIGNALS:
                 previous = _handlers.getsignal(s)
                 if previous is None or previous == signal.SIG_IGN:  # not set from Python, or ignored (nohup):
                     continue                                         # left alone
