@@ -252,17 +252,23 @@ def _watched_energy(scene: str, sim: Simulation) -> float:
 
 
 def largest_stable_dt(scene: str, integrator: str, lo: float = 1e-6, hi: float = 0.01, iterations: int = 30):
-    """Bisection (in log dt) on `stable`: the largest dt that passes. Returns (dt, hit_upper_bound)."""
+    """Bisection (in log dt) on `stable`: the largest dt that passes. Returns (dt, hit_upper_bound); (0, False)
+    where `lo` fails too. `lo` is tried only once a mid-point has failed before any passed: the run to the
+    horizon at the smallest dt is the search's longest (1.2 million steps for `drop`), and a stable mid-point
+    above it makes it moot."""
     if stable(scene, integrator, hi):
         return hi, True
-    if not stable(scene, integrator, lo):
-        return 0.0, False
+    lo_passes = False
     for _ in range(iterations):
         mid = math.sqrt(lo * hi)
         if stable(scene, integrator, mid):
-            lo = mid
+            lo, lo_passes = mid, True
         else:
             hi = mid
+            if not lo_passes:
+                if not stable(scene, integrator, lo):
+                    return 0.0, False
+                lo_passes = True
         if hi / lo < 1.001:
             break
     return lo, False

@@ -42,6 +42,23 @@ def test_explicit_euler_is_unstable_for_every_dt():
     assert SPRING.omega * dt < 0.05
 
 
+@pytest.mark.parametrize("limit", [3e-4, 2e-6, 5e-7, 0.02])
+def test_the_bisection_runs_the_smallest_dt_only_when_nothing_larger_passed(monkeypatch, limit):
+    # A criterion that passes up to `limit`: the answer brackets it to the bisection's 0.1%, and the longest run
+    # (the smallest dt, 1.2 million steps of `drop`) is asked for only when every dt tried above it failed.
+    import sim.scenes as scenes
+    asked = []
+    monkeypatch.setattr(scenes, "stable", lambda scene, integrator, dt: asked.append(dt) or dt <= limit)
+    dt, capped = largest_stable_dt("drop", "verlet")
+    if limit >= 0.01:
+        assert (dt, capped) == (0.01, True) and asked == [0.01]
+    elif limit < 1e-6:
+        assert (dt, capped) == (0.0, False) and 1e-6 in asked
+    else:
+        assert not capped and limit / 1.001 <= dt <= limit
+        assert (1e-6 in asked) == (limit < 1e-4)  # 1e-4, the first mid-point, passes for the larger limit
+
+
 def spring_error(integrator, dt):
     sim = SPRING.make(dt, integrator)
     run_to(sim, steps_for(SPRING.horizon, dt))
