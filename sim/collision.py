@@ -27,6 +27,7 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit, prange
 
+from .one_thread import one_thread
 from .partition import clamp_axis
 from .shapes import PLANE_KIND, pack_shapes
 
@@ -414,6 +415,25 @@ def is_sane(m, far, vfar):
     return abs(m.x) < far and abs(m.y) < far and abs(m.vx) < vfar and abs(m.vy) < vfar
 
 
+@njit(cache=True, inline="always")
+def _collide_row(pos, vel, kick, c, hits, far, vfar, force, i):
+    """collide_step for particle i: (responses, energy removed, penetration, impulse, whether it is sane)."""
+    vx = vel[i, 0]
+    vy = vel[i, 1]
+    if kick != 0.0:
+        vx += kick * force[i, 0]
+        vy += kick * force[i, 1]
+    m = collide_particle(i, i, Motion(pos[i, 0], pos[i, 1], vx, vy), c)
+    if m.responses > 0:
+        pos[i, 0] = m.x
+        pos[i, 1] = m.y
+        record_hit(hits, i, m)
+    if m.responses > 0 or kick != 0.0:  # untouched particles are not written back (less traffic)
+        vel[i, 0] = m.vx
+        vel[i, 1] = m.vy
+    return m.responses, m.removed, m.penetration, m.impulse, is_sane(m, far, vfar)
+
+
 @njit(cache=True, parallel=True)
 def collide_step(pos, vel, kick, c, hits, far, vfar):
     """The per-step pass of the reference steppers, fused: finish the step's velocity (vel += kick * force,
@@ -430,24 +450,22 @@ def collide_step(pos, vel, kick, c, hits, far, vfar):
     max_pen = 0.0
     impulse = 0.0
     bad = n
-    for i in prange(n):
-        vx = vel[i, 0]
-        vy = vel[i, 1]
-        if kick != 0.0:
-            vx += kick * force[i, 0]
-            vy += kick * force[i, 1]
-        m = collide_particle(i, i, Motion(pos[i, 0], pos[i, 1], vx, vy), c)
-        collisions += m.responses
-        removed += m.removed
-        max_pen = max(max_pen, m.penetration)
-        impulse += m.impulse
-        if m.responses > 0:
-            pos[i, 0] = m.x
-            pos[i, 1] = m.y
-            record_hit(hits, i, m)
-        if m.responses > 0 or kick != 0.0:  # untouched particles are not written back (less traffic)
-            vel[i, 0] = m.vx
-            vel[i, 1] = m.vy
-        if not is_sane(m, far, vfar):
-            bad = min(bad, i)
+    if one_thread():  # (sim.one_thread: no parallel launch for one thread)
+        for i in range(n):
+            responses, de, pen, imp, sane = _collide_row(pos, vel, kick, c, hits, far, vfar, force, i)
+            collisions += responses
+            removed += de
+            max_pen = max(max_pen, pen)
+            impulse += imp
+            if not sane:
+                bad = min(bad, i)
+    else:
+        for i in prange(n):
+            responses, de, pen, imp, sane = _collide_row(pos, vel, kick, c, hits, far, vfar, force, i)
+            collisions += responses
+            removed += de
+            max_pen = max(max_pen, pen)
+            impulse += imp
+            if not sane:
+                bad = min(bad, i)
     return PassResult(collisions, removed, max_pen, (bad if bad < n else -1), impulse, 0.0)

@@ -21,6 +21,7 @@ from .force_paths import add_spring
 from .forces import Spring
 from .ledger import book_damping, book_step
 from .thermostat import apply_bath, bath_applies
+from .one_thread import one_thread
 from .neighbors import (displacement2, gather, listed_pair_forces, moved_pair_change, rebuild_list,
                         resort_and_rebuild, scatter)
 from .workspace import State
@@ -34,6 +35,21 @@ def drift_particle(m, fx, fy, dt):
     return Motion(m.x + dt * vx, m.y + dt * vy, vx, vy)
 
 
+@njit(cache=True, inline="always")
+def _drift_slot(pos, vel, force, old_pos, old_vel, dt, ref_pos, k):
+    m = Motion(pos[k, 0], pos[k, 1], vel[k, 0], vel[k, 1])
+    old_pos[k, 0] = m.x
+    old_pos[k, 1] = m.y
+    old_vel[k, 0] = m.vx
+    old_vel[k, 1] = m.vy
+    m = drift_particle(m, force[k, 0], force[k, 1], dt)
+    vel[k, 0] = m.vx
+    vel[k, 1] = m.vy
+    pos[k, 0] = m.x
+    pos[k, 1] = m.y
+    return displacement2(m.x, m.y, ref_pos, k)
+
+
 @njit(cache=True, parallel=True)
 def drift(s, dt, ref_pos):
     """Save the old state and do velocity Verlet's first half, in slot order; returns the largest squared
@@ -44,18 +60,12 @@ def drift(s, dt, ref_pos):
     old_pos = s.old_pos
     old_vel = s.old_vel
     worst = 0.0
-    for k in prange(pos.shape[0]):
-        m = Motion(pos[k, 0], pos[k, 1], vel[k, 0], vel[k, 1])
-        old_pos[k, 0] = m.x
-        old_pos[k, 1] = m.y
-        old_vel[k, 0] = m.vx
-        old_vel[k, 1] = m.vy
-        m = drift_particle(m, force[k, 0], force[k, 1], dt)
-        vel[k, 0] = m.vx
-        vel[k, 1] = m.vy
-        pos[k, 0] = m.x
-        pos[k, 1] = m.y
-        worst = max(worst, displacement2(m.x, m.y, ref_pos, k))
+    if one_thread():  # (sim.one_thread: no parallel launch for one thread)
+        for k in range(pos.shape[0]):
+            worst = max(worst, _drift_slot(pos, vel, force, old_pos, old_vel, dt, ref_pos, k))
+    else:
+        for k in prange(pos.shape[0]):
+            worst = max(worst, _drift_slot(pos, vel, force, old_pos, old_vel, dt, ref_pos, k))
     return worst
 
 

@@ -18,29 +18,43 @@ from numba import njit, prange
 
 from .codes import ForcePath, Precision
 from .forces import brute_pair_forces, grid_pair_forces, spring_force
+from .one_thread import one_thread
 from .neighbors import gather_and_check, gather_cells, listed_pair_forces, rebuild_list
 from .partition import grid_geometry, set_obstacle_grid, sort_into_cells
+
+
+@njit(cache=True, inline="always")
+def _scatter_kick_row(sforce, order, g, force, vel, kick, k):
+    i = order[k]
+    fx = sforce[k, 0]
+    fy = sforce[k, 1] - g
+    force[i, 0] = fx
+    force[i, 1] = fy
+    if kick != 0.0:
+        vel[i, 0] += kick * fx
+        vel[i, 1] += kick * fy
 
 
 @njit(cache=True, parallel=True)
 def scatter_and_kick(sforce, order, g, force, vel, kick):
     """force[order[k]] = sforce[k] minus gravity (slot order back to particle order); vel += kick * force on the
     way (velocity Verlet's second half kick, fused; kick = 0: none)."""
-    for k in prange(sforce.shape[0]):
-        i = order[k]
-        fx = sforce[k, 0]
-        fy = sforce[k, 1] - g
-        force[i, 0] = fx
-        force[i, 1] = fy
-        if kick != 0.0:
-            vel[i, 0] += kick * fx
-            vel[i, 1] += kick * fy
+    if one_thread():  # (sim.one_thread: no parallel launch for one thread)
+        for k in range(sforce.shape[0]):
+            _scatter_kick_row(sforce, order, g, force, vel, kick, k)
+    else:
+        for k in prange(sforce.shape[0]):
+            _scatter_kick_row(sforce, order, g, force, vel, kick, k)
 
 
 @njit(cache=True, parallel=True)
 def add_gravity(force, g):
-    for i in prange(force.shape[0]):
-        force[i, 1] -= g
+    if one_thread():
+        for i in range(force.shape[0]):
+            force[i, 1] -= g
+    else:
+        for i in prange(force.shape[0]):
+            force[i, 1] -= g
 
 
 @njit(cache=True)

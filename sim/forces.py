@@ -43,6 +43,7 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit, prange
 
+from .one_thread import one_thread
 from .partition import neighbour_rows, row_span
 
 
@@ -219,6 +220,32 @@ def limited_force(r, law):
 
 # error_model="numpy" on the pair kernels: IEEE results (a coincident pair gives inf or NaN, which the blow-up
 # guard then reports with the particle) instead of a Python-style division-by-zero test on every pair.
+@njit(cache=True, inline="always", error_model="numpy")
+def _grid_row(spos, scell, cell_start, ncx, ncy, lam, r0sq, rc2, g_c, limit2, sforce, k):
+    """Slot k's pair force over its 3 x 3 block of cells, into sforce[k]; returns its clamped pair visits."""
+    cx, cy, row0, row1 = neighbour_rows(scell[k], ncx, ncy)
+    xi = spos[k, 0]
+    yi = spos[k, 1]
+    fx = 0.0
+    fy = 0.0
+    hits = 0
+    for ry in range(row0, row1):
+        start, stop = row_span(cell_start, ncx, cx, ry)
+        for m in range(start, stop):
+            dx = xi - spos[m, 0]
+            dy = yi - spos[m, 1]
+            r2 = dx * dx + dy * dy
+            if r2 < rc2 and m != k:
+                ff, hit = limited(pair_ff(r2, lam, r0sq, g_c), r2, limit2)
+                fx += ff * dx
+                fy += ff * dy
+                if hit:
+                    hits += 1
+    sforce[k, 0] = fx
+    sforce[k, 1] = fy
+    return hits
+
+
 @njit(cache=True, parallel=True, error_model="numpy")
 def grid_pair_forces(spos, scell, cell_start, grid, law, sforce):
     """Pair forces on particles in cell order (spos[k] is the k-th particle of the sorted order, scell[k] its
@@ -233,27 +260,40 @@ def grid_pair_forces(spos, scell, cell_start, grid, law, sforce):
     ncx = grid.ncx
     ncy = grid.ncy
     clamps = 0
-    for k in prange(spos.shape[0]):
-        cx, cy, row0, row1 = neighbour_rows(scell[k], ncx, ncy)
-        xi = spos[k, 0]
-        yi = spos[k, 1]
-        fx = 0.0
-        fy = 0.0
-        for ry in range(row0, row1):
-            start, stop = row_span(cell_start, ncx, cx, ry)
-            for m in range(start, stop):
-                dx = xi - spos[m, 0]
-                dy = yi - spos[m, 1]
-                r2 = dx * dx + dy * dy
-                if r2 < rc2 and m != k:
-                    ff, hit = limited(pair_ff(r2, lam, r0sq, g_c), r2, limit2)
-                    fx += ff * dx
-                    fy += ff * dy
-                    if hit:
-                        clamps += 1
-        sforce[k, 0] = fx
-        sforce[k, 1] = fy
+    if one_thread():  # (sim.one_thread: no parallel launch for one thread)
+        for k in range(spos.shape[0]):
+            clamps += _grid_row(spos, scell, cell_start, ncx, ncy, lam, r0sq, rc2, g_c, limit2, sforce, k)
+    else:
+        for k in prange(spos.shape[0]):
+            clamps += _grid_row(spos, scell, cell_start, ncx, ncy, lam, r0sq, rc2, g_c, limit2, sforce, k)
     return clamps // 2
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _brute_row(pos, lam, r0sq, rc2, g_c, limit2, l12_32, r0sq_32, gc2_32, limit2_32, mixed, force, i):
+    """Particle i's pair force over all others, into force[i]; returns its clamped pair visits."""
+    n = pos.shape[0]
+    xi = pos[i, 0]
+    yi = pos[i, 1]
+    fx = 0.0
+    fy = 0.0
+    hits = 0
+    for j in range(n):
+        dx = xi - pos[j, 0]
+        dy = yi - pos[j, 1]
+        r2 = dx * dx + dy * dy
+        if r2 < rc2 and j != i:
+            if mixed:
+                ff, hit = mixed_ff(r2, l12_32, r0sq_32, gc2_32, limit2_32, limit2, r0sq)
+            else:
+                ff, hit = limited(pair_ff(r2, lam, r0sq, g_c), r2, limit2)
+            fx += ff * dx
+            fy += ff * dy
+            if hit:
+                hits += 1
+    force[i, 0] = fx
+    force[i, 1] = fy
+    return hits
 
 
 @njit(cache=True, parallel=True, error_model="numpy")
@@ -269,26 +309,14 @@ def brute_pair_forces(pos, law, force, mixed=False):
     l12_32, r0sq_32, gc2_32, limit2_32 = mixed_law(lam, c, limit2)
     n = pos.shape[0]
     clamps = 0
-    for i in prange(n):
-        xi = pos[i, 0]
-        yi = pos[i, 1]
-        fx = 0.0
-        fy = 0.0
-        for j in range(n):
-            dx = xi - pos[j, 0]
-            dy = yi - pos[j, 1]
-            r2 = dx * dx + dy * dy
-            if r2 < rc2 and j != i:
-                if mixed:
-                    ff, hit = mixed_ff(r2, l12_32, r0sq_32, gc2_32, limit2_32, limit2, c.r0sq)
-                else:
-                    ff, hit = limited(pair_ff(r2, lam, r0sq, g_c), r2, limit2)
-                fx += ff * dx
-                fy += ff * dy
-                if hit:
-                    clamps += 1
-        force[i, 0] = fx
-        force[i, 1] = fy
+    if one_thread():
+        for i in range(n):
+            clamps += _brute_row(pos, lam, r0sq, rc2, g_c, limit2, l12_32, r0sq_32, gc2_32, limit2_32, mixed,
+                                 force, i)
+    else:
+        for i in prange(n):
+            clamps += _brute_row(pos, lam, r0sq, rc2, g_c, limit2, l12_32, r0sq_32, gc2_32, limit2_32, mixed,
+                                 force, i)
     return clamps // 2
 
 

@@ -21,24 +21,43 @@ from numba import njit, prange
 
 from .codes import Integrator
 from .force_paths import compute_forces
+from .one_thread import one_thread
+
+
+@njit(cache=True, inline="always")
+def _move_row(a, rate, dt, i):
+    a[i, 0] += dt * rate[i, 0]
+    a[i, 1] += dt * rate[i, 1]
 
 
 @njit(cache=True, parallel=True)
 def move(a, rate, dt):
     """a += rate * dt (a position by a velocity, or a velocity by a force)."""
-    for i in prange(a.shape[0]):
-        a[i, 0] += dt * rate[i, 0]
-        a[i, 1] += dt * rate[i, 1]
+    if one_thread():  # (sim.one_thread: no parallel launch for one thread)
+        for i in range(a.shape[0]):
+            _move_row(a, rate, dt, i)
+    else:
+        for i in prange(a.shape[0]):
+            _move_row(a, rate, dt, i)
+
+
+@njit(cache=True, inline="always")
+def _copy_rows(a, b, into_a, into_b, i):
+    into_a[i, 0] = a[i, 0]
+    into_a[i, 1] = a[i, 1]
+    into_b[i, 0] = b[i, 0]
+    into_b[i, 1] = b[i, 1]
 
 
 @njit(cache=True, parallel=True)
 def copy_pair(a, b, into_a, into_b):
     """into_a, into_b = a, b (two (N, 2) arrays at once, one pass)."""
-    for i in prange(a.shape[0]):
-        into_a[i, 0] = a[i, 0]
-        into_a[i, 1] = a[i, 1]
-        into_b[i, 0] = b[i, 0]
-        into_b[i, 1] = b[i, 1]
+    if one_thread():
+        for i in range(a.shape[0]):
+            _copy_rows(a, b, into_a, into_b, i)
+    else:
+        for i in prange(a.shape[0]):
+            _copy_rows(a, b, into_a, into_b, i)
 
 
 @njit(cache=True)
@@ -78,6 +97,25 @@ def verlet(s, ws, p):
     return clamps, (0.0 if kicked else 0.5 * p.dt)
 
 
+@njit(cache=True, inline="always")
+def _rk_row(pos, vel, force, old_pos, old_vel, dx, dv, weight, advance_by, first, i):
+    for a in range(2):
+        kx = vel[i, a]
+        kv = force[i, a]
+        if first:
+            dx[i, a] = weight * kx
+            dv[i, a] = weight * kv
+        else:
+            dx[i, a] += weight * kx
+            dv[i, a] += weight * kv
+        if advance_by >= 0.0:
+            pos[i, a] = old_pos[i, a] + advance_by * kx
+            vel[i, a] = old_vel[i, a] + advance_by * kv
+        else:
+            pos[i, a] = old_pos[i, a] + dx[i, a]
+            vel[i, a] = old_vel[i, a] + dv[i, a]
+
+
 @njit(cache=True, parallel=True)
 def _rk_stage(s, acc, weight, advance_by, first):
     """Add weight * k (k = (vel, force) at the current stage) to the accumulators and move the stage state to
@@ -89,22 +127,12 @@ def _rk_stage(s, acc, weight, advance_by, first):
     old_vel = s.old_vel
     dx = acc.dx
     dv = acc.dv
-    for i in prange(pos.shape[0]):
-        for a in range(2):
-            kx = vel[i, a]
-            kv = force[i, a]
-            if first:
-                dx[i, a] = weight * kx
-                dv[i, a] = weight * kv
-            else:
-                dx[i, a] += weight * kx
-                dv[i, a] += weight * kv
-            if advance_by >= 0.0:
-                pos[i, a] = old_pos[i, a] + advance_by * kx
-                vel[i, a] = old_vel[i, a] + advance_by * kv
-            else:
-                pos[i, a] = old_pos[i, a] + dx[i, a]
-                vel[i, a] = old_vel[i, a] + dv[i, a]
+    if one_thread():
+        for i in range(pos.shape[0]):
+            _rk_row(pos, vel, force, old_pos, old_vel, dx, dv, weight, advance_by, first, i)
+    else:
+        for i in prange(pos.shape[0]):
+            _rk_row(pos, vel, force, old_pos, old_vel, dx, dv, weight, advance_by, first, i)
 
 
 @njit(cache=True)

@@ -37,6 +37,7 @@ from numba import njit, prange
 
 from .forces import (grid_pair_forces, limited, mixed_ff, mixed_law, pair_energy_and_virial, pair_energy_limited,
                      pair_ff, smoothing)
+from .one_thread import one_thread
 from .partition import (CellSort, Grid, axis_cell, build_cells, grid_geometry, neighbour_rows, row_span,
                         set_obstacle_grid)
 
@@ -253,23 +254,41 @@ def displacement2(x, y, ref_pos, k):
 def gather_and_check(pos, order, ref_pos, spos):
     """spos[k] = pos[order[k]]; returns the largest squared displacement from ref_pos."""
     worst = 0.0
-    for k in prange(pos.shape[0]):
-        i = order[k]
-        x = pos[i, 0]
-        y = pos[i, 1]
-        spos[k, 0] = x
-        spos[k, 1] = y
-        worst = max(worst, displacement2(x, y, ref_pos, k))
+    if one_thread():
+        for k in range(pos.shape[0]):
+            worst = max(worst, _gather_row(pos, order, ref_pos, spos, k))
+    else:
+        for k in prange(pos.shape[0]):
+            worst = max(worst, _gather_row(pos, order, ref_pos, spos, k))
     return worst
+
+
+@njit(cache=True, inline="always")
+def _gather_row(pos, order, ref_pos, spos, k):
+    i = order[k]
+    x = pos[i, 0]
+    y = pos[i, 1]
+    spos[k, 0] = x
+    spos[k, 1] = y
+    return displacement2(x, y, ref_pos, k)
 
 
 @njit(cache=True, parallel=True)
 def gather(src, order, dst):
     """dst[k] = src[order[k]] (particle order to slot order)."""
-    for k in prange(src.shape[0]):
-        i = order[k]
-        dst[k, 0] = src[i, 0]
-        dst[k, 1] = src[i, 1]
+    if one_thread():
+        for k in range(src.shape[0]):
+            _gather_copy(src, order, dst, k)
+    else:
+        for k in prange(src.shape[0]):
+            _gather_copy(src, order, dst, k)
+
+
+@njit(cache=True, inline="always")
+def _gather_copy(src, order, dst, k):
+    i = order[k]
+    dst[k, 0] = src[i, 0]
+    dst[k, 1] = src[i, 1]
 
 
 @njit(cache=True, parallel=True)
@@ -287,15 +306,24 @@ def gather_cells(pos, sort, spos, scell):
 @njit(cache=True, parallel=True)
 def scatter(src, order, dst, also=None):
     """dst[order[k]] = src[k] (slot order back to particle order), and into `also` as well if given."""
-    for k in prange(src.shape[0]):
-        i = order[k]
-        x = src[k, 0]
-        y = src[k, 1]
-        dst[i, 0] = x
-        dst[i, 1] = y
-        if also is not None:
-            also[i, 0] = x
-            also[i, 1] = y
+    if one_thread():
+        for k in range(src.shape[0]):
+            _scatter_row(src, order, dst, also, k)
+    else:
+        for k in prange(src.shape[0]):
+            _scatter_row(src, order, dst, also, k)
+
+
+@njit(cache=True, inline="always")
+def _scatter_row(src, order, dst, also, k):
+    i = order[k]
+    x = src[k, 0]
+    y = src[k, 1]
+    dst[i, 0] = x
+    dst[i, 1] = y
+    if also is not None:
+        also[i, 0] = x
+        also[i, 1] = y
 
 
 @njit(cache=True, parallel=True)

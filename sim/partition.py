@@ -25,6 +25,7 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit, prange
 
+from .one_thread import one_thread
 from .shapes import PLANE_KIND
 
 
@@ -42,6 +43,11 @@ class Grid(NamedTuple):
     h: float    # cell side
 
 
+@njit(cache=True, inline="always")
+def _grow_box(xmin, ymin, xmax, ymax, x, y):
+    return min(xmin, x), min(ymin, y), max(xmax, x), max(ymax, y)
+
+
 @njit(cache=True, parallel=True)
 def bounding_box(pos):
     """(xmin, ymin, xmax, ymax) of the finite coordinates of pos (NaN compares false and is skipped)."""
@@ -49,13 +55,17 @@ def bounding_box(pos):
     ymin = np.inf
     xmax = -np.inf
     ymax = -np.inf
-    for i in prange(pos.shape[0]):
-        x = pos[i, 0]
-        y = pos[i, 1]
-        xmin = min(xmin, x)
-        xmax = max(xmax, x)
-        ymin = min(ymin, y)
-        ymax = max(ymax, y)
+    if one_thread():  # (sim.one_thread: no parallel launch for one thread)
+        for i in range(pos.shape[0]):
+            xmin, ymin, xmax, ymax = _grow_box(xmin, ymin, xmax, ymax, pos[i, 0], pos[i, 1])
+    else:
+        for i in prange(pos.shape[0]):
+            x = pos[i, 0]  # (the reductions as min/max statements: what numba's parallel loop recognises)
+            y = pos[i, 1]
+            xmin = min(xmin, x)
+            xmax = max(xmax, x)
+            ymin = min(ymin, y)
+            ymax = max(ymax, y)
     return xmin, ymin, xmax, ymax
 
 

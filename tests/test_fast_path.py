@@ -2,6 +2,8 @@
 `step` call: it must be invisible from outside. Particle indices, picking, collision events and the blow-up
 report are by particle; splitting a run into calls changes nothing; and it follows the brute-force path."""
 
+import json
+
 import numpy as np
 import pytest
 
@@ -227,3 +229,41 @@ def test_inside_reading_the_state_is_compared_once_and_again_after_a_step(monkey
         assert len(compares) == 3       # the step's own check, then one more
     sim.vel[0, 0] += 1.0                # outside a reading block every ask compares: a write is seen
     assert sim.changed_since_step and len(compares) == 4
+
+
+def test_one_thread_follows_numbas_thread_count_in_compiled_code():
+    # sim.one_thread: the kernels run their loops plain when numba runs one thread (small scenes, dask workers).
+    import numba
+    from numba import njit
+
+    from sim.one_thread import one_thread
+
+    @njit
+    def ask():
+        return one_thread()
+
+    before = numba.get_num_threads()
+    try:
+        numba.set_num_threads(1)
+        assert ask()
+        if numba.config.NUMBA_NUM_THREADS > 1:
+            numba.set_num_threads(2)
+            assert not ask()
+    finally:
+        numba.set_num_threads(before)
+
+
+def test_the_step_kernels_load_from_numbas_cache_in_a_new_process():
+    # numba.get_num_threads() compiled into a kernel made it uncachable (a ctypes pointer): every process compiled
+    # the step afresh (minutes). A second process must load the step of a small scene (brute force, every
+    # integrator's per-step loops) and of the neighbour list's fast path from the cache, compiling nothing.
+    import subprocess
+    import sys
+    code = ("import json; from sim import Params, Simulation; from sim.engine import advance\n"
+            "for kw in (dict(), dict(grid_size=12, integrator='rk4'), dict(grid_size=12)):\n"
+            "    Simulation(Params(**kw)).step(3)\n"
+            "print(json.dumps([sum(advance.stats.cache_hits.values()), sum(advance.stats.cache_misses.values())]))")
+    for _ in range(2):  # the first may compile what no test before it did
+        out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=900, check=True)
+    hits, misses = json.loads(out.stdout.strip().splitlines()[-1])
+    assert hits >= 1 and misses == 0, out.stderr[-2000:]
