@@ -18,8 +18,8 @@ from numba import njit, prange
 
 from .codes import ForcePath, Precision
 from .forces import brute_pair_forces, grid_pair_forces, spring_force
-from .one_thread import one_thread
 from .neighbors import gather_and_check, gather_cells, listed_pair_forces, rebuild_list
+from .one_thread import one_thread
 from .partition import grid_geometry, set_obstacle_grid, sort_into_cells
 
 

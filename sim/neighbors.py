@@ -250,6 +250,16 @@ def displacement2(x, y, ref_pos, k):
     return d2 if d2 == d2 else 1e300
 
 
+@njit(cache=True, inline="always")
+def _gather_row(pos, order, ref_pos, spos, k):
+    i = order[k]
+    x = pos[i, 0]
+    y = pos[i, 1]
+    spos[k, 0] = x
+    spos[k, 1] = y
+    return displacement2(x, y, ref_pos, k)
+
+
 @njit(cache=True, parallel=True)
 def gather_and_check(pos, order, ref_pos, spos):
     """spos[k] = pos[order[k]]; returns the largest squared displacement from ref_pos."""
@@ -264,13 +274,10 @@ def gather_and_check(pos, order, ref_pos, spos):
 
 
 @njit(cache=True, inline="always")
-def _gather_row(pos, order, ref_pos, spos, k):
+def _gather_copy(src, order, dst, k):
     i = order[k]
-    x = pos[i, 0]
-    y = pos[i, 1]
-    spos[k, 0] = x
-    spos[k, 1] = y
-    return displacement2(x, y, ref_pos, k)
+    dst[k, 0] = src[i, 0]
+    dst[k, 1] = src[i, 1]
 
 
 @njit(cache=True, parallel=True)
@@ -282,13 +289,6 @@ def gather(src, order, dst):
     else:
         for k in prange(src.shape[0]):
             _gather_copy(src, order, dst, k)
-
-
-@njit(cache=True, inline="always")
-def _gather_copy(src, order, dst, k):
-    i = order[k]
-    dst[k, 0] = src[i, 0]
-    dst[k, 1] = src[i, 1]
 
 
 @njit(cache=True, parallel=True)
@@ -303,17 +303,6 @@ def gather_cells(pos, sort, spos, scell):
         scell[k] = cell_of[i]
 
 
-@njit(cache=True, parallel=True)
-def scatter(src, order, dst, also=None):
-    """dst[order[k]] = src[k] (slot order back to particle order), and into `also` as well if given."""
-    if one_thread():
-        for k in range(src.shape[0]):
-            _scatter_row(src, order, dst, also, k)
-    else:
-        for k in prange(src.shape[0]):
-            _scatter_row(src, order, dst, also, k)
-
-
 @njit(cache=True, inline="always")
 def _scatter_row(src, order, dst, also, k):
     i = order[k]
@@ -324,6 +313,17 @@ def _scatter_row(src, order, dst, also, k):
     if also is not None:
         also[i, 0] = x
         also[i, 1] = y
+
+
+@njit(cache=True, parallel=True)
+def scatter(src, order, dst, also=None):
+    """dst[order[k]] = src[k] (slot order back to particle order), and into `also` as well if given."""
+    if one_thread():
+        for k in range(src.shape[0]):
+            _scatter_row(src, order, dst, also, k)
+    else:
+        for k in prange(src.shape[0]):
+            _scatter_row(src, order, dst, also, k)
 
 
 @njit(cache=True, parallel=True)
