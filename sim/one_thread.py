@@ -7,9 +7,10 @@ function, so the two loops cannot drift apart): numba's parallel launch costs 2-
 does (measured here: 2.1 us with one thread, 4-5 with two, for nine elements), which made a step of a 9-particle
 scene 18 us where its arithmetic takes well under one. Not the neighbour list's two passes (sim.neighbors
 .half_list_forces, sim.fast_path.kick_collide_drift): a second loop doubled their compile, 21 and 14 s of a first
-start's 156, for scenes of 16 to 195 particles only (below 16 the brute-force path runs). With one thread the plain loop does the same arithmetic in
-the same order, so the results are the same bits. A kernel with reductions writes them out in both loops: numba
-recognises a parallel reduction only as a statement of the prange loop's own body.
+start's 156, for scenes of 16 to 195 particles only (below 16 the brute-force path runs). With one thread the
+plain loop does the same arithmetic in the same order, so the results are the same bits. A kernel with
+reductions writes them out in both loops: numba recognises a parallel reduction only as a statement of the prange
+loop's own body.
 
 Why an intrinsic: `numba.get_num_threads()` compiled into a function reads the threading layer through a ctypes
 pointer, which numba cannot cache (every kernel that used it compiled afresh in every process). The threading
