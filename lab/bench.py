@@ -234,25 +234,30 @@ RECORDING_BLOCKS = 8     # the frames are cut into this many blocks a run, each 
 
 def bench_recording(n_particles: int, frames: int | None = None, steps_per_frame: int = 10,
                     budget: float | None = None, tmpdir=None, rounds: int = RECORDING_BLOCKS) -> dict:
-    """Wall time of the same headless run without a recording, with one without the run's full state (lab.resume)
-    and with one carrying it (the default): three runs in one process, taking turns in `rounds` blocks of frames
-    (the order rotating every block), so a machine whose speed drifts slows all three alike. Each run goes
-    through a `lab.session.Session`, as `particle-lab run` does. A recording's block ends with
-    `Recorder.drain(send=False)`: Rerun's threads have written what the recorder sent before the next run's block
-    starts, and the wait is the block's; what it still buffers is sent when a run alone would send it (a drain
-    that sent it too flushed every block: 8 flushes a run besides the first frame's and the close, where these
-    runs make 2-3 at 1k and 10k particles). So a run's time is what it costs a run alone, its recording's
-    threads included (they encode and write on the cores the steps use), with no estimate: its frames' steps and
-    logging, the drains, and closing its recording. The overhead is (with - without) / without over all frames;
-    `overheads` gives it for each block (closing counted in the last). A recording's first frame (the state
-    before the timed frames) is logged before the clock starts and is not counted in `logged_frames`. `frames`
-    None: about RECORDING_SECONDS of stepping per run (at least 100). `budget` as in Recorder (None: every frame
-    is logged; a budget counts only its own run's frames as simulating: Recorder.not_simulating). `threads_s`:
-    the CPU time, over the timed frames and the drains, of the threads each recording started (Recorder.
-    threads_seconds: its file writer, batcher and stream threads; the first recording also gets the
-    process-wide ones Rerun starts with it): already inside the wall time, given to show Rerun's share. Why
-    blocks and not frame by frame: frame by frame, each recording's threads wrote while the other runs stepped,
-    and its flushes came three times as often as a run alone's."""
+    """Wall time of the same headless run without a recording, with one without the run's full state (lab.resume) and
+    with one carrying it (the default): one simulation in one process, driven in turn by three
+    `lab.session.Session`s (as `particle-lab run` drives its own), one per mode, taking turns in `rounds` blocks of
+    frames (the order rotating every block), so a machine whose speed drifts slows all three alike. One simulation,
+    not three: the same arrays in the same memory for every mode. Of three identical simulations made in one process
+    at 1k particles, the third stepped 1.4-6.3% slower than the first (three runs; the second within 4% either way),
+    and with the same recorder code the third's recording took 29 and 45 us a frame more to log than the second's
+    (two runs; which got its recorder first made no difference): separate simulations put the run made first, the
+    one without a recording, ahead. A recording's block ends with `Recorder.drain(send=False)`: Rerun's threads have
+    written what the recorder sent before the next block starts, and the wait is the block's; what it still buffers
+    is sent when a run alone would send it (a drain that sent it too flushed every block: 8 flushes a run besides
+    the first frame's and the close, where these runs make 2-3 at 1k and 10k particles). So a run's time is what it
+    costs a run alone, its recording's threads included (they encode and write on the cores the steps use), with no
+    estimate: its frames' steps and logging, the drains, and closing its recording. The overhead is (with - without)
+    / without over all frames; `overheads` gives it for each block (closing counted in the last). A recording sees
+    only its own blocks' frames (each recorder logs the frames its session ends). Its first frame (the state before
+    the timed frames) is logged before the clock starts and is not counted in `logged_frames`. `frames` None: about
+    RECORDING_SECONDS of stepping per run (at least 100). `budget` as in Recorder (None: every frame is logged; a
+    budget counts only its own run's frames as simulating: Recorder.not_simulating). `threads_s`: the CPU time, over
+    the timed frames and the drains, of the threads each recording started (Recorder.threads_seconds: its file
+    writer, batcher and stream threads; the first recording also gets the process-wide ones Rerun starts with it):
+    already inside the wall time, given to show Rerun's share. Why blocks and not frame by frame: frame by frame,
+    each recording's threads wrote while the other runs stepped, and its flushes came three times as often as a run
+    alone's."""
     import pathlib
     import tempfile
 
@@ -271,10 +276,10 @@ def bench_recording(n_particles: int, frames: int | None = None, steps_per_frame
     timings = {mode: [0.0] * blocks for mode in modes}
     sizes, logged = {}, {}
     with tempfile.TemporaryDirectory(dir=tmpdir) as tmp:
+        sim = Simulation(params)
+        sim.step(1)
         sessions = {}
         for mode in modes:
-            sim = Simulation(params)
-            sim.step(1)
             sessions[mode] = Session(sim)
             if mode != "off":
                 sessions[mode].start_recording(path=pathlib.Path(tmp) / f"bench-{mode}.rrd", budget=budget,
@@ -305,7 +310,7 @@ def bench_recording(n_particles: int, frames: int | None = None, steps_per_frame
             logged[mode] = len(recorder.logged_frames) - 1
             recorder.path.unlink()
     total = {mode: sum(t) for mode, t in timings.items()}
-    return {"particles": sessions["off"].sim.n, "frames": frames, "steps_per_frame": steps_per_frame,
+    return {"particles": sim.n, "frames": frames, "steps_per_frame": steps_per_frame,
             "budget": budget, "rounds": blocks, "wall_off_s": total["off"], "wall_on_s": total["on"],
             "wall_no_state_s": total["no_state"], "overhead": total["on"] / total["off"] - 1.0,
             "overhead_no_state": total["no_state"] / total["off"] - 1.0,

@@ -109,6 +109,22 @@ def test_bench_recording_times_the_same_run_with_and_without_a_recording():
     assert every["overhead"] == pytest.approx(every["wall_on_s"] / every["wall_off_s"] - 1.0)
 
 
+def test_bench_recording_drives_one_simulation_in_every_mode(monkeypatch, tmp_path):
+    # Separate simulations favoured the one made first (the run without a recording): the three modes step the
+    # same one, each recording logging the frames of its own blocks.
+    import lab.bench as bench
+    made = []
+
+    class Counted(bench.Simulation):
+        def __init__(self, *args, **kwargs):
+            super().__init__(*args, **kwargs)
+            made.append(self)
+    monkeypatch.setattr(bench, "Simulation", Counted)
+    row = bench.bench_recording(100, frames=6, rounds=3, tmpdir=tmp_path)
+    assert len(made) == 2  # the warm-up's, and the one the three modes share
+    assert made[1].frame == 1 + 3 * 6 and row["logged_frames"] == 6  # all blocks stepped it; each recording its own
+
+
 def test_bench_finds_the_threads_a_recording_starts_and_their_cpu_time():
     """What bench --recording charges a recording, and its budget counts: the CPU time of the named threads
     started with it (a busy one here), not of the interpreter's own."""
