@@ -8,8 +8,8 @@ archetypes logged to one entity. `flush()` sends each buffer as one call on the 
 `sim_time` (seconds) and empties them, the keys named in `last` after all others (so a file cut between two
 sends has a frame's marker only if its other parts are there); `nbytes` is what the buffers hold, `frames` how
 many frames the fullest holds; `add_list` is the quick form for a few numbers. `component_columns` builds the
-columns from Rerun's component batches where it can (its archetypes' `columns` check element by element);
-`time_indexes` gives a batch's two timelines as arrays. `send_frames(rec, entity, frames, times, columns_of,
+columns as arrow arrays of the components' own types where it can (Rerun's archetypes' `columns` check element by
+element), sharing the numpy arrays' memory. `send_frames(rec, entity, frames, times, columns_of,
 fields, lengths)` sends a batch of frames as `send_columns` calls of about SEND_BYTES each (a frame larger than
 that alone); every sender here goes through it. Why: one `log` call costs tens of microseconds of Python
 whatever it carries, which at 1,000 particles is more than a whole frame's steps; a column of many frames costs
@@ -21,21 +21,66 @@ frame, one frame a call: 1.1 ms), on the cores the steps use.
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 import pyarrow as pa
 import rerun as rr
 
 
-# The archetypes' fields whose columns are built from their component batches: `Points2D.columns` and the like
-# validate element by element (3 ms for 27 frames of 7 scalars, 4 ms for 27 frames of 10k points), the batches
-# take 10 us; the same descriptors, the same data.
+# The archetypes' fields whose columns are built here from their arrow arrays: `Points2D.columns` and the like
+# validate element by element (3 ms for 27 frames of 7 scalars, 4 ms for 27 frames of 10k points), and even their
+# component batches check and convert (at 1k particles, a flush's particles and forces took 3-5 us a frame of
+# Python before the Rust call); the same descriptors, the same arrow types, the numpy arrays shared, not copied.
 _DIRECT = {
-    rr.Scalars.columns: {"scalars": (rr.Scalars.descriptor_scalars, rr.components.ScalarBatch)},
-    rr.Points2D.columns: {"positions": (rr.Points2D.descriptor_positions, rr.components.Position2DBatch),
-                          "class_ids": (rr.Points2D.descriptor_class_ids, rr.components.ClassIdBatch)},
-    rr.Arrows2D.columns: {"origins": (rr.Arrows2D.descriptor_origins, rr.components.Position2DBatch),
-                          "vectors": (rr.Arrows2D.descriptor_vectors, rr.components.Vector2DBatch)},
+    rr.Scalars.columns: {"scalars": (rr.Scalars.descriptor_scalars(), rr.components.ScalarBatch._ARROW_DATATYPE)},
+    rr.Points2D.columns: {
+        "positions": (rr.Points2D.descriptor_positions(), rr.components.Position2DBatch._ARROW_DATATYPE),
+        "class_ids": (rr.Points2D.descriptor_class_ids(), rr.components.ClassIdBatch._ARROW_DATATYPE)},
+    rr.Arrows2D.columns: {
+        "origins": (rr.Arrows2D.descriptor_origins(), rr.components.Position2DBatch._ARROW_DATATYPE),
+        "vectors": (rr.Arrows2D.descriptor_vectors(), rr.components.Vector2DBatch._ARROW_DATATYPE)},
 }
+
+
+class _Arrays:
+    """A column Rerun's `send_columns` takes (its ComponentColumn and TimeColumnLike protocols: a name or a
+    descriptor, and the arrow array) built here from numpy arrays without Rerun's checks."""
+
+    __slots__ = ("name", "array")
+
+    def __init__(self, name, array):
+        self.name = name
+        self.array = array
+
+    def component_descriptor(self):
+        return self.name
+
+    def timeline_name(self):
+        return self.name
+
+    def as_arrow_array(self):
+        return self.array
+
+
+def _primitive(arrow_type, values: np.ndarray) -> pa.Array:
+    """A flat numpy array as an arrow array of a primitive type, on the same memory where the dtype matches (a
+    wrapped buffer: pa.array took 8 us for 40 durations, this 1.6); durations are given as int64 nanoseconds."""
+    dtype = np.int64 if pa.types.is_duration(arrow_type) else arrow_type.to_pandas_dtype()
+    values = np.ascontiguousarray(values, dtype=dtype)
+    return pa.Array.from_buffers(arrow_type, len(values), [None, pa.py_buffer(values)])
+
+
+def _arrow_values(arrow_type, values: np.ndarray) -> pa.Array:
+    """`values` (numpy, one row per instance) as an arrow array of the component's own type, sharing the memory
+    where the dtype is the type's (a fixed-size list of two float32 from an (n, 2) float32 array)."""
+    if pa.types.is_fixed_size_list(arrow_type):
+        width = arrow_type.list_size
+        flat = np.reshape(values, -1)
+        if flat.size != width * len(values):
+            raise ValueError(f"{arrow_type}: rows of {width} values expected, got shape {np.shape(values)}")
+        return pa.FixedSizeListArray.from_arrays(_primitive(arrow_type.value_type, flat), type=arrow_type)
+    return _primitive(arrow_type, np.reshape(values, -1))
 
 
 def component_columns(columns_of, fields: dict, lengths) -> list:
@@ -48,19 +93,9 @@ def component_columns(columns_of, fields: dict, lengths) -> list:
         return columns_of(**fields).partition(lengths)
     offsets = np.zeros(len(lengths) + 1, np.int32)
     np.cumsum(lengths, out=offsets[1:])
-    return [rr.ComponentColumn(direct[name][0](), _batch(direct[name][1], values), offsets=offsets)
+    offsets = _primitive(pa.int32(), offsets)
+    return [_Arrays(direct[name][0], pa.ListArray.from_arrays(offsets, _arrow_values(direct[name][1], values)))
             for name, values in fields.items()]
-
-
-def _batch(batch_type, values):
-    """`batch_type(values)`, a flat numpy array of the batch's own primitive type handed over as an Arrow array
-    (no copy): a batch may convert a numpy array into a copy first (ColorBatch, when the colours were packed
-    RGBA: 10 ms for a flush of 233 frames at 10k particles, against 0.03 ms)."""
-    arrow_type = batch_type._ARROW_DATATYPE
-    if (isinstance(values, np.ndarray) and values.ndim == 1 and pa.types.is_primitive(arrow_type)
-            and values.dtype == arrow_type.to_pandas_dtype()):
-        values = pa.array(values, type=arrow_type)
-    return batch_type(values)
 
 
 SEND_BYTES = 1 << 20  # what one send_columns call carries, about: Rerun's writer is cheapest per byte from here down
@@ -77,17 +112,23 @@ def send_frames(rec, entity: str, frames, times, columns_of, fields: dict, lengt
     # A run ends where the bytes so far cross a multiple of SEND_BYTES
     runs = (offsets[1:] * row_bytes - 1) // SEND_BYTES
     cuts = [0, *(np.flatnonzero(np.diff(runs)) + 1).tolist(), len(lengths)]
+    frames, nanos = _time_arrays(frames, times)
     for a, b in zip(cuts[:-1], cuts[1:]):
         lo, hi = offsets[a], offsets[b]
-        rec.send_columns(entity, indexes=time_indexes(frames[a:b], times[a:b]), columns=component_columns(
+        rec.send_columns(entity, indexes=_time_columns(frames[a:b], nanos[a:b]), columns=component_columns(
             columns_of, {name: values[lo:hi] for name, values in fields.items()}, lengths[a:b]))
 
 
-def time_indexes(frames, times) -> list:
-    """The timelines `frame` (sequence) and `sim_time` (seconds) of a batch of frames, as arrays: Rerun converts
-    a list of durations element by element (7 us each); rounded to the nanosecond as `set_time` does."""
-    nanos = np.round(np.asarray(times, np.float64) * 1e9).astype(np.int64).astype("timedelta64[ns]")
-    return [rr.TimeColumn("frame", sequence=np.asarray(frames, np.int64)), rr.TimeColumn("sim_time", duration=nanos)]
+def _time_arrays(frames, times):
+    """The frames (int64) and the times in nanoseconds (int64), rounded to the nanosecond as `set_time` does."""
+    return np.asarray(frames, np.int64), np.round(np.asarray(times, np.float64) * 1e9).astype(np.int64)
+
+
+def _time_columns(frames: np.ndarray, nanos: np.ndarray) -> list:
+    return [_Arrays("frame", _primitive(pa.int64(), frames)), _Arrays("sim_time", _primitive(_NANOS, nanos))]
+
+
+_NANOS = pa.duration("ns")
 
 
 class FrameColumns:
@@ -136,7 +177,7 @@ class FrameColumns:
         for entity, columns_of, frames, times, store, rows in (self._buffers[key] for key in order):
             if not frames:
                 continue
-            joined = {name: np.concatenate(parts) for name, parts in store.items()}
+            joined = {name: _joined(parts) for name, parts in store.items()}
             send_frames(self.rec, entity, frames, times, columns_of, joined, rows)
             frames.clear()
             times.clear()
@@ -144,6 +185,14 @@ class FrameColumns:
             for parts in store.values():
                 parts.clear()
         self.nbytes = 0
+
+
+def _joined(parts) -> np.ndarray:
+    """A field's parts, one a frame, as one array: those of `add_list` (lists of numbers) as one list first
+    (numpy converted each list alone: 4 ms for a thousand frames' step counts, against 0.1)."""
+    if all(type(part) is list for part in parts):
+        return np.array(list(itertools.chain.from_iterable(parts)))
+    return np.concatenate(parts)
 
 
 class ScalarRows:
@@ -180,10 +229,10 @@ class ScalarRows:
         if k == 0:
             return
         table = np.array(self.rows, np.float64)
+        frames, times = np.array(self.frames, np.int64), np.array(self.times, np.float64)  # once, for all entities
         at = 0
         for entity, width in self.layout:
             values = np.ascontiguousarray(table[:, at:at + width]).reshape(-1)
-            send_frames(self.rec, entity, self.frames, self.times, rr.Scalars.columns, {"scalars": values},
-                        [width] * k)
+            send_frames(self.rec, entity, frames, times, rr.Scalars.columns, {"scalars": values}, np.full(k, width))
             at += width
         self.rows, self.frames, self.times = [], [], []

@@ -3,7 +3,8 @@
 Contract. `ParticleSlabs(n, max_arrows, capacity)` holds up to `capacity` frames of `world/particles` (positions
 float32 and colours as uint16 class ids of lab.palette.CLASS_COLORS, which the recorder logs as the entity's
 AnnotationContext) and `world/forces` (Arrows2D: origins and vectors, every `stride`-th particle, at most
-`max_arrows`) for a run of `n` particles. `add(sim, frame, time, cells)` fills the next frame in
+`max_arrows`; with an arrow for every particle the origins sent are the positions' own slab) for a run of `n`
+particles. `add(sim, frame, time, cells)` fills the next frame in
 place from `sim` and its params: the positions and the colours (lab.palette.particle_classes: by cell with show
 partition, `cells` the particles' cells if the caller has them) and the arrows, in one compiled pass for the usual
 frame (coloured by speed): the force scaled by r0^2 / lambda and clipped at 2 r0, so one clamped pair does not
@@ -47,8 +48,11 @@ ARROW_CLIP = 2.0  # arrows longer than this many r0 are drawn this long
 
 @njit(cache=True)
 def _pack_arrows(pos, force, stride, scale, clip, origins, vectors):
+    """The arrows of every `stride`-th particle into `vectors` and, unless it is empty (every particle has an
+    arrow: its origins are the frame's positions), `origins`."""
     clip2 = clip * clip
-    for a in range(origins.shape[0]):
+    own_origins = origins.shape[0] > 0
+    for a in range(vectors.shape[0]):
         k = a * stride
         vx = force[k, 0] * scale
         vy = force[k, 1] * scale
@@ -57,8 +61,9 @@ def _pack_arrows(pos, force, stride, scale, clip, origins, vectors):
             shrink = clip / np.sqrt(length2)
             vx *= shrink
             vy *= shrink
-        origins[a, 0] = pos[k, 0]
-        origins[a, 1] = pos[k, 1]
+        if own_origins:
+            origins[a, 0] = pos[k, 0]
+            origins[a, 1] = pos[k, 1]
         vectors[a, 0] = vx
         vectors[a, 1] = vy
 
@@ -123,9 +128,11 @@ def arrow_stride(n: int, max_arrows: int) -> int:
 
 
 def frame_bytes(n: int, max_arrows: int) -> int:
-    """A frame's bytes in the slabs: float32 positions and uint16 class ids a particle, float32 origins and
-    vectors an arrow."""
-    return 10 * n + 16 * -(-n // arrow_stride(n, max_arrows))
+    """A frame's bytes in the slabs: float32 positions and uint16 class ids a particle, float32 vectors an arrow,
+    and float32 origins an arrow where not every particle has one (else the positions are the origins)."""
+    stride = arrow_stride(n, max_arrows)
+    arrows = -(-n // stride)
+    return 10 * n + 8 * arrows + (8 * arrows if stride > 1 else 0)
 
 
 def frame_scales(params) -> tuple[float, float, float]:
@@ -144,6 +151,9 @@ class ParticleSlabs:
         self.n = int(n)
         self.stride = arrow_stride(self.n, max_arrows)
         self.arrows = len(range(0, self.n, self.stride))
+        # Every particle with an arrow: the forces' origins are the positions, sent from the same slab (at 1k
+        # particles a third less to write a frame)
+        self.own_origins = self.stride > 1
         self.capacity = int(capacity)
         self.nbytes = frame_bytes(self.n, max_arrows)
         self._sent = []  # (arrays, their reference counts when free) of the last flushes, to use again
@@ -163,7 +173,7 @@ class ParticleSlabs:
                 break
         else:
             arrays = (np.empty((self.capacity, self.n, 2), np.float32), np.empty((self.capacity, self.n), np.uint16),
-                      np.empty((self.capacity, self.arrows, 2), np.float32),
+                      np.empty((self.capacity, self.arrows if self.own_origins else 0, 2), np.float32),
                       np.empty((self.capacity, self.arrows, 2), np.float32))
             self._alone = _ref_counts(arrays)  # held by the tuple alone
         self._arrays = arrays
@@ -202,8 +212,9 @@ class ParticleSlabs:
             return
         send_frames(rec, "world/particles", self.frames, self.times, rr.Points2D.columns, {
             "positions": self.positions[:k].reshape(-1, 2), "class_ids": self.classes[:k].reshape(-1)}, [self.n] * k)
+        origins = self.origins if self.own_origins else self.positions
         send_frames(rec, "world/forces", self.frames, self.times, rr.Arrows2D.columns, {
-            "origins": self.origins[:k].reshape(-1, 2), "vectors": self.vectors[:k].reshape(-1, 2)},
+            "origins": origins[:k].reshape(-1, 2), "vectors": self.vectors[:k].reshape(-1, 2)},
             [self.arrows] * k)
         self._sent = self._sent[-(SPARE_SETS - 1):] + [(self._arrays, self._alone)]
         self._arrays = None

@@ -83,6 +83,19 @@ def test_recording_reads_back_as_the_simulation(tmp_path):
             assert value == pytest.approx(getattr(energy, term), rel=1e-12, abs=1e-12)
 
 
+def record_every_frame(sim, path, frames: int, **recorder_options) -> dict:
+    """Record `frames` frames of 5 steps, every one logged, and check the file with `rerun rrd verify`; returns
+    each frame's (positions, forces) as the simulation had them."""
+    truth = {}
+    with Recorder(sim, path=path, **recorder_options) as rec:
+        for _ in range(frames):
+            sim.step(5)
+            rec.log_frame(sim, force=True)
+            truth[sim.frame] = (sim.pos.copy(), sim.force.copy())
+    verify(path)
+    return truth
+
+
 def test_frames_sent_in_many_batches_keep_their_own_positions(tmp_path, monkeypatch):
     # The slabs of a sent batch are written again once Rerun has let go of them: every frame must still read
     # back as it was, whatever batch it went out in and whichever slab it was packed into. And a batch goes to
@@ -103,13 +116,7 @@ def test_frames_sent_in_many_batches_keep_their_own_positions(tmp_path, monkeypa
     sim = Simulation(Params(grid_size=12, obstacles_on=False))
     sim.vel = np.random.default_rng(3).normal(0.0, 0.5, sim.vel.shape)
     path = tmp_path / "batches.rrd"
-    truth = {}
-    with Recorder(sim, path=path) as rec:
-        for _ in range(60):
-            sim.step(5)
-            rec.log_frame(sim, force=True)
-            truth[sim.frame] = (sim.pos.copy(), sim.force.copy())
-    verify(path)
+    truth = record_every_frame(sim, path, 60)
     frames = read_frames(path)
     assert sorted(frames) == sorted(truth)
     for f, (pos, force) in truth.items():
@@ -118,6 +125,32 @@ def test_frames_sent_in_many_batches_keep_their_own_positions(tmp_path, monkeypa
         assert len(frames[f]["/world/forces:Arrows2D:vectors"]) == sim.n
     assert len(sent_from) >= 8 and len(set(sent_from)) < len(sent_from)  # sets Rerun let go of were taken again
     assert sum(particle_calls) == len(truth) and max(particle_calls) == 3 and len(particle_calls) > len(sent_from)
+
+
+@pytest.mark.parametrize("max_arrows", [2000, 50])
+def test_forces_read_back_from_their_particles(tmp_path, monkeypatch, max_arrows):
+    # Every particle with an arrow (144 <= 2000): the arrows' origins go out from the positions' own slab; every
+    # third (50 arrows at most): from their own. Either way, through batches whose slabs are written again, each
+    # frame's arrows start at their particles and point along the force (scaled by r0^2 / lambda, at most 2 r0).
+    from lab.frame_slabs import ARROW_CLIP, ParticleSlabs, frame_bytes
+    monkeypatch.setattr(recorder_module, "SLAB_BYTES", 5 * frame_bytes(144, max_arrows))
+    sim = Simulation(Params(grid_size=12, obstacles_on=False))
+    sim.vel = np.random.default_rng(4).normal(0.0, 0.5, sim.vel.shape)
+    stride = -(-sim.n // max_arrows)
+    assert ParticleSlabs(sim.n, max_arrows, 1).own_origins == (stride > 1)
+    path = tmp_path / "forces.rrd"
+    truth = record_every_frame(sim, path, 23, max_arrows=max_arrows)
+    frames = read_frames(path)
+    r0, lam = sim.params.spacing, sim.params.lambda_
+    for f, (pos, force) in truth.items():
+        origins = np.array(frames[f]["/world/forces:Arrows2D:origins"])
+        vectors = np.array(frames[f]["/world/forces:Arrows2D:vectors"])
+        np.testing.assert_allclose(origins, pos[::stride], rtol=1e-6, atol=1e-7)
+        expected = force[::stride] * r0 * r0 / lam
+        length = np.hypot(*expected.T)
+        expected *= np.minimum(1.0, ARROW_CLIP * r0 / np.maximum(length, 1e-300))[:, None]
+        np.testing.assert_allclose(vectors, expected, rtol=1e-5, atol=1e-7)
+        assert np.any(length > 0)
 
 
 def test_a_slab_still_held_is_not_written_again():
@@ -250,6 +283,35 @@ def test_partition_colours_and_picked_particle_are_recorded(tmp_path):
     assert {0, int(np.ceil(1 / h))} <= xs & ys
     np.testing.assert_allclose(vertical[:, 0] / h, np.round(vertical[:, 0] / h), atol=1e-9)  # on the lattice
     assert row["/world/drag:LineStrips2D:strips"]
+
+
+def test_partition_lines_follow_a_grid_that_leaves_the_box(tmp_path):
+    # An open box: the block flies up and out, the run's grid with it, and the partition's lines are logged again
+    # whenever the grid reaches past what was logged, so every logged frame's grid lies on lines already shown.
+    sim = Simulation(Params(grid_size=6, boundary_on=False, gravity_on=False, obstacles_on=False))
+    sim.vel = np.tile([0.0, 3.0], (sim.n, 1))
+    path = tmp_path / "open.rrd"
+    grids = {}
+    with Recorder(sim, path=path) as rec:
+        rec.log_frame(sim, force=True)
+        grids[sim.frame] = sim.collision_grid
+        while sim.pos[:, 1].min() < 1.5:
+            sim.step(200)
+            rec.log_frame(sim, force=True)
+            grids[sim.frame] = sim.collision_grid
+    verify(path)
+    frames = read_frames(path)
+    logged = [f for f in sorted(frames) if frames[f]["/world/partition:LineStrips2D:strips"]]
+    assert len(logged) >= 3  # the first grid's, then its growth
+    shown = None
+    for f in sorted(f for f in grids if grids[f].ncx > 0):  # frame 0 has no grid yet (nothing stepped)
+        if f in logged:
+            vertical, horizontal = (np.array(s) for s in frames[f]["/world/partition:LineStrips2D:strips"])
+            shown = (set(np.round(vertical[:, 0] / grids[f].h).astype(int)),
+                     set(np.round(horizontal[:, 1] / grids[f].h).astype(int)))
+        ix0, iy0, ncx, ncy, _ = grids[f]
+        assert set(range(ix0, ix0 + ncx + 1)) <= shown[0] and set(range(iy0, iy0 + ncy + 1)) <= shown[1], f
+    assert grids[max(grids)].iy0 * grids[max(grids)].h > 1.0  # the grid did leave the box
 
 
 def test_costly_instruments_are_logged_less_often(tmp_path):
