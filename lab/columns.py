@@ -30,8 +30,9 @@ import rerun as rr
 
 # The archetypes' fields whose columns are built here from their arrow arrays: `Points2D.columns` and the like
 # validate element by element (3 ms for 27 frames of 7 scalars, 4 ms for 27 frames of 10k points), and even their
-# component batches check and convert (at 1k particles, a flush's particles and forces took 3-5 us a frame of
-# Python before the Rust call); the same descriptors, the same arrow types, the numpy arrays shared, not copied.
+# component batches check and convert (at 1k particles the slabs' sends took 4-7 us a frame more of CPU time
+# through them, in one process beside this path); the same descriptors, the same arrow types, the numpy arrays
+# shared, not copied.
 _DIRECT = {
     rr.Scalars.columns: {"scalars": (rr.Scalars.descriptor_scalars(), rr.components.ScalarBatch._ARROW_DATATYPE)},
     rr.Points2D.columns: {
