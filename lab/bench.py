@@ -255,9 +255,9 @@ def bench_recording(n_particles: int, frames: int | None = None, steps_per_frame
     budget counts only its own run's frames as simulating: Recorder.not_simulating). `threads_s`: the CPU time, over
     the timed frames and the drains, of the threads each recording started (Recorder.threads_seconds: its file
     writer, batcher and stream threads; the first recording also gets the process-wide ones Rerun starts with it):
-    already inside the wall time, given to show Rerun's share. Why blocks and not frame by frame: frame by frame,
-    each recording's threads wrote while the other runs stepped, and its flushes came three times as often as a run
-    alone's."""
+    already inside the wall time, given to show Rerun's share; `close_s`: the wall time of closing the full-state
+    recording, inside too. Why blocks and not frame by frame: frame by frame, each recording's threads wrote while
+    the other runs stepped, and its flushes came three times as often as a run alone's."""
     import pathlib
     import tempfile
 
@@ -300,10 +300,12 @@ def bench_recording(n_particles: int, frames: int | None = None, steps_per_frame
                     recorder.drain(send=False)
                 timings[mode][block] += time.perf_counter() - t0
         threads_s = {mode: sessions[mode].recorder.threads_seconds() - threads_at[mode] for mode in modes[1:]}
+        closing = {}
         for mode in modes[1:]:
             t0 = time.perf_counter()
             recorder = sessions[mode].stop_recording()
-            timings[mode][-1] += time.perf_counter() - t0
+            closing[mode] = time.perf_counter() - t0
+            timings[mode][-1] += closing[mode]
             if recorder.failure:  # the disk filled (the temporary folder): no figure to give
                 raise RuntimeError(recorder.failure)
             sizes[mode] = recorder.path.stat().st_size
@@ -315,7 +317,7 @@ def bench_recording(n_particles: int, frames: int | None = None, steps_per_frame
             "wall_no_state_s": total["no_state"], "overhead": total["on"] / total["off"] - 1.0,
             "overhead_no_state": total["no_state"] / total["off"] - 1.0,
             "overheads": [on / off - 1.0 for on, off in zip(timings["on"], timings["off"])],
-            "threads_s": threads_s["on"], "threads_no_state_s": threads_s["no_state"],
+            "threads_s": threads_s["on"], "threads_no_state_s": threads_s["no_state"], "close_s": closing["on"],
             "logged_frames": logged["on"], "logged_frames_no_state": logged["no_state"],
             "rrd_bytes": sizes["on"], "rrd_bytes_per_logged_frame": sizes["on"] / max(logged["on"], 1),
             "rrd_bytes_per_logged_frame_no_state": sizes["no_state"] / max(logged["no_state"], 1)}

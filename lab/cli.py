@@ -640,7 +640,8 @@ def _bench_recording(args, sizes) -> int:
                       f"  overhead {100 * row['overhead']:6.1f}% (blocks: {rounds})"
                       f"  logged {row['logged_frames']:4d}/{row['frames']}"
                       f"  {row['rrd_bytes_per_logged_frame'] / 1024:8.1f} KiB/frame"
-                      f"  (Rerun's threads {1e6 * row['threads_s'] / row['frames']:6.0f} us/frame, inside)"
+                      f"  (Rerun's threads {1e6 * row['threads_s'] / row['frames']:6.0f} us/frame, closing"
+                      f" {1e3 * row['close_s']:4.0f} ms, inside)"
                       f"   without the full state: {100 * row['overhead_no_state']:6.1f}%, "
                       f"{row['logged_frames_no_state']:4d} frames, "
                       f"{row['rrd_bytes_per_logged_frame_no_state'] / 1024:8.1f} KiB/frame", flush=True)

@@ -197,6 +197,19 @@ def _claim(path: pathlib.Path) -> int:
     raise RecordingError(f"{path}: another run keeps recording to this file; give another path")
 
 
+def _take_truncation_mark(path: pathlib.Path):
+    """Open and close `path` once, right after Rerun opened it for writing. Why: Rerun opens the file `_claim`
+    made with a truncation, and ext4 (auto_da_alloc) marks a file truncated to nothing so that the next close of
+    any descriptor on it writes back everything written since; that close was Rerun's, at the end, where its
+    `disconnect` then waited for the whole recording to go to disk (87-106 ms for 81 MB, 3,000 frames at 1k
+    particles; a 1 GB recording would wait seconds). Closed here, the mark goes with an empty file, and the
+    recording goes to disk as any written file does, in the background. Other file systems have no such mark."""
+    try:
+        os.close(os.open(path, os.O_RDONLY))
+    except OSError:
+        pass  # not readable: the mark stays, which costs time on close, nothing else
+
+
 def default_recording_path(folder=RECORDINGS) -> pathlib.Path:
     """`<folder>/<timestamp>.rrd` (folder: `recordings/`); `<timestamp>-2.rrd` and so on when that file or its
     partial exists (a second recording started within the same second, as a Restart while recording does, must
@@ -289,6 +302,7 @@ class Recorder:
                 self._release()
                 self.writing_to.unlink(missing_ok=True)
                 raise RecordingError(f"{self.path}: cannot record there: {_first_line(e)}") from None
+            _take_truncation_mark(self.writing_to)
             self.destination = str(self.path)
         elif spawn or connect is not None:
             self.destination = "a spawned viewer" if spawn else f"the viewer at {connect or 'the default address'}"

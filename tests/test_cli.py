@@ -107,6 +107,7 @@ def test_bench_recording_times_the_same_run_with_and_without_a_recording():
     # over the runs' whole time
     assert len(every["overheads"]) == every["rounds"] == 3 and every["threads_s"] >= 0
     assert every["overhead"] == pytest.approx(every["wall_on_s"] / every["wall_off_s"] - 1.0)
+    assert 0 < every["close_s"] < every["wall_on_s"]  # closing the recording is part of its run's time
 
 
 def test_bench_recording_drives_one_simulation_in_every_mode(monkeypatch, tmp_path):

@@ -514,3 +514,45 @@ def test_a_disconnect_that_never_returns_does_not_hang_the_close(tmp_path, monke
     assert "did not close" in rec.failure and "particle-lab repair" in rec.failure
     assert not path.exists() and partial_path(path).exists()
     never.set()  # let the thread go
+
+
+FS_IOC_FIEMAP = 0xC020660B   # linux/fs.h: _IOWR('f', 11, struct fiemap)
+FIEMAP_EXTENT_DELALLOC = 0x4  # an extent written but not yet given its place on disk
+FIEMAP_EXTENTS = 512
+
+
+def delayed_bytes(path) -> int | None:
+    """Bytes of `path` whose place on disk is not chosen yet (delayed allocation: nothing asked for them to be
+    written back), from the FIEMAP ioctl; None where the file system does not answer it."""
+    import fcntl
+    import struct
+    header = struct.Struct("=QQIIII")   # struct fiemap: start, length, flags, mapped, count, reserved
+    extent = struct.Struct("=QQQ2QI3I")  # struct fiemap_extent: logical, physical, length, 2 reserved, flags, 3
+    buffer = bytearray(header.pack(0, 2**64 - 1, 0, 0, FIEMAP_EXTENTS, 0) + bytes(extent.size * FIEMAP_EXTENTS))
+    try:
+        with open(path, "rb") as f:
+            fcntl.ioctl(f.fileno(), FS_IOC_FIEMAP, buffer)
+    except OSError:
+        return None
+    mapped = header.unpack_from(buffer)[3]
+    extents = (extent.unpack_from(buffer, header.size + k * extent.size) for k in range(mapped))
+    return sum(e[2] for e in extents if e[5] & FIEMAP_EXTENT_DELALLOC)  # (length, flags)
+
+
+def test_closing_a_recording_leaves_its_write_back_to_the_system(tmp_path):
+    # The recorder makes its file first (to lock it), and Rerun opens it with a truncation, which on ext4 marks it
+    # to be written back, whole, at the next close: Rerun's close then waited for the recording to reach the disk
+    # (87-106 ms for 81 MB). The recorder takes that mark while the file is empty (lab.recorder
+    # ._take_truncation_mark), so a closed recording is still waiting for the system's write-back, as a file
+    # written anew is.
+    fresh = tmp_path / "fresh.bin"
+    fresh.write_bytes(os.urandom(4 << 20))
+    if not delayed_bytes(fresh):
+        pytest.skip("this file system shows no delayed allocation (FIEMAP), so a write-back on close is not seen")
+    sim = Simulation(Params(grid_size=20))
+    path = tmp_path / "run.rrd"
+    record_every_frame(sim, path, 200)
+    size = path.stat().st_size
+    assert size > 1 << 20
+    delayed = delayed_bytes(path)
+    assert delayed is not None and delayed > size // 2, f"{delayed} of {size} bytes still to be placed"
