@@ -29,8 +29,9 @@ Contract.
   `metrics/temperature` (T, energy units), `metrics/pressure` (virial and wall, named by SeriesLines; the wall
   figure is NaN before the first step), from `sim.frame_scalars()` (measure()'s numbers, the pair sums of the
   step call's last force pass: sim.simulation.pair_sums). At the first logged frame, then every
-  INSTRUMENTS_EVERY-th (or more where they would cost over INSTRUMENTS_SHARE of the stepping) and at the last
-  one, on close (the frames are `instrument_frames`):
+  INSTRUMENTS_EVERY-th (or more where they would cost over INSTRUMENTS_SHARE of the stepping, as timed from the
+  second on: the first also loads their compiled code) and at the last one, on close (the frames are
+  `instrument_frames`):
   `metrics/psi6`, and as BarCharts over their abscissae `distributions/speed` (the density of the thermal
   speeds, lab.instrument_plots.speed_plot) and `distributions/g_of_r` (g at r / r0 up to G_OF_R_RANGE r0, from
   at most G_OF_R_PARTICLES particles: a fixed random subset above that).
@@ -349,7 +350,8 @@ class Recorder:
         self._contacts = ContactSlabs()  # the frames' contacts (lab.frame_slabs)
         self._time_set = False
         self.instrument_frames: list[int] = []  # the frames psi6 and the distributions were logged at
-        self._instruments_seconds = 0.0
+        self._instruments_seconds = 0.0  # what the instruments frames cost, all but the first...
+        self._instruments_timed = 0      # ...which are these many
         self._instruments_at = 0  # logged frames before the last instruments frame
         self._instruments_due = INSTRUMENTS_EVERY  # logged frames after it that the next is due, as last estimated
         self._state_log = resume.StateLog(self.rec, self._columns)  # keyframes of the full state (lab.resume)
@@ -489,7 +491,9 @@ class Recorder:
             t_instruments = time.perf_counter()  # psi6's sort into cells and g(r) are the instruments' cost
             self._columns.add_list("metrics/psi6", rr.Scalars.columns, frame, now, "scalars", [sim.psi6()])
             self._log_distributions(sim)
-            self._instruments_seconds += time.perf_counter() - t_instruments
+            if self.instrument_frames:  # the recording's first also loads their compiled code (89 ms at 1k
+                self._instruments_seconds += time.perf_counter() - t_instruments  # particles, 4.7 after),
+                self._instruments_timed += 1                                       # which set the next 1,000 away
             self.instrument_frames.append(frame)
             self._instruments_at = len(self.logged_frames)
         if self.full_state:
@@ -537,12 +541,12 @@ class Recorder:
     def _instruments_every(self) -> int:
         """Logged frames from one psi6 and distributions to the next: INSTRUMENTS_EVERY, or more where they would
         cost more than INSTRUMENTS_SHARE of the stepping (their mean cost against the mean frame's so far: asked
-        again when the last answer's frame comes, so the first frames' timing sets the second instruments frame
-        too)."""
+        again when the last answer's frame comes; the first instruments frame is not timed, so the second comes
+        INSTRUMENTS_EVERY frames after it)."""
         per_frame = self._sim_seconds / max(len(self.logged_frames), 1)
-        if per_frame <= 0.0:  # no stepping timed yet (a first frame logged at once)
+        if per_frame <= 0.0 or not self._instruments_timed:  # no stepping, or no instruments, timed yet
             return INSTRUMENTS_EVERY
-        cost = self._instruments_seconds / len(self.instrument_frames)
+        cost = self._instruments_seconds / self._instruments_timed
         return min(max(math.ceil(cost / (INSTRUMENTS_SHARE * per_frame)), INSTRUMENTS_EVERY), 1000)
 
     def _log_partition(self, sim):

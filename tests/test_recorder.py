@@ -322,10 +322,32 @@ def test_costly_instruments_are_logged_less_often(tmp_path):
         rec.log_frame(sim, force=True)
         rec.logged_frames.extend(range(1, 100))
         rec._sim_seconds = 100 * 1e-3                             # 1 ms of stepping a frame...
-        rec._instruments_seconds = 0.3e-3 * len(rec.instrument_frames)  # ...0.3 ms per instruments frame: 10%
+        rec._instruments_timed = 2
+        rec._instruments_seconds = 0.3e-3 * 2                     # ...0.3 ms per instruments frame: 10%
         assert rec._instruments_every() == INSTRUMENTS_EVERY     # cheap enough at every 30th frame
-        rec._instruments_seconds = 3e-3 * len(rec.instrument_frames)   # 3 ms: three frames' stepping
+        rec._instruments_seconds = 3e-3 * 2                       # 3 ms: three frames' stepping
         assert rec._instruments_every() == round(3e-3 / (recorder_module.INSTRUMENTS_SHARE * 1e-3))  # 300 at 1%
+
+
+def test_the_first_instruments_frame_does_not_set_their_cadence(tmp_path, monkeypatch):
+    # A recording's first psi6 and distributions also load their compiled code (89 ms at 1k particles, against
+    # 4.7 ms after): timed, they put the next ones 1,000 frames away (the cap). The second comes INSTRUMENTS_EVERY
+    # frames after the first, and is timed.
+    sim = Simulation(Params(grid_size=10))
+    loading = [0.5]
+    psi6 = Simulation.psi6
+
+    def first_slow(self):
+        if loading:
+            time.sleep(loading.pop())
+        return psi6(self)
+    monkeypatch.setattr(Simulation, "psi6", first_slow)
+    with Recorder(sim, path=tmp_path / "cadence.rrd") as rec:
+        rec.log_frame(sim, force=True)
+        for _ in range(INSTRUMENTS_EVERY + 1):
+            sim.step(5)
+            rec.log_frame(sim)
+    assert rec.instrument_frames[:2] == [0, INSTRUMENTS_EVERY] and rec._instruments_timed == 1
 
 
 def test_a_budget_counts_the_time_of_rerun_s_threads(tmp_path):
@@ -385,7 +407,7 @@ def test_drain_puts_the_buffered_frames_on_disk_and_the_flush_clock_leaves_out_o
 
 def test_the_last_frame_has_the_instruments(tmp_path, monkeypatch):
     # However far apart the cost share spaces psi6 and the distributions, a recording has them at its first
-    # logged frame and, on close, at its last.
+    # logged frame and, on close, at its last (and INSTRUMENTS_EVERY frames after the first, which is not timed).
     monkeypatch.setattr(recorder_module, "INSTRUMENTS_SHARE", 1e-9)  # as costly as can be: every 1,000th frame
     sim = Simulation(Params(grid_size=10))
     path = tmp_path / "short.rrd"
@@ -394,12 +416,12 @@ def test_the_last_frame_has_the_instruments(tmp_path, monkeypatch):
             sim.step(5)
             rec.log_frame(sim)
         psi6 = sim.psi6()
-    assert rec.instrument_frames == [1, 40]
+    assert rec.instrument_frames == [1, 1 + INSTRUMENTS_EVERY, 40]
     verify(path)
     frames = read_frames(path)
     assert frames[40]["/metrics/psi6:Scalars:scalars"] == [pytest.approx(psi6, rel=1e-12)]
     assert frames[40]["/distributions/g_of_r:BarChart:values"] is not None
-    assert all(frames[f]["/metrics/psi6:Scalars:scalars"] is None for f in range(2, 40))
+    assert all(frames[f]["/metrics/psi6:Scalars:scalars"] is None for f in range(2, 40) if f != 1 + INSTRUMENTS_EVERY)
 
 
 def wait_for_growth(path, min_bytes, timeout=120):
