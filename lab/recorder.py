@@ -712,7 +712,9 @@ class Recorder:
                 if self.path is not None and self.failure is None:  # renamed while still locked: no second
                     # writer can slip in (and not if Rerun never closed the file: it may lack its end)
                     try:
-                        os.replace(self.writing_to, self.path)
+                        if os.path.lexists(self.path):  # a recording there before: removed first, for ext4
+                            os.unlink(self.path)         # writes a file renamed over another back at once
+                        os.replace(self.writing_to, self.path)  # (auto_da_alloc: 32 ms for 80 MB, 0.6 after)
                         self.writing_to = self.path
                     except OSError as e:
                         self.failure = (f"recording complete in {self.writing_to}, but renaming it to {self.path} "

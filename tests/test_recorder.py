@@ -561,18 +561,23 @@ def delayed_bytes(path) -> int | None:
     return sum(e[2] for e in extents if e[5] & FIEMAP_EXTENT_DELALLOC)  # (length, flags)
 
 
-def test_closing_a_recording_leaves_its_write_back_to_the_system(tmp_path):
+@pytest.mark.parametrize("over_another", [False, True])
+def test_closing_a_recording_leaves_its_write_back_to_the_system(tmp_path, over_another):
     # The recorder makes its file first (to lock it), and Rerun opens it with a truncation, which on ext4 marks it
     # to be written back, whole, at the next close: Rerun's close then waited for the recording to reach the disk
     # (87-106 ms for 81 MB). The recorder takes that mark while the file is empty (lab.recorder
     # ._take_truncation_mark), so a closed recording is still waiting for the system's write-back, as a file
-    # written anew is.
+    # written anew is. Renamed over an earlier recording it would be written back at once too (32 ms for 80 MB):
+    # the earlier one is removed first.
     fresh = tmp_path / "fresh.bin"
     fresh.write_bytes(os.urandom(4 << 20))
     if not delayed_bytes(fresh):
         pytest.skip("this file system shows no delayed allocation (FIEMAP), so a write-back on close is not seen")
     sim = Simulation(Params(grid_size=20))
     path = tmp_path / "run.rrd"
+    if over_another:
+        path.write_bytes(b"an earlier recording")
+        os.sync()  # on disk, as an earlier run's would be by now
     record_every_frame(sim, path, 200)
     size = path.stat().st_size
     assert size > 1 << 20
