@@ -48,7 +48,8 @@ Contract.
 - `close()` flushes and closes; the recorder is a context manager, and `close()` is also what the CLI's
   SIGINT/SIGTERM handling calls, so a recording always ends at a complete frame and passes `rerun rrd verify`.
 - Faults (`RecordingError`, one line each). A file is written to `<path>.partial` (`partial_path`) under an
-  exclusive lock (a second writer to the same path is refused) and renamed to `path` by a successful `close()`;
+  exclusive lock (a second writer to the same path is refused) and renamed to `path` by a successful `close()`
+  (which replaces a file there, and does not wait for the disk: `_take_truncation_mark`);
   a folder (existing, or a name ending in `/`) gets `<timestamp>.rrd` inside; a path that is not a regular file
   (/dev/full), a name that is not UTF-8, or one the system refuses raises at start. Every HEALTH_SECONDS
   (unless the file grew since the last check), and on close, the recorder waits up to `flush_timeout`
@@ -491,9 +492,11 @@ class Recorder:
             t_instruments = time.perf_counter()  # psi6's sort into cells and g(r) are the instruments' cost
             self._columns.add_list("metrics/psi6", rr.Scalars.columns, frame, now, "scalars", [sim.psi6()])
             self._log_distributions(sim)
-            if self.instrument_frames:  # the recording's first also loads their compiled code (89 ms at 1k
-                self._instruments_seconds += time.perf_counter() - t_instruments  # particles, 4.7 after),
-                self._instruments_timed += 1                                       # which set the next 1,000 away
+            # Not the recording's first: it also loads their compiled code (89 ms at 1k particles, 4.7 after),
+            # which, timed, set the next ones 1,000 frames away
+            if self.instrument_frames:
+                self._instruments_seconds += time.perf_counter() - t_instruments
+                self._instruments_timed += 1
             self.instrument_frames.append(frame)
             self._instruments_at = len(self.logged_frames)
         if self.full_state:
@@ -712,9 +715,11 @@ class Recorder:
                 if self.path is not None and self.failure is None:  # renamed while still locked: no second
                     # writer can slip in (and not if Rerun never closed the file: it may lack its end)
                     try:
-                        if os.path.lexists(self.path):  # a recording there before: removed first, for ext4
-                            os.unlink(self.path)         # writes a file renamed over another back at once
-                        os.replace(self.writing_to, self.path)  # (auto_da_alloc: 32 ms for 80 MB, 0.6 after)
+                        # A file already there is removed first: ext4 writes a file renamed over another back
+                        # to disk at once (auto_da_alloc: 32 ms for 80 MB, 0.6 ms renamed onto no file)
+                        if os.path.lexists(self.path):
+                            os.unlink(self.path)
+                        os.replace(self.writing_to, self.path)
                         self.writing_to = self.path
                     except OSError as e:
                         self.failure = (f"recording complete in {self.writing_to}, but renaming it to {self.path} "
