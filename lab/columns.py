@@ -11,7 +11,9 @@ many frames the fullest holds; `add_list` is the quick form for a few numbers. `
 columns as arrow arrays of the components' own types where it can (Rerun's archetypes' `columns` check element by
 element), sharing the numpy arrays' memory. `send_frames(rec, entity, frames, times, columns_of,
 fields, lengths)` sends a batch of frames as `send_columns` calls of about SEND_BYTES each (a frame larger than
-that alone); every sender here goes through it. Why: one `log` call costs tens of microseconds of Python
+that alone); every sender here goes through it: `frame_sends` builds those calls and `send_all(rec, sends)` makes
+them, so a flush of several senders (whose `sends()` build what their `flush()` would send, and empty them)
+builds every call before the first goes to Rerun. Why: one `log` call costs tens of microseconds of Python
 whatever it carries, which at 1,000 particles is more than a whole frame's steps; a column of many frames costs
 about what one frame did. And Rerun's file writer encodes a large call at several times the cost per byte of a
 small one (10k particles' positions and colours, 250 frames in one call: 437-457 us a frame of its CPU time; in
@@ -106,6 +108,20 @@ def send_frames(rec, entity: str, frames, times, columns_of, fields: dict, lengt
     """`fields` (arrays, one row per instance, concatenated over the frames of `lengths` rows each) of `entity`
     at `frames` and `times` (one frame at least), sent in consecutive runs of frames of about SEND_BYTES (a frame
     over that alone)."""
+    send_all(rec, frame_sends(entity, frames, times, columns_of, fields, lengths))
+
+
+def send_all(rec, sends):
+    """Send `sends` (frame_sends' calls, in order). Why built first and sent after: a call's columns built right
+    after the previous call into Rerun cost more than built together beforehand (16 calls like a 1k flush's: 2.5
+    ms of the sending thread's CPU, 1.5 ms built first; the recorder's flushes, two recorders on one simulation,
+    three runs at 1k: 15.7-16.8 us a frame against 20.7-22.9, one at 10k: 77 against 100)."""
+    for entity, indexes, columns in sends:
+        rec.send_columns(entity, indexes=indexes, columns=columns)
+
+
+def frame_sends(entity: str, frames, times, columns_of, fields: dict, lengths) -> list:
+    """send_frames' calls, built and not sent: (entity, time columns, component columns) each."""
     lengths = np.asarray(lengths, np.int64)
     offsets = np.zeros(len(lengths) + 1, np.int64)
     np.cumsum(lengths, out=offsets[1:])
@@ -114,10 +130,9 @@ def send_frames(rec, entity: str, frames, times, columns_of, fields: dict, lengt
     runs = (offsets[1:] * row_bytes - 1) // SEND_BYTES
     cuts = [0, *(np.flatnonzero(np.diff(runs)) + 1).tolist(), len(lengths)]
     frames, nanos = _time_arrays(frames, times)
-    for a, b in zip(cuts[:-1], cuts[1:]):
-        lo, hi = offsets[a], offsets[b]
-        rec.send_columns(entity, indexes=_time_columns(frames[a:b], nanos[a:b]), columns=component_columns(
-            columns_of, {name: values[lo:hi] for name, values in fields.items()}, lengths[a:b]))
+    return [(entity, _time_columns(frames[a:b], nanos[a:b]), component_columns(
+        columns_of, {name: values[lo:hi] for name, values in fields.items()}, lengths[a:b]))
+        for a, b, lo, hi in ((a, b, offsets[a], offsets[b]) for a, b in zip(cuts[:-1], cuts[1:]))]
 
 
 def _time_arrays(frames, times):
@@ -174,18 +189,24 @@ class FrameColumns:
         self.nbytes += 8 * len(values)
 
     def flush(self):
+        send_all(self.rec, self.sends())
+
+    def sends(self) -> list:
+        """What `flush` sends (lab.columns.send_all), built, the buffers emptied."""
+        out = []
         order = sorted(self._buffers, key=lambda key: key in self._last)  # stable: the rest keep their order
         for entity, columns_of, frames, times, store, rows in (self._buffers[key] for key in order):
             if not frames:
                 continue
             joined = {name: _joined(parts) for name, parts in store.items()}
-            send_frames(self.rec, entity, frames, times, columns_of, joined, rows)
+            out += frame_sends(entity, frames, times, columns_of, joined, rows)
             frames.clear()
             times.clear()
             rows.clear()
             for parts in store.values():
                 parts.clear()
         self.nbytes = 0
+        return out
 
 
 def _joined(parts) -> np.ndarray:
@@ -226,14 +247,19 @@ class ScalarRows:
         self.times.append(time)
 
     def flush(self):
+        send_all(self.rec, self.sends())
+
+    def sends(self) -> list:
+        """What `flush` sends (lab.columns.send_all), built, the rows emptied."""
         k = len(self.frames)
         if k == 0:
-            return
+            return []
         table = np.array(self.rows, np.float64)
         frames, times = np.array(self.frames, np.int64), np.array(self.times, np.float64)  # once, for all entities
-        at = 0
+        out, at = [], 0
         for entity, width in self.layout:
             values = np.ascontiguousarray(table[:, at:at + width]).reshape(-1)
-            send_frames(self.rec, entity, frames, times, rr.Scalars.columns, {"scalars": values}, np.full(k, width))
+            out += frame_sends(entity, frames, times, rr.Scalars.columns, {"scalars": values}, np.full(k, width))
             at += width
         self.rows, self.frames, self.times = [], [], []
+        return out

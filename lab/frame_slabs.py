@@ -11,7 +11,8 @@ frame (coloured by speed): the force scaled by r0^2 / lambda and clipped at 2 r0
 hide the rest. It returns sim.ledger.state_sums of the state it packed, taken in the same call (what
 sim.Simulation.frame_scalars takes besides the pair sums). `full` says the slabs hold `capacity` frames; `flush(rec)`
 sends what they hold (`world/particles`, then `world/forces`, each in calls of about SEND_BYTES: lab.columns.
-send_frames, on the timelines `frame` and `sim_time`) and empties them; `nbytes` is a frame's size.
+send_frames, on the timelines `frame` and `sim_time`) and empties them (`sends()`: those calls built, not sent);
+`nbytes` is a frame's size.
 A flush hands its arrays to Rerun, which reads them on its own threads, then packs into a set Rerun has let
 go of (no view of it left) or into new ones.
 `frame_scales(params)` gives the arrows' scale and clip and the colours' lookup scale that packing uses.
@@ -21,7 +22,7 @@ go of (no view of it left) or into new ones.
 over a step call's per-particle hits (sim.Simulation.hits), the frame's contacts (float32 points), their particle
 and obstacle ids and their normals (scaled to r0) after the frames already held, growing its arrays when a frame
 needs more room, and returns how many there were; a frame with none keeps nothing. `flush(rec)` sends them (three
-sends: points, ids under the key `world/collisions:ids`, `world/collisions/normals`).
+sends: points, ids under the key `world/collisions:ids`, `world/collisions/normals`; `sends()` builds them).
 Why: at 1,000 particles a frame's steps take well under a millisecond, and each numpy operation or Rerun call per
 frame costs microseconds of Python; here a frame costs one compiled call (two with contacts), and Rerun a
 call per MiB of a batch.
@@ -38,7 +39,7 @@ from numba import njit
 from sim.kernel_cache import use_source_keyed_cache
 from sim.ledger import NO_SUMS, add_particle, finish_state_sums, state_sums
 
-from .columns import send_frames
+from .columns import frame_sends, send_all
 from .palette import PICKED_CLASS, SPEED_CLASS, lookup_scale, particle_classes, speed_color, speed_scale
 
 use_source_keyed_cache()  # before the kernels below are defined (sim.kernel_cache)
@@ -207,18 +208,23 @@ class ParticleSlabs:
         return sums
 
     def flush(self, rec):
+        send_all(rec, self.sends())
+
+    def sends(self) -> list:
+        """What `flush` sends (lab.columns.send_all), built; the slabs then pack into another set."""
         k = len(self.frames)
         if k == 0:
-            return
-        send_frames(rec, "world/particles", self.frames, self.times, rr.Points2D.columns, {
+            return []
+        out = frame_sends("world/particles", self.frames, self.times, rr.Points2D.columns, {
             "positions": self.positions[:k].reshape(-1, 2), "class_ids": self.classes[:k].reshape(-1)}, [self.n] * k)
         origins = self.origins if self.own_origins else self.positions
-        send_frames(rec, "world/forces", self.frames, self.times, rr.Arrows2D.columns, {
+        out += frame_sends("world/forces", self.frames, self.times, rr.Arrows2D.columns, {
             "origins": origins[:k].reshape(-1, 2), "vectors": self.vectors[:k].reshape(-1, 2)},
             [self.arrows] * k)
         self._sent = self._sent[-(SPARE_SETS - 1):] + [(self._arrays, self._alone)]
         self._arrays = None
         self._allocate()
+        return out
 
 
 class ContactSlabs:
@@ -262,14 +268,19 @@ class ContactSlabs:
             setattr(self, name, new)
 
     def flush(self, rec):
+        send_all(rec, self.sends())
+
+    def sends(self) -> list:
+        """What `flush` sends (lab.columns.send_all), built, the contacts emptied."""
         if not self.frames:
-            return
+            return []
         k = self.rows
         points = self.points[:k]
-        send_frames(rec, "world/collisions", self.frames, self.times, rr.Points2D.columns, {"positions": points},
-                    self.lengths)
-        send_frames(rec, "world/collisions", self.frames, self.times, rr.AnyValues.columns,
-                    {"particle": self.particles[:k], "obstacle": self.obstacles[:k]}, self.lengths)
-        send_frames(rec, "world/collisions/normals", self.frames, self.times, rr.Arrows2D.columns,
-                    {"origins": points, "vectors": self.normals[:k]}, self.lengths)
+        out = frame_sends("world/collisions", self.frames, self.times, rr.Points2D.columns, {"positions": points},
+                          self.lengths)
+        out += frame_sends("world/collisions", self.frames, self.times, rr.AnyValues.columns,
+                           {"particle": self.particles[:k], "obstacle": self.obstacles[:k]}, self.lengths)
+        out += frame_sends("world/collisions/normals", self.frames, self.times, rr.Arrows2D.columns,
+                           {"origins": points, "vectors": self.normals[:k]}, self.lengths)
         self._allocate(self.points.shape[0])
+        return out

@@ -79,7 +79,7 @@ import rerun.blueprint as rrb
 from sim import Plane2D, Rect, instruments
 
 from . import resume
-from .columns import FrameColumns, ScalarRows
+from .columns import FrameColumns, ScalarRows, send_all
 from .frame_slabs import ContactSlabs, ParticleSlabs, capacity_for
 from .instrument_plots import speed_plot
 from .palette import CLASS_COLORS
@@ -531,12 +531,9 @@ class Recorder:
     def _flush(self):
         """Send the buffered frames: the particles and forces, then the other columns (lab.columns: the state's
         commit marker last)."""
-        if self._slabs is not None:
-            self._slabs.flush(self.rec)
-        self._contacts.flush(self.rec)
-        self._scalars.flush()
-        self._scalars_and_speeds.flush()
-        self._columns.flush()  # last: the state's commit marker is in it (lab.resume)
+        # All built before the first is sent (lab.columns.send_all), the state's commit marker last (lab.resume)
+        send_all(self.rec, (self._slabs.sends() if self._slabs is not None else []) + self._contacts.sends()
+                 + self._scalars.sends() + self._scalars_and_speeds.sends() + self._columns.sends())
         self._frames_sent = len(self.logged_frames)
         self._flushed_at = time.perf_counter()
         self._others_since_flush = 0.0
