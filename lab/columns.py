@@ -130,9 +130,12 @@ def frame_sends(entity: str, frames, times, columns_of, fields: dict, lengths) -
     runs = (offsets[1:] * row_bytes - 1) // SEND_BYTES
     cuts = [0, *(np.flatnonzero(np.diff(runs)) + 1).tolist(), len(lengths)]
     frames, nanos = _time_arrays(frames, times)
-    return [(entity, _time_columns(frames[a:b], nanos[a:b]), component_columns(
-        columns_of, {name: values[lo:hi] for name, values in fields.items()}, lengths[a:b]))
-        for a, b, lo, hi in ((a, b, offsets[a], offsets[b]) for a, b in zip(cuts[:-1], cuts[1:]))]
+    sends = []
+    for a, b in zip(cuts[:-1], cuts[1:]):
+        lo, hi = offsets[a], offsets[b]
+        sends.append((entity, _time_columns(frames[a:b], nanos[a:b]), component_columns(
+            columns_of, {name: values[lo:hi] for name, values in fields.items()}, lengths[a:b])))
+    return sends
 
 
 def _time_arrays(frames, times):
