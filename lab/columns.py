@@ -9,11 +9,11 @@ archetypes logged to one entity. `flush()` sends each buffer as one call on the 
 sends has a frame's marker only if its other parts are there); `nbytes` is what the buffers hold, `frames` how
 many frames the fullest holds; `add_list` is the quick form for a few numbers. `component_columns` builds the
 columns as arrow arrays of the components' own types where it can (Rerun's archetypes' `columns` check element by
-element), sharing the numpy arrays' memory. `send_frames(rec, entity, frames, times, columns_of,
-fields, lengths)` sends a batch of frames as `send_columns` calls of about SEND_BYTES each (a frame larger than
-that alone); every sender here goes through it: `frame_sends` builds those calls and `send_all(rec, sends)` makes
-them, so a flush of several senders (whose `sends()` build what their `flush()` would send, and empty them)
-builds every call before the first goes to Rerun. Why: one `log` call costs tens of microseconds of Python
+element), sharing the numpy arrays' memory. `frame_sends(entity, frames, times, columns_of, fields, lengths)`
+builds a batch of frames as `send_columns` calls of about SEND_BYTES each (a frame larger than that alone) and
+`send_all(rec, sends)` makes them; every sender here goes through them, so a flush of several senders (whose
+`sends()` build what their `flush()` would send, and empty them) builds every call before the first goes to
+Rerun. Why: one `log` call costs tens of microseconds of Python
 whatever it carries, which at 1,000 particles is more than a whole frame's steps; a column of many frames costs
 about what one frame did. And Rerun's file writer encodes a large call at several times the cost per byte of a
 small one (10k particles' positions and colours, 250 frames in one call: 437-457 us a frame of its CPU time; in
@@ -104,15 +104,8 @@ def component_columns(columns_of, fields: dict, lengths) -> list:
 SEND_BYTES = 1 << 20  # what one send_columns call carries, about: Rerun's writer is cheapest per byte from here down
 
 
-def send_frames(rec, entity: str, frames, times, columns_of, fields: dict, lengths):
-    """`fields` (arrays, one row per instance, concatenated over the frames of `lengths` rows each) of `entity`
-    at `frames` and `times` (one frame at least), sent in consecutive runs of frames of about SEND_BYTES (a frame
-    over that alone)."""
-    send_all(rec, frame_sends(entity, frames, times, columns_of, fields, lengths))
-
-
 def send_all(rec, sends):
-    """Send `sends` (frame_sends' calls, in order). Why built first and sent after: a call's columns built right
+    """Make the calls of `sends` (frame_sends'), in order. Why built first and sent after: a call's columns built right
     after the previous call into Rerun cost more than built together beforehand (16 calls like a 1k flush's: 2.5
     ms of the sending thread's CPU, 1.5 ms built first; the recorder's flushes, two recorders on one simulation,
     three runs at 1k: 15.7-16.8 us a frame against 20.7-22.9, one at 10k: 77 against 100)."""
@@ -121,7 +114,9 @@ def send_all(rec, sends):
 
 
 def frame_sends(entity: str, frames, times, columns_of, fields: dict, lengths) -> list:
-    """send_frames' calls, built and not sent: (entity, time columns, component columns) each."""
+    """The `send_columns` calls (entity, time columns, component columns) that send `fields` (arrays, one row per
+    instance, concatenated over the frames of `lengths` rows each) of `entity` at `frames` and `times` (one frame
+    at least), in consecutive runs of frames of about SEND_BYTES (a frame over that alone): built, not sent."""
     lengths = np.asarray(lengths, np.int64)
     offsets = np.zeros(len(lengths) + 1, np.int64)
     np.cumsum(lengths, out=offsets[1:])

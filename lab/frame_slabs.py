@@ -11,7 +11,7 @@ frame (coloured by speed): the force scaled by r0^2 / lambda and clipped at 2 r0
 hide the rest. It returns sim.ledger.state_sums of the state it packed, taken in the same call (what
 sim.Simulation.frame_scalars takes besides the pair sums). `full` says the slabs hold `capacity` frames; `flush(rec)`
 sends what they hold (`world/particles`, then `world/forces`, each in calls of about SEND_BYTES: lab.columns.
-send_frames, on the timelines `frame` and `sim_time`) and empties them (`sends()`: those calls built, not sent);
+frame_sends, on the timelines `frame` and `sim_time`) and empties them (`sends()`: those calls built, not sent);
 `nbytes` is a frame's size.
 A flush hands its arrays to Rerun, which reads them on its own threads, then packs into a set Rerun has let
 go of (no view of it left) or into new ones.
@@ -21,8 +21,9 @@ go of (no view of it left) or into new ones.
 `ContactSlabs()` does the same for `world/collisions`: `add(hits, frame, time, r0)` packs, in one compiled pass
 over a step call's per-particle hits (sim.Simulation.hits), the frame's contacts (float32 points), their particle
 and obstacle ids and their normals (scaled to r0) after the frames already held, growing its arrays when a frame
-needs more room, and returns how many there were; a frame with none keeps nothing. `flush(rec)` sends them (three
-sends: points, ids under the key `world/collisions:ids`, `world/collisions/normals`; `sends()` builds them).
+needs more room, and returns how many there were; a frame with none keeps nothing. `sends()` builds the calls
+that send them and empties it (three sends: points, ids under the key `world/collisions:ids`,
+`world/collisions/normals`), for the recorder's flush.
 Why: at 1,000 particles a frame's steps take well under a millisecond, and each numpy operation or Rerun call per
 frame costs microseconds of Python; here a frame costs one compiled call (two with contacts), and Rerun a
 call per MiB of a batch.
@@ -267,11 +268,8 @@ class ContactSlabs:
             new[:self.rows] = old[:self.rows]
             setattr(self, name, new)
 
-    def flush(self, rec):
-        send_all(rec, self.sends())
-
     def sends(self) -> list:
-        """What `flush` sends (lab.columns.send_all), built, the contacts emptied."""
+        """The calls that send the contacts (lab.columns.send_all), built, the contacts emptied."""
         if not self.frames:
             return []
         k = self.rows

@@ -577,7 +577,6 @@ def test_closing_a_recording_leaves_its_write_back_to_the_system(tmp_path, over_
     path = tmp_path / "run.rrd"
     if over_another:
         path.write_bytes(b"an earlier recording")
-        os.sync()  # on disk, as an earlier run's would be by now
     record_every_frame(sim, path, 200)
     size = path.stat().st_size
     assert size > 1 << 20
