@@ -68,7 +68,7 @@ def run_headless(session: Session, frames: int, steps_per_frame: int = 10, verif
                 left = steps_per_frame
                 while left > 0 and not (stop is not None and stop()):
                     chunk = min(left, verify_every - done_since_verify)
-                    done = sim.step(chunk, count_frame=chunk == left).steps  # fewer if a signal cut it
+                    done = session.step(chunk, count_frame=chunk == left).steps  # fewer if a signal cut it
                     left -= done
                     done_since_verify += done
                     if done_since_verify == verify_every:

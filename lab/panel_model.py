@@ -515,7 +515,7 @@ class PanelModel:
         plan = self._plan()
         t0 = time.perf_counter()
         try:
-            done = self.session.sim.step(plan[0], count_frame=plan[1]).steps
+            done = self.session.step(plan[0], count_frame=plan[1]).steps
         except BlowUp as exc:
             return self._blown_up(exc)
         # Timed apart from the recording (logged in end_frame), so recording does not shrink the auto steps.

@@ -45,6 +45,9 @@ Contract.
   logging counts the CPU time of the threads Rerun started for the recording (lab.thread_time: they encode and
   write on the cores the steps use; `threads_seconds()`); `not_simulating()` leaves the time since the last
   frame out of the simulating time.
+- `writer_busy_seconds()`: how much longer those threads are estimated to be busy with what was sent (the bytes
+  of each send times their CPU time a byte so far; 0 after a drain), so a caller that steps on every core can
+  leave them one meanwhile (lab.session).
 - `close()` flushes and closes; the recorder is a context manager, and `close()` is also what the CLI's
   SIGINT/SIGTERM handling calls, so a recording always ends at a complete frame and passes `rerun rrd verify`.
 - Faults (`RecordingError`, one line each). A file is written to `<path>.partial` (`partial_path`) under an
@@ -97,6 +100,9 @@ BUDGET_RESERVE = 0.4         # of a budget, kept for what the recorder cannot ti
                              # 5-32% of the frames logged; with 0.4 6.6-14.8%, 17-55%, and 0.7% in one 1.3 s run at
                              # 1k: the recording's start counts, 14-28 ms, 140 ms for a process's first)
 BACKGROUND_READ_SECONDS = 0.25  # their CPU time is read this often at most (a read costs tens of microseconds)
+WRITER_SECONDS_PER_BYTE = 4e-9  # their CPU time a byte sent, until it is read, for how long they are busy after a
+                                # send (bench --recording: 65-79 us a frame of 18.9 KB sent at 1k particles, 3.4-4.2
+                                # ns a byte; 271-338 us of 132 KB at 10k, 2.1-2.6; read in runs at 1k: 4.4-6.3)
 ENERGY_TERMS = ("kinetic", "potential", "gravity", "spring", "ledger", "total", "total_plus_ledger")
 PRESSURES = ("virial", "wall")
 # The scalars of every frame, in the order _buffer_scalars gives them: sim.simulation.FRAME_SCALARS, then the
@@ -333,6 +339,10 @@ class Recorder:
         self._frames_sent = 0              # logged frames whose particles were handed to Rerun
         self._background_per_frame = None  # CPU seconds Rerun's threads spent a frame sent, as last read
         self._background_read_at = -math.inf
+        self._bytes_sent = 0                            # handed to Rerun, of the frames' batches
+        self._writer_rate = WRITER_SECONDS_PER_BYTE     # Rerun's threads' CPU seconds a byte sent, as last read
+        self._writer_rate_read_at = -math.inf
+        self._writer_busy_until = -math.inf             # when they are estimated to have written what was sent
         self._last_wall = time.perf_counter()
         self._dragging = False
         self._g_of_r_subset = None
@@ -464,6 +474,7 @@ class Recorder:
         cells = sim.cell_of() if p.show_partition else None  # a sort into cells: only when the colours need it
         if self._slabs is None or self._slabs.n != sim.n:
             if self._slabs is not None:  # another simulation's frames: sent before they are replaced
+                self._sent(self._slabs_bytes())
                 self._slabs.flush(self.rec)
             self._slabs = ParticleSlabs(sim.n, self.max_arrows, min(FLUSH_FRAMES, capacity_for(
                 sim.n, self.max_arrows, SLAB_BYTES)))
@@ -504,6 +515,7 @@ class Recorder:
         self._sim = sim
         self.logged_frames.append(frame)
         if self._slabs.full:  # the particles and forces go out alone, ahead of the rest (SLAB_BYTES)
+            self._sent(self._slabs_bytes())
             self._slabs.flush(self.rec)
             self._frames_sent = len(self.logged_frames)
         # The run's own time since the last flush: the wall time, less what not_simulating() said was another's
@@ -531,12 +543,34 @@ class Recorder:
     def _flush(self):
         """Send the buffered frames: the particles and forces, then the other columns (lab.columns: the state's
         commit marker last)."""
+        self._sent(self._slabs_bytes() + self._contacts.nbytes + self._scalars.nbytes + self._scalars_and_speeds.nbytes
+                   + self._columns.nbytes)
         # All built before the first is sent (lab.columns.send_all), the state's commit marker last (lab.resume)
         send_all(self.rec, (self._slabs.sends() if self._slabs is not None else []) + self._contacts.sends()
                  + self._scalars.sends() + self._scalars_and_speeds.sends() + self._columns.sends())
         self._frames_sent = len(self.logged_frames)
         self._flushed_at = time.perf_counter()
         self._others_since_flush = 0.0
+
+    def _slabs_bytes(self) -> int:
+        return 0 if self._slabs is None else len(self._slabs.frames) * self._slabs.nbytes
+
+    def _sent(self, nbytes: int):
+        """`nbytes` of frames are being handed to Rerun: its threads will be busy with them for about nbytes
+        times their CPU time a byte so far (read at most every BACKGROUND_READ_SECONDS), after what they have
+        left of the last sends."""
+        now = time.perf_counter()
+        if self._bytes_sent and self._threads.tids and now - self._writer_rate_read_at >= BACKGROUND_READ_SECONDS:
+            self._writer_rate = self.threads_seconds() / self._bytes_sent
+            self._writer_rate_read_at = now
+        self._bytes_sent += nbytes
+        self._writer_busy_until = max(self._writer_busy_until, now) + nbytes * self._writer_rate
+
+    def writer_busy_seconds(self) -> float:
+        """How much longer Rerun's threads are estimated to be busy writing what was sent (0: done). What a
+        caller stepping on every core can leave them one for (lab.session): on two cores, at 1k particles, the 20
+        frames after a flush stepped in 4.7 ms more than 20 frames away from one on one thread, 11.3 on two."""
+        return max(0.0, self._writer_busy_until - time.perf_counter())
 
     def _instruments_every(self) -> int:
         """Logged frames from one psi6 and distributions to the next: INSTRUMENTS_EVERY, or more where they would
@@ -688,6 +722,7 @@ class Recorder:
         if send:
             self._flush()
         self._check_sink(closing=True)
+        self._writer_busy_until = -math.inf  # all written
         self._log_seconds += time.perf_counter() - t0
         self._last_wall = time.perf_counter()
 

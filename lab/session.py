@@ -4,9 +4,17 @@ Contract. `Session(sim)` owns `sim` and at most one `Recorder` at a time. `start
 connect=..., max_arrows=..., budget=..., full_state=...)` opens a Recorder on this simulation (the arguments are Recorder's) and
 logs the current state as the recording's first frame; if the recorder cannot start, the exception propagates
 and the session stays without one. `advance_frame(steps)` steps the simulation and ends the frame;
-`end_frame()` ends a frame that the caller stepped itself (in pieces, as `run --verify` does). Ending a frame
-measures `fps` and `particle_steps_per_s` from the wall time since the previous frame ended (or since recording
-started) and, while recording, logs the frame with them (the Recorder's budget decides whether it is written).
+`end_frame()` ends a frame that the caller stepped itself (in pieces, as `run --verify` does, through `step`).
+`step(steps, count_frame=True)` is `sim.step`, but while recording on a machine whose every core the steps use,
+a call runs on one thread fewer when Rerun's threads have more left to write of what the recorder sent
+(Recorder.writer_busy_seconds) than the call is expected to take (the last uncapped call's time a step): the
+same bits. Why: a step on every core waits at each parallel loop for the core the writer holds. At 1k particles
+on two cores the 20 frames after a flush stepped 11.3 ms slower than 20 frames away from one on two threads, 4.7
+on one; over whole runs, a frame took 1.5-8.7% less time with the cap (four runs, the cap on or off by turns
+from one send to the next), about the same at 10k (+0.7%).
+Ending a frame measures `fps` and `particle_steps_per_s` from the wall time since the previous frame ended (or
+since recording started) and, while recording, logs the frame with them (the Recorder's budget decides whether
+it is written).
 A BlowUp from the step propagates before the frame is ended, so a failed frame is never logged.
 `stop_recording()` closes the recorder (a complete file) and returns it; `close()` (also the context manager's
 exit) does the same, which is what `particle-lab run` relies on after Ctrl-C or SIGTERM. A recorder whose sink
@@ -19,9 +27,15 @@ made by any of them holds the same data.
 
 from __future__ import annotations
 
+import os
 import time
 
 from sim import Simulation
+
+try:
+    CORES = len(os.sched_getaffinity(0))  # the cores this process may run on
+except (AttributeError, OSError):
+    CORES = os.cpu_count() or 1
 
 
 class Session:
@@ -32,6 +46,7 @@ class Session:
         self.fps = 0.0                  # of the last frame, from wall time
         self.particle_steps_per_s = 0.0  # of the last frame, from wall time
         self._clock = clock
+        self._seconds_per_step = None  # of the last step call that ran on every thread (None: none yet)
         self._restart_clock()
 
     @property
@@ -67,8 +82,21 @@ class Session:
 
     def advance_frame(self, steps: int):
         """Step `steps` time steps as one frame and end it; returns the step's StepStats."""
-        stats = self.sim.step(steps)
+        stats = self.step(steps)
         self.end_frame()
+        return stats
+
+    def step(self, steps: int, count_frame: bool = True):
+        """`sim.step(steps, count_frame)`, on one thread fewer while the recording's writer is busy (see module)."""
+        threads = None
+        uncapped = self.sim.step_threads
+        if (self.recorder is not None and self._seconds_per_step is not None and 1 < uncapped
+                and CORES <= uncapped and self.recorder.writer_busy_seconds() >= self._seconds_per_step * steps):
+            threads = uncapped - 1
+        t0 = time.perf_counter()
+        stats = self.sim.step(steps, count_frame=count_frame, threads=threads)
+        if threads is None and stats.steps > 0:
+            self._seconds_per_step = (time.perf_counter() - t0) / stats.steps
         return stats
 
     def end_frame(self):

@@ -11,19 +11,21 @@ Contract.
   says which particle and step. The heat bath (sim.thermostat) acts after the steps its schedule names. After
   a call with no bad step `ws.backup` holds the final state.
 - `Engine(pos, vel, table, path, rk4)` owns the arrays for one run. `run(p, nsteps)` is one call: it chooses
-  the thread count for this call only (restoring the process's own), recomputes the forces first when the state
-  or the parameters changed since the last call (`state_changed`; `changes` counts such calls), and grows the
-  neighbour list after a call that found it too small; its last force pass also sums the pair energy and virial
-  of the final state, the pairs of particles a collision then moved corrected to where it put them
-  (`listed_pair_sums` returns them while the state is unchanged). `refresh_forces(p)` evaluates the forces at the current state. The diagnostics
-  (energy, cells for display) use a workspace of their own (`diagnostics`), so they never disturb the
-  neighbour list's order between steps.
+  the thread count for this call only (`step_threads`, or fewer if the caller caps it: the same bits; restoring
+  the process's own), recomputes the forces first when the state or the parameters changed since the last call
+  (`state_changed`; `changes` counts such calls), and grows the neighbour list after a call that found it too
+  small; its last force pass also sums the pair energy and virial of the final state, the pairs of particles a
+  collision then moved corrected to where it put them (`listed_pair_sums` returns them while the state is
+  unchanged). `refresh_forces(p)` evaluates the forces at the current state. The diagnostics (energy, cells for
+  display) use a workspace of their own (`diagnostics`), so they never disturb the neighbour list's order
+  between steps.
 - `capture()` is the engine's part of a snapshot (`EngineState`): the state, the force and the spring's damping
   term it carries into the next step, and on the neighbour-list path the slot order and where the slots were at
   the list's build. `restore(saved, p)` puts it back into an engine of the same size and path so that the next
   call computes the same bits as the captured engine's next call would (the list rebuilt entry for entry from
-  its build positions, the force not recomputed). Same bits also need the same thread count: the list's thread
-  blocks and side buffers set the order of the force sums.
+  its build positions, the force not recomputed). Same bits also need the same numba pool (NUMBA_NUM_THREADS)
+  when the list is made: its thread blocks and side buffers set the order of the force sums (a call capped to
+  fewer threads runs the same blocks, so the same bits).
 """
 
 from __future__ import annotations
@@ -133,14 +135,19 @@ def same_state(a, b, c, d) -> bool:
     return _same_state_parallel(a, b, c, d)
 
 
+def step_threads(n_particles: int) -> int:
+    """The threads a step call of n particles runs on: one below SERIAL_BELOW, else numba's whole pool."""
+    return 1 if n_particles < SERIAL_BELOW else numba.config.NUMBA_NUM_THREADS
+
+
 class threads_for:  # noqa: N801 (used as a function: `with threads_for(n):`)
-    """Run the block with the thread count that suits n particles; the process keeps its own. A class, and no
-    setting when the count is already right: as a generator context that always set it, it cost 11 us a step
-    call."""
+    """Run the block with the thread count that suits n particles (`step_threads`), at most `cap` if given; the
+    process keeps its own. A class, and no setting when the count is already right: as a generator context that
+    always set it, it cost 11 us a step call."""
     __slots__ = ("_want", "_before")
 
-    def __init__(self, n_particles: int):
-        self._want = 1 if n_particles < SERIAL_BELOW else numba.config.NUMBA_NUM_THREADS
+    def __init__(self, n_particles: int, cap: int | None = None):
+        self._want = step_threads(n_particles) if cap is None else max(1, min(step_threads(n_particles), cap))
 
     def __enter__(self):
         self._before = numba.get_num_threads()
@@ -209,9 +216,10 @@ class Engine:
     def list_rebuilds(self) -> int:
         return int(self.ws.nlist.status[0]["rebuilds"])
 
-    def refresh_forces(self, p: StepParams) -> int:
-        """The forces at the current state (their damping part becomes the next step's start)."""
-        with threads_for(self.n):
+    def refresh_forces(self, p: StepParams, threads: int | None = None) -> int:
+        """The forces at the current state (their damping part becomes the next step's start), on at most
+        `threads` threads."""
+        with threads_for(self.n, threads):
             clamps, _ = compute_forces(self.state, self.ws, p, 0.0)  # (explicit: see sim.integrators)
         self.state.damping[0] = self.state.damping[1]
         self._ended_with = None
@@ -237,21 +245,22 @@ class Engine:
         return _Reading(self)
 
     def run(self, p: StepParams, nsteps: int, bath: Bath | None = None, stats: np.ndarray | None = None,
-            grow: bool = True, sums: bool = True) -> np.ndarray:
+            grow: bool = True, sums: bool = True, threads: int | None = None) -> np.ndarray:
         """One call of `advance` (with the heat bath `bath`, default none); returns its statistics record (`stats`
         if given: a call run in pieces adds each piece to one record, in the order one call would). The state
         before the call is the backup (`ws.backup`) until the call ends without a bad step. The neighbour list
         grows after the call if it overflowed (`grow`; a call in pieces grows once, at its end, so its pieces
         run on what one call would have: an overflowed list falls back to the cells until the call ends).
         `sums`: the last step's force pass also sums the pair energy and virial (what `listed_pair_sums` then
-        returns without a pass of its own; about a tenth of one step's cost, paid once per call)."""
+        returns without a pass of its own; about a tenth of one step's cost, paid once per call). `threads`: at
+        most that many threads for this call (the same bits: the list's thread blocks are fixed at its making)."""
         bath = bath if bath is not None else NO_BATH
         self._sums = None
         self._unchanged_for = None  # a step inside a reading() block compares afresh, before and after
-        with threads_for(self.n):
+        with threads_for(self.n, threads):
             if self.state_changed(p):
                 self.changes += 1
-                self.refresh_forces(p)
+                self.refresh_forces(p, threads)
                 copy_pair(self.state.pos, self.state.vel, self.ws.backup.pos, self.ws.backup.vel)
             self.ws.hits.obstacle[:] = -1
             stats = new_call_stats() if stats is None else stats

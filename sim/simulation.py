@@ -6,7 +6,8 @@ Contract.
   seconds), `.frame` (completed calls to `step`; a call that blew up is not one) and `.steps` count what has been
   done.
 - `.step(n)` advances n time steps (seed A's animate()), in one compiled call or, past about 0.1 s, several
-  (sim.interrupt: a signal then stops it early, at a complete step), and returns a `StepStats`.
+  (sim.interrupt: a signal then stops it early, at a complete step), and returns a `StepStats`;
+  `.step(n, threads=k)` runs on at most k threads (`.step_threads` uncapped), the same bits.
   Positions or velocities written between calls (and live parameter changes) are honoured: the forces are then
   recomputed first.
 - `.apply_live(params)` takes the live fields (time step, gravity, show partition, friction, spring) at once;
@@ -43,7 +44,7 @@ from . import forces as F
 from .codes import ForcePath, Integrator, Precision, code, names
 from .collision import CollisionEvents
 from .drag import Drag
-from .engine import SKIN, Engine, choose_path
+from .engine import SKIN, Engine, choose_path, step_threads
 from .guard import FAR, BlowUp, reason, roll_back
 from .interrupt import DeferredSignals, StepClock, ctrl_c_raises
 from . import instruments as I
@@ -311,6 +312,11 @@ class Simulation:
         return self._engine.n
 
     @property
+    def step_threads(self) -> int:
+        """The threads a step call runs on unless capped (sim.engine.step_threads: one for small scenes)."""
+        return step_threads(self.n)
+
+    @property
     def clamp_hits(self) -> int:
         return self.ledger.clamp_hits
 
@@ -386,9 +392,11 @@ class Simulation:
         return out
 
     # ----------------------------------------------------------------------------------------------- stepping
-    def step(self, n: int = 1, count_frame: bool = True) -> StepStats:
+    def step(self, n: int = 1, count_frame: bool = True, threads: int | None = None) -> StepStats:
         """Advance n steps; returns this call's statistics. Raises BlowUp (see module).
         `count_frame=False` leaves the frame counter alone (a frame split into parts, e.g. for verification).
+        `threads`: this call runs on at most that many threads (`step_threads` is what it runs on uncapped), with
+        the same bits: a caller that knows of other work for the cores (a recording's writer) leaves them one.
         A call longer than about CHUNK_SECONDS runs as several compiled calls (sim.interrupt), so Ctrl-C or SIGTERM
         stops it within about that, at a complete step (the steps done are in `steps` and the returned stats).
         The pieces share one statistics record and are accounted once, so every number (the trajectory, time,
@@ -403,7 +411,7 @@ class Simulation:
         with DeferredSignals() if defer else contextlib.nullcontext() as signals:
             while True:
                 k = min(n - done, piece)
-                self._run_piece(k, done, stats)
+                self._run_piece(k, done, stats, threads)
                 done += k
                 if done >= n or (signals is not None and signals.pending):
                     break
@@ -415,14 +423,14 @@ class Simulation:
             self._sums_wanted = False
         return self.last_step_stats
 
-    def _run_piece(self, k: int, done: int, stats):
+    def _run_piece(self, k: int, done: int, stats, threads=None):
         """k more steps of a call that has done `done`, accumulated into the call's `stats` record; a blow-up is
         rolled back to the last good step, accounted, and raised."""
         p = self.step_params()
         bath, drawn_from = self._thermostat.bath(self.params, self.n, self.steps + done, k)
         before = StepStats.from_record(stats)  # the pieces before this one (a record's copy costs twice as much)
         t0 = time.perf_counter()
-        self._engine.run(p, k, bath, stats, grow=False, sums=self._sums_wanted)
+        self._engine.run(p, k, bath, stats, grow=False, sums=self._sums_wanted, threads=threads)
         self._clock.observe(k, time.perf_counter() - t0)
         if blew_up(stats):
             particle = int(stats[0]["bad_particle"])

@@ -369,6 +369,40 @@ def test_a_budget_counts_the_time_of_rerun_s_threads(tmp_path):
         assert not rec.should_log()
 
 
+def test_rerun_s_threads_are_reckoned_busy_after_a_send_for_its_bytes_at_their_rate(tmp_path, monkeypatch):
+    """Once the particles go out, Rerun's threads are reckoned busy for the bytes sent times their CPU time a
+    byte (the prior until they are read, then what they ran over what had been sent), after what they had left
+    of earlier sends; a drain waits until they have written everything."""
+    from lab.frame_slabs import frame_bytes
+    batch = 5 * frame_bytes(144, 2000)
+    monkeypatch.setattr(recorder_module, "SLAB_BYTES", batch)  # the particles go out every fifth frame
+    sim = Simulation(Params(grid_size=12, obstacles_on=False))
+    with Recorder(sim, path=tmp_path / "busy.rrd") as rec:
+        rec._writer_rate = 1e-4  # a slow writer: 0.1 ms a byte
+        rec._writer_rate_read_at = np.inf  # not read for now
+        for _ in range(4):
+            sim.step(1)
+            rec.log_frame(sim)
+        assert rec.writer_busy_seconds() == 0.0  # nothing sent yet
+        sim.step(1)
+        rec.log_frame(sim)
+        busy = rec.writer_busy_seconds()
+        assert batch * 1e-4 - 1.0 < busy <= batch * 1e-4  # (a second at most gone since)
+        for _ in range(5):
+            sim.step(1)
+            rec.log_frame(sim)
+        assert busy + batch * 1e-4 - 1.0 < rec.writer_busy_seconds() <= busy + batch * 1e-4  # after the first
+        rec._writer_rate_read_at = -np.inf  # due to be read at the next send, with the threads at 0.5 s
+        monkeypatch.setattr(rec._threads, "seconds", lambda: 0.5)
+        sent = rec._bytes_sent
+        for _ in range(5):
+            sim.step(1)
+            rec.log_frame(sim)
+        assert rec._writer_rate == 0.5 / sent
+        rec.drain(send=False)
+        assert rec.writer_busy_seconds() == 0.0
+
+
 def test_drain_puts_the_buffered_frames_on_disk_and_the_flush_clock_leaves_out_other_runs(tmp_path):
     """drain() sends what is buffered and waits for Rerun's writer: a copy of the file being written then holds
     every frame logged (before it, and after drain(send=False), none of those buffered). And the time that not_simulating() says was another

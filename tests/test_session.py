@@ -3,6 +3,7 @@ recording that follows them (never a failed frame)."""
 
 import pytest
 
+import lab.session
 from lab.recorder import RecordingError
 
 from conftest import FakeClock
@@ -56,3 +57,43 @@ def test_a_recorder_that_cannot_open_leaves_the_session_without_one(tmp_path):
     assert not session.recording and session.stop_recording() is None
     session.advance_frame(3)
     assert session.sim.steps == 3
+
+
+class _Writer:
+    """A recorder whose writer is busy for `busy` seconds more: all Session.step asks of it."""
+
+    def __init__(self, busy):
+        self.busy = busy
+
+    def writer_busy_seconds(self):
+        return self.busy
+
+
+def test_a_step_leaves_a_core_to_the_recordings_writer_while_it_has_more_to_write_than_the_step_takes(
+        monkeypatch):
+    session = Session(Simulation(Params(grid_size=32)))  # 1,024 particles
+    sim = session.sim
+    every = sim.step_threads
+    if every < 2:
+        pytest.skip("needs two threads")
+    asked = []
+    step = sim.step
+    monkeypatch.setattr(sim, "step", lambda n, count_frame=True, threads=None: (asked.append(threads),
+                                                                                 step(n, count_frame, threads))[1])
+    monkeypatch.setattr(lab.session, "CORES", every)  # the steps use every core
+    session.step(10)  # not recording: every thread, and the call's time a step is kept
+    session.recorder = _Writer(busy=60.0)
+    session.step(10)  # the writer has a minute left: one thread fewer
+    session.recorder.busy = 0.0
+    session.step(10)
+    session.recorder.busy = 1e-9  # less than the call takes
+    session.step(10)
+    monkeypatch.setattr(lab.session, "CORES", every + 1)  # a core the steps leave free: nothing to give up
+    session.recorder.busy = 60.0
+    session.step(10)
+    monkeypatch.setattr(lab.session, "CORES", every)
+    session.step(10, count_frame=False)
+    session.recorder = None  # (advance_frame steps through step: the same choice, then it logs the frame)
+    session.advance_frame(10)
+    assert asked == [None, every - 1, None, None, None, every - 1, None]
+    assert sim.steps == 70 and sim.frame == 6

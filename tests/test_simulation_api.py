@@ -52,6 +52,30 @@ def test_the_thread_count_is_chosen_per_call_and_the_process_keeps_its_own():
     assert numba.get_num_threads() == numba.config.NUMBA_NUM_THREADS  # also when a step raises
 
 
+@pytest.mark.skipif(numba.config.NUMBA_NUM_THREADS < 2, reason="needs two threads to tell the cap apart")
+def test_a_step_capped_to_fewer_threads_runs_on_them_and_computes_the_same_bits():
+    params = Params(grid_size=32, obstacles_on=True)  # 1,024 particles: stepped on every thread uncapped
+    free, capped = Simulation(params), Simulation(params)
+    assert capped.step_threads == numba.config.NUMBA_NUM_THREADS
+    seen = []
+    set_threads = numba.set_num_threads
+    try:
+        numba.set_num_threads = lambda k: (seen.append(k), set_threads(k))
+        capped.step(10, threads=1)
+    finally:
+        numba.set_num_threads = set_threads
+    assert seen == [1, numba.config.NUMBA_NUM_THREADS]  # the call on one thread, then the process's own back
+    free.step(10)
+    for call in range(300):  # 3,000 steps more: list rebuilds, collisions with the floor and the boxes
+        free.step(10)
+        capped.step(10, threads=1 if call % 3 == 0 else None)
+        free.pair_sums(), capped.pair_sums()  # the last force pass's sums taken on both
+    assert free.list_rebuilds > 10 and free.collisions > 0
+    np.testing.assert_array_equal(capped.pos, free.pos)
+    np.testing.assert_array_equal(capped.vel, free.vel)
+    assert capped.energy() == free.energy() and capped.ledger.removed == free.ledger.removed
+
+
 def test_the_named_choices_have_one_source():
     assert INTEGRATORS == tuple(m.name.lower() for m in Integrator) == ("euler", "symplectic_euler", "verlet", "rk4")
     assert FORCE_PATHS == ("auto", "brute", "cells", "neighbor_list")
