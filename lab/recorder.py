@@ -102,7 +102,10 @@ BUDGET_RESERVE = 0.4         # of a budget, kept for what the recorder cannot ti
 BACKGROUND_READ_SECONDS = 0.25  # their CPU time is read this often at most (a read costs tens of microseconds)
 WRITER_SECONDS_PER_BYTE = 4e-9  # their CPU time a byte sent, until it is read, for how long they are busy after a
                                 # send (bench --recording: 65-79 us a frame of 18.9 KB sent at 1k particles, 3.4-4.2
-                                # ns a byte; 271-338 us of 132 KB at 10k, 2.1-2.6; read in runs at 1k: 4.4-6.3)
+                                # ns a byte; 271-338 us of 132 KB at 10k, 2.1-2.6; read in runs at 1k: 2.5-6.3)
+RATE_BATCH_BYTES = 1 << 20  # their rate is read from the first send this large on (what they ran before it, the
+                            # recording's start, is left out: counted over the first frame's 19 KB at 1k
+                            # particles it made 355 ns a byte, and the steps ran on one thread fewer for 3 s)
 ENERGY_TERMS = ("kinetic", "potential", "gravity", "spring", "ledger", "total", "total_plus_ledger")
 PRESSURES = ("virial", "wall")
 # The scalars of every frame, in the order _buffer_scalars gives them: sim.simulation.FRAME_SCALARS, then the
@@ -342,6 +345,7 @@ class Recorder:
         self._bytes_sent = 0                            # handed to Rerun, of the frames' batches
         self._writer_rate = WRITER_SECONDS_PER_BYTE     # Rerun's threads' CPU seconds a byte sent, as last read
         self._writer_rate_read_at = -math.inf
+        self._writer_rate_from = None                   # (their CPU seconds, bytes sent) where the rate is read from
         self._writer_busy_until = -math.inf             # when they are estimated to have written what was sent
         self._last_wall = time.perf_counter()
         self._dragging = False
@@ -557,11 +561,19 @@ class Recorder:
 
     def _sent(self, nbytes: int):
         """`nbytes` of frames are being handed to Rerun: its threads will be busy with them for about nbytes
-        times their CPU time a byte so far (read at most every BACKGROUND_READ_SECONDS), after what they have
-        left of the last sends."""
+        times their CPU time a byte (what they ran over what was sent since the first send of RATE_BATCH_BYTES,
+        read at most every BACKGROUND_READ_SECONDS; WRITER_SECONDS_PER_BYTE before), after what they have left of
+        the last sends."""
         now = time.perf_counter()
-        if self._bytes_sent and self._threads.tids and now - self._writer_rate_read_at >= BACKGROUND_READ_SECONDS:
-            self._writer_rate = self.threads_seconds() / self._bytes_sent
+        start = self._writer_rate_from
+        if not self._threads.tids:
+            pass
+        elif start is None:
+            if nbytes >= RATE_BATCH_BYTES:
+                self._writer_rate_from = (self.threads_seconds(), self._bytes_sent)
+                self._writer_rate_read_at = now
+        elif now - self._writer_rate_read_at >= BACKGROUND_READ_SECONDS and self._bytes_sent > start[1]:
+            self._writer_rate = (self.threads_seconds() - start[0]) / (self._bytes_sent - start[1])
             self._writer_rate_read_at = now
         self._bytes_sent += nbytes
         self._writer_busy_until = max(self._writer_busy_until, now) + nbytes * self._writer_rate

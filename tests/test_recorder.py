@@ -371,15 +371,16 @@ def test_a_budget_counts_the_time_of_rerun_s_threads(tmp_path):
 
 def test_rerun_s_threads_are_reckoned_busy_after_a_send_for_its_bytes_at_their_rate(tmp_path, monkeypatch):
     """Once the particles go out, Rerun's threads are reckoned busy for the bytes sent times their CPU time a
-    byte (the prior until they are read, then what they ran over what had been sent), after what they had left
-    of earlier sends; a drain waits until they have written everything."""
+    byte (the prior until they are read, then what they ran over what was sent since the first large send: not
+    the recording's start), after what they had left of earlier sends; a drain waits until they have written
+    everything."""
     from lab.frame_slabs import frame_bytes
     batch = 5 * frame_bytes(144, 2000)
     monkeypatch.setattr(recorder_module, "SLAB_BYTES", batch)  # the particles go out every fifth frame
+    monkeypatch.setattr(recorder_module, "RATE_BATCH_BYTES", 2 * batch)  # (so not read from these)
     sim = Simulation(Params(grid_size=12, obstacles_on=False))
     with Recorder(sim, path=tmp_path / "busy.rrd") as rec:
         rec._writer_rate = 1e-4  # a slow writer: 0.1 ms a byte
-        rec._writer_rate_read_at = np.inf  # not read for now
         for _ in range(4):
             sim.step(1)
             rec.log_frame(sim)
@@ -392,13 +393,19 @@ def test_rerun_s_threads_are_reckoned_busy_after_a_send_for_its_bytes_at_their_r
             sim.step(1)
             rec.log_frame(sim)
         assert busy + batch * 1e-4 - 1.0 < rec.writer_busy_seconds() <= busy + batch * 1e-4  # after the first
-        rec._writer_rate_read_at = -np.inf  # due to be read at the next send, with the threads at 0.5 s
-        monkeypatch.setattr(rec._threads, "seconds", lambda: 0.5)
-        sent = rec._bytes_sent
+        assert rec._writer_rate == 1e-4  # not read: no send was large enough
+        monkeypatch.setattr(recorder_module, "RATE_BATCH_BYTES", batch)
+        threads = iter([7.0, 7.5])  # the threads' CPU seconds, at the two reads: 0.5 s over one batch
+        monkeypatch.setattr(rec._threads, "seconds", lambda: next(threads))
+        for _ in range(5):  # a large send: what the threads ran before it is left out
+            sim.step(1)
+            rec.log_frame(sim)
+        assert rec._writer_rate == 1e-4
+        rec._writer_rate_read_at = -np.inf  # (read at most every BACKGROUND_READ_SECONDS)
         for _ in range(5):
             sim.step(1)
             rec.log_frame(sim)
-        assert rec._writer_rate == 0.5 / sent
+        assert rec._writer_rate == 0.5 / batch
         rec.drain(send=False)
         assert rec.writer_busy_seconds() == 0.0
 
