@@ -46,8 +46,8 @@ Contract.
   write on the cores the steps use; `threads_seconds()`); `not_simulating()` leaves the time since the last
   frame out of the simulating time.
 - `writer_busy_seconds()`: how much longer those threads are estimated to be busy with what was sent (the bytes
-  of each send times their CPU time a byte so far; 0 after a drain), so a caller that steps on every core can
-  leave them one meanwhile (lab.session).
+  of each send times their CPU time a byte, as read from the first batch of RATE_BATCH_BYTES on; 0 after a
+  drain), so a caller that steps on every core can leave them one meanwhile (lab.session).
 - `close()` flushes and closes; the recorder is a context manager, and `close()` is also what the CLI's
   SIGINT/SIGTERM handling calls, so a recording always ends at a complete frame and passes `rerun rrd verify`.
 - Faults (`RecordingError`, one line each). A file is written to `<path>.partial` (`partial_path`) under an
