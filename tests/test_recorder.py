@@ -395,8 +395,8 @@ def test_rerun_s_threads_are_reckoned_busy_after_a_send_for_its_bytes_at_their_r
         assert busy + batch * 1e-4 - 1.0 < rec.writer_busy_seconds() <= busy + batch * 1e-4  # after the first
         assert rec._writer_rate == 1e-4  # not read: no send was large enough
         monkeypatch.setattr(recorder_module, "RATE_BATCH_BYTES", batch)
-        threads = iter([7.0, 7.5])  # the threads' CPU seconds, at the two reads: 0.5 s over one batch
-        monkeypatch.setattr(rec._threads, "seconds", lambda: next(threads))
+        threads = [7.0, 7.5]  # the threads' CPU seconds, at the two reads (and after): 0.5 s over one batch
+        monkeypatch.setattr(rec._threads, "seconds", lambda: threads.pop(0) if len(threads) > 1 else threads[0])
         for _ in range(5):  # a large send: what the threads ran before it is left out
             sim.step(1)
             rec.log_frame(sim)
