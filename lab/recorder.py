@@ -566,13 +566,11 @@ class Recorder:
         the last sends."""
         now = time.perf_counter()
         start = self._writer_rate_from
-        if not self._threads.tids:
-            pass
-        elif start is None:
-            if nbytes >= RATE_BATCH_BYTES:
-                self._writer_rate_from = (self.threads_seconds(), self._bytes_sent)
-                self._writer_rate_read_at = now
-        elif now - self._writer_rate_read_at >= BACKGROUND_READ_SECONDS and self._bytes_sent > start[1]:
+        if start is None and nbytes >= RATE_BATCH_BYTES and self._threads.tids:
+            self._writer_rate_from = (self.threads_seconds(), self._bytes_sent)
+            self._writer_rate_read_at = now
+        elif start is not None and now - self._writer_rate_read_at >= BACKGROUND_READ_SECONDS \
+                and self._bytes_sent > start[1]:
             self._writer_rate = (self.threads_seconds() - start[0]) / (self._bytes_sent - start[1])
             self._writer_rate_read_at = now
         self._bytes_sent += nbytes
