@@ -40,14 +40,17 @@ Contract.
   `state/list`, `state/initial`), so `particle-lab run --from FILE --frame K` continues the run from any logged
   frame bit for bit.
 - `budget` (a fraction, default None = log every frame): when set, a frame is logged only if the time spent
-  logging, this frame included (estimated by the mean so far), stays under `budget` times the time spent
-  simulating, so recording a run costs at most that (plus the first frame, always logged); the time spent
-  logging counts the CPU time of the threads Rerun started for the recording (lab.thread_time: they encode and
-  write on the cores the steps use; `threads_seconds()`); `not_simulating()` leaves the time since the last
-  frame out of the simulating time.
+  logging, this frame included (estimated by the mean of the frames after the first), stays under `budget`
+  times the time spent simulating, so recording a run costs at most that (plus the first frame, always logged
+  and not counted with the recording's start, and the second, which times a frame); the time spent logging
+  counts what the threads Rerun started for the recording cost (they encode and write on the cores the steps
+  use): the bytes logged times their CPU time a byte (lab.thread_time, `threads_seconds()`, as
+  `writer_busy_seconds` reads it); `not_simulating()` leaves the time since the last frame out of the
+  simulating time.
 - `writer_busy_seconds()`: how much longer those threads are estimated to be busy with what was sent (the bytes
-  of each send times their CPU time a byte, as read from the first batch of RATE_BATCH_BYTES on; 0 after a
-  drain), so a caller that steps on every core can leave them one meanwhile (lab.session).
+  of each send times their CPU time a byte, as read from the first batch of RATE_BATCH_BYTES on,
+  WRITER_SECONDS_PER_BYTE before; 0 after a drain), so a caller that steps on every core can leave them one
+  meanwhile (lab.session).
 - `close()` flushes and closes; the recorder is a context manager, and `close()` is also what the CLI's
   SIGINT/SIGTERM handling calls, so a recording always ends at a complete frame and passes `rerun rrd verify`.
 - Faults (`RecordingError`, one line each). A file is written to `<path>.partial` (`partial_path`) under an
@@ -90,19 +93,18 @@ from .thread_time import ThreadClock, started_threads, thread_seconds
 
 APP_ID = "particle_lab"
 RECORDINGS = pathlib.Path("recordings")
-BACKGROUND_FACTOR = 2.0      # a budget's guess at Rerun's threads, until they are read: as much again as the
-                             # logging thread (at 10k particles, in a run alone, they ran 297 us a frame and the
-                             # logging 492 with its waits: the guess errs towards logging fewer frames)
 BUDGET_RESERVE = 0.4         # of a budget, kept for what the recorder cannot time: its run's steps slowed by the
                              # logging (caches, the pair sums taken, Rerun's threads beside the steps) and the last
                              # batch written on close (bench --recording, a 15% budget, its blocks waiting only for
                              # what was sent, two runs each: with 0.3 14.2-20.2% at 1k and 10k; with 0.5 3.6-10.0%,
                              # 5-32% of the frames logged; with 0.4 6.6-14.8%, 17-55%, and 0.7% in one 1.3 s run at
-                             # 1k: the recording's start counts, 14-28 ms, 140 ms for a process's first)
-BACKGROUND_READ_SECONDS = 0.25  # their CPU time is read this often at most (a read costs tens of microseconds)
+                             # 1k, whose recording's start was counted then: see should_log)
+BACKGROUND_READ_SECONDS = 0.25  # Rerun's threads' CPU time is read this often at most (a read costs tens of
+                                # microseconds)
 WRITER_SECONDS_PER_BYTE = 4e-9  # their CPU time a byte sent, until it is read, for how long they are busy after a
-                                # send (bench --recording: 65-79 us a frame of 18.9 KB sent at 1k particles, 3.4-4.2
-                                # ns a byte; 271-338 us of 132 KB at 10k, 2.1-2.6; read in runs at 1k: 2.5-6.3)
+                                # send and what a budget counts for them (bench --recording: 65-79 us a frame of 18.9
+                                # KB sent at 1k particles, 3.4-4.2 ns a byte; 271-338 us of 132 KB at 10k, 2.1-2.6;
+                                # read in runs at 1k: 2.5-6.3): a guess that errs towards logging fewer frames
 RATE_BATCH_BYTES = 1 << 20  # their rate is read from the first send this large on (what they ran before it, the
                             # recording's start, is left out: counted over the first frame's 19 KB at 1k
                             # particles it made 355 ns a byte, and the steps ran on one thread fewer for 3 s)
@@ -340,8 +342,7 @@ class Recorder:
         self._log_seconds = 0.0
         self._sim_seconds = 0.0
         self._frames_sent = 0              # logged frames whose particles were handed to Rerun
-        self._background_per_frame = None  # CPU seconds Rerun's threads spent a frame sent, as last read
-        self._background_read_at = -math.inf
+        self._first_frame = None           # (logging seconds, bytes logged) before the second frame
         self._bytes_sent = 0                            # handed to Rerun, of the frames' batches
         self._writer_rate = WRITER_SECONDS_PER_BYTE     # Rerun's threads' CPU seconds a byte sent, as last read
         self._writer_rate_read_at = -math.inf
@@ -432,35 +433,36 @@ class Recorder:
         self._last_wall = now
 
     def should_log(self) -> bool:
-        """With a budget: log a frame only if, counting what it will cost (the mean logged frame's cost),
-        logging stays within `budget` of the simulation's time so far."""
+        """With a budget: log a frame only if, counting what it will cost (the mean cost of the frames logged
+        after the first), logging stays within `budget` of the simulation's time so far. The first frame and
+        what came with it (the recording's start, loading the packing's compiled code, a drain before the
+        second) is left out: at 1k particles it cost 54 ms in a process's first recording and 4.1 ms in its
+        second, against tens of microseconds a frame after, and counted in the mean it held a 300-frame run's
+        recording to that one frame. The second frame is logged to time one."""
         now = time.perf_counter()
         self._sim_seconds += now - self._last_wall
         self._last_wall = now
-        if self.budget is None or not self.logged_frames:
+        if self.budget is None or len(self.logged_frames) < 2:
             return True
-        # A frame's cost: the mean so far (the frames that send the buffered columns cost more than the others),
-        # Rerun's threads' included
-        spent = self._log_seconds + self._background_seconds()
-        return spent + spent / len(self.logged_frames) <= (1.0 - BUDGET_RESERVE) * self.budget * self._sim_seconds
+        # A frame's cost: the mean of those after the first (the frames that send the buffered columns cost more
+        # than the others), Rerun's threads' included
+        log_seconds, nbytes = self._first_frame
+        spent = self._log_seconds - log_seconds + self._writer_rate * (self._bytes_logged() - nbytes)
+        frames = len(self.logged_frames) - 1
+        return spent + spent / frames <= (1.0 - BUDGET_RESERVE) * self.budget * self._sim_seconds
 
     def threads_seconds(self) -> float:
         """CPU seconds the threads Rerun started for this recording have run so far (lab.thread_time; 0 where
         they cannot be read)."""
         return self._threads.seconds()
 
-    def _background_seconds(self) -> float:
-        """What Rerun's threads (encoding, compressing, writing) cost the logged frames, which compete with the
-        simulation for the cores and do not show in the logging thread's time: their CPU time (lab.thread_time,
-        read at most every BACKGROUND_READ_SECONDS) per frame sent, times the frames logged. Before anything was
-        sent, or where the threads cannot be read, (BACKGROUND_FACTOR - 1) times the logging thread's time."""
-        now = time.perf_counter()
-        if self._threads.tids and self._frames_sent and now - self._background_read_at >= BACKGROUND_READ_SECONDS:
-            self._background_per_frame = self.threads_seconds() / self._frames_sent
-            self._background_read_at = now
-        if self._background_per_frame is None:
-            return (BACKGROUND_FACTOR - 1.0) * self._log_seconds
-        return self._background_per_frame * len(self.logged_frames)
+    def _bytes_logged(self) -> int:
+        """Bytes of the logged frames, sent to Rerun or buffered."""
+        return self._bytes_sent + self._buffered_bytes()
+
+    def _buffered_bytes(self) -> int:
+        return (self._slabs_bytes() + self._contacts.nbytes + self._scalars.nbytes + self._scalars_and_speeds.nbytes
+                + self._columns.nbytes)
 
     def log_frame(self, sim, fps: float | None = None, particle_steps_per_s: float | None = None,
                   force: bool = False):
@@ -472,6 +474,8 @@ class Recorder:
 
     def _log(self, sim, fps, particle_steps_per_s):
         t0 = time.perf_counter()
+        if len(self.logged_frames) == 1:  # what a budget leaves out: the start, the first frame, a drain after
+            self._first_frame = (self._log_seconds, self._bytes_logged())
         p = sim.params
         frame, now = sim.frame, sim.time
         self._time_set = False  # Rerun's clock is set only if this frame logs something itself (self._at)
@@ -547,8 +551,7 @@ class Recorder:
     def _flush(self):
         """Send the buffered frames: the particles and forces, then the other columns (lab.columns: the state's
         commit marker last)."""
-        self._sent(self._slabs_bytes() + self._contacts.nbytes + self._scalars.nbytes + self._scalars_and_speeds.nbytes
-                   + self._columns.nbytes)
+        self._sent(self._buffered_bytes())
         # All built before the first is sent (lab.columns.send_all), the state's commit marker last (lab.resume)
         send_all(self.rec, (self._slabs.sends() if self._slabs is not None else []) + self._contacts.sends()
                  + self._scalars.sends() + self._scalars_and_speeds.sends() + self._columns.sends())

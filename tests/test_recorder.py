@@ -351,22 +351,50 @@ def test_the_first_instruments_frame_does_not_set_their_cadence(tmp_path, monkey
 
 
 def test_a_budget_counts_the_time_of_rerun_s_threads(tmp_path):
-    """A budget counts what Rerun's threads cost (they encode and write on the cores the steps use): the same
-    logging that fits the budget on its own is refused once its threads are read as costly, and the threads the
-    recording started are the ones read."""
+    """A budget counts what Rerun's threads cost (they encode and write on the cores the steps use): the bytes
+    logged times their CPU time a byte. The same logging that fits the budget on its own is refused once they
+    are read as costly, and the threads the recording started are the ones read."""
     sim = Simulation(Params(grid_size=10))
     with Recorder(sim, path=tmp_path / "budget.rrd", budget=0.15) as rec:
         assert rec._threads.tids  # Rerun's file writer and batcher, at least
         rec.log_frame(sim, force=True)
-        rec.logged_frames.extend(range(1, 10))
-        rec._frames_sent = 10
-        rec._sim_seconds, rec._log_seconds = 1.0, 0.01  # 1% of the stepping in the logging thread...
+        for _ in range(9):
+            sim.step(1)
+            rec.log_frame(sim, force=True)
+        first_seconds, first_bytes = rec._first_frame
+        logged = rec._bytes_logged() - first_bytes
+        assert logged >= 9 * rec._slabs.nbytes  # the nine frames after the first, their particles at least
+        rec._sim_seconds = 1.0
+        rec._log_seconds = first_seconds + 0.01  # 1% of the stepping in the logging thread...
         rec._last_wall = time.perf_counter()
-        rec._threads.seconds = lambda: 0.0
+        rec._writer_rate = 0.0
         assert rec.should_log()
-        rec._background_read_at = -np.inf
-        rec._threads.seconds = lambda: 0.2  # ...and 20% more in Rerun's threads: over 15%
+        rec._writer_rate = 0.2 / logged  # ...and 20% more in Rerun's threads: over 15%
         assert not rec.should_log()
+
+
+def test_a_budget_leaves_out_the_recordings_start_and_its_first_frame(tmp_path, monkeypatch):
+    """A budget's mean frame cost is that of the frames after the first: a first frame that cost 0.3 s (as a
+    process's first recording's start and its compiled code's loading can) does not keep a run whose frames
+    cost well under the budget from logging them. Counted in the mean, it held a 300-frame run at 1k particles
+    to its first frame."""
+    sim = Simulation(Params(grid_size=10, obstacles_on=False))
+    slabs_add = recorder_module.ParticleSlabs.add
+    first = [0.3]
+
+    def first_slow(self, *args):
+        if first:
+            time.sleep(first.pop())
+        return slabs_add(self, *args)
+    monkeypatch.setattr(recorder_module.ParticleSlabs, "add", first_slow)
+    with Recorder(sim, path=tmp_path / "budget.rrd", budget=0.15) as rec:
+        rec.log_frame(sim, force=True)
+        assert rec._log_seconds >= 0.3
+        for _ in range(40):
+            sim.step(1)
+            time.sleep(0.01)  # the steps of a frame: 10 ms, where logging one takes well under 1 ms
+            rec.log_frame(sim)
+    assert len(rec.logged_frames) >= 30, rec.logged_frames
 
 
 def test_rerun_s_threads_are_reckoned_busy_after_a_send_for_its_bytes_at_their_rate(tmp_path, monkeypatch):
