@@ -45,8 +45,8 @@ Contract.
   and not counted with the recording's start, and the second, which times a frame); the time spent logging
   counts what the threads Rerun started for the recording cost (they encode and write on the cores the steps
   use): the bytes logged times their CPU time a byte (lab.thread_time, `threads_seconds()`, as
-  `writer_busy_seconds` reads it); `not_simulating()` leaves the time since the last frame out of the
-  simulating time.
+  `writer_busy_seconds` reads it), and how much longer a frame's steps take after a logged frame than after one
+  left out (their means); `not_simulating()` leaves the time since the last frame out of the simulating time.
 - `writer_busy_seconds()`: how much longer those threads are estimated to be busy with what was sent (the bytes
   of each send times their CPU time a byte, as read from the first batch of RATE_BATCH_BYTES on,
   WRITER_SECONDS_PER_BYTE before; 0 after a drain), so a caller that steps on every core can leave them one
@@ -93,12 +93,15 @@ from .thread_time import ThreadClock, started_threads, thread_seconds
 
 APP_ID = "particle_lab"
 RECORDINGS = pathlib.Path("recordings")
-BUDGET_RESERVE = 0.4         # of a budget, kept for what the recorder cannot time: its run's steps slowed by the
-                             # logging (caches, the pair sums taken, Rerun's threads beside the steps) and the last
-                             # batch written on close (bench --recording, a 15% budget, its blocks waiting only for
-                             # what was sent, two runs each: with 0.3 14.2-20.2% at 1k and 10k; with 0.5 3.6-10.0%,
-                             # 5-32% of the frames logged; with 0.4 6.6-14.8%, 17-55%, and 0.7% in one 1.3 s run at
-                             # 1k, whose recording's start was counted then: see should_log)
+BUDGET_RESERVE = 0.4         # of a budget, kept for what the recorder cannot time: Rerun's threads beside the steps
+                             # beyond their CPU time, steps slowed for longer than the next frame, and the last batch
+                             # written on close (bench --recording, a 15% budget, its blocks waiting only for what
+                             # was sent, two runs each: with 0.3 14.2-20.2% at 1k and 10k; with 0.5 3.6-10.0%, 5-32%
+                             # of the frames logged; with 0.4 6.6-14.8%, 17-55%, and 0.7% in one 1.3 s run at 1k,
+                             # whose recording's start was counted then: see should_log. Counting the steps slowed
+                             # after a logged frame too, 9.2-9.4% at 1k and 7.4-14.0% at 10k, 28-54% of the frames,
+                             # where without it 11.1-14.9% and 7.1-19.2%, 29-85%)
+AFTER_FRAMES = 10            # frames after a logged frame, and after one left out, before a budget compares them
 BACKGROUND_READ_SECONDS = 0.25  # Rerun's threads' CPU time is read this often at most (a read costs tens of
                                 # microseconds)
 WRITER_SECONDS_PER_BYTE = 4e-9  # their CPU time a byte sent, until it is read, for how long they are busy after a
@@ -343,6 +346,8 @@ class Recorder:
         self._sim_seconds = 0.0
         self._frames_sent = 0              # logged frames whose particles were handed to Rerun
         self._first_frame = None           # (logging seconds, bytes logged) before the second frame
+        self._after = {True: [0.0, 0], False: [0.0, 0]}  # a budget's (simulating seconds, frames) after a frame
+        self._last_logged = True                          # ...logged (True) or left out; the last frame's
         self._bytes_sent = 0                            # handed to Rerun, of the frames' batches
         self._writer_rate = WRITER_SECONDS_PER_BYTE     # Rerun's threads' CPU seconds a byte sent, as last read
         self._writer_rate_read_at = -math.inf
@@ -440,16 +445,35 @@ class Recorder:
         second, against tens of microseconds a frame after, and counted in the mean it held a 300-frame run's
         recording to that one frame. The second frame is logged to time one."""
         now = time.perf_counter()
-        self._sim_seconds += now - self._last_wall
+        stepped = now - self._last_wall
+        self._sim_seconds += stepped
         self._last_wall = now
-        if self.budget is None or len(self.logged_frames) < 2:
+        if self.budget is None:
+            return True
+        after = self._after[self._last_logged]
+        after[0] += stepped
+        after[1] += 1
+        if len(self.logged_frames) < 2:
             return True
         # A frame's cost: the mean of those after the first (the frames that send the buffered columns cost more
-        # than the others), Rerun's threads' included
+        # than the others), Rerun's threads' and the steps' slowing included
         log_seconds, nbytes = self._first_frame
-        spent = self._log_seconds - log_seconds + self._writer_rate * (self._bytes_logged() - nbytes)
         frames = len(self.logged_frames) - 1
-        return spent + spent / frames <= (1.0 - BUDGET_RESERVE) * self.budget * self._sim_seconds
+        spent = (self._log_seconds - log_seconds + self._writer_rate * (self._bytes_logged() - nbytes)
+                 + self._steps_slowed() * frames)
+        self._last_logged = spent + spent / frames <= (1.0 - BUDGET_RESERVE) * self.budget * self._sim_seconds
+        return self._last_logged
+
+    def _steps_slowed(self) -> float:
+        """How much longer a frame's steps take after a logged frame than after one left out, by their means
+        (0 until each has AFTER_FRAMES): the pair sums the next step call takes, the caches the logging used,
+        the steps on one thread fewer while Rerun's threads write (lab.session). In 15% budget runs the steps
+        after a logged frame took 42 us longer at 1k particles (6.4%) and 552 us (14%) at 10k, with the session
+        on every thread, 920 us (27%) as it runs."""
+        (logged, after_logged), (left_out, after_left_out) = self._after[True], self._after[False]
+        if after_logged < AFTER_FRAMES or after_left_out < AFTER_FRAMES:
+            return 0.0
+        return max(0.0, logged / after_logged - left_out / after_left_out)
 
     def threads_seconds(self) -> float:
         """CPU seconds the threads Rerun started for this recording have run so far (lab.thread_time; 0 where
@@ -474,6 +498,7 @@ class Recorder:
 
     def _log(self, sim, fps, particle_steps_per_s):
         t0 = time.perf_counter()
+        self._last_logged = True
         if len(self.logged_frames) == 1:  # what a budget leaves out: the start, the first frame, a drain after
             self._first_frame = (self._log_seconds, self._bytes_logged())
         p = sim.params

@@ -392,9 +392,35 @@ def test_a_budget_leaves_out_the_recordings_start_and_its_first_frame(tmp_path, 
         assert rec._log_seconds >= 0.3
         for _ in range(40):
             sim.step(1)
-            time.sleep(0.01)  # the steps of a frame: 10 ms, where logging one takes well under 1 ms
+            time.sleep(0.02)  # the steps of a frame: 20 ms, where logging one takes well under 1 ms
             rec.log_frame(sim)
     assert len(rec.logged_frames) >= 30, rec.logged_frames
+
+
+def test_a_budget_counts_how_much_slower_the_steps_are_after_a_logged_frame(tmp_path, monkeypatch):
+    """The steps after a logged frame take longer (the pair sums the next call takes, the caches, a thread
+    fewer while Rerun writes): a budget counts the difference of the means after a logged frame and after one
+    left out. Here a frame's steps take 10 ms, 20 ms after a logged frame, and logging one takes 2 ms: a 15%
+    budget (9% after its reserve) allows about 8% of the frames counting the slower steps, and about 80% if it
+    did not. Once both means are known (AFTER_FRAMES of each), the frames it logs are far fewer than 80%."""
+    sim = Simulation(Params(grid_size=6, obstacles_on=False))
+    slabs_add = recorder_module.ParticleSlabs.add
+
+    def slow_add(self, *args):
+        time.sleep(0.002)
+        return slabs_add(self, *args)
+    monkeypatch.setattr(recorder_module.ParticleSlabs, "add", slow_add)
+    with Recorder(sim, path=tmp_path / "budget.rrd", budget=0.15) as rec:
+        rec.log_frame(sim, force=True)
+        logged, decisions = True, []
+        for _ in range(120):
+            time.sleep(0.020 if logged else 0.010)  # the frame's steps
+            sim.step(1)
+            logged = rec.log_frame(sim)
+            decisions.append(logged)
+        slowed = rec._steps_slowed()
+    assert 0.007 < slowed < 0.013
+    assert sum(decisions[60:]) <= 9, decisions  # 15% of the last 60
 
 
 def test_rerun_s_threads_are_reckoned_busy_after_a_send_for_its_bytes_at_their_rate(tmp_path, monkeypatch):
