@@ -15,7 +15,8 @@ call a model method and copy the model's values and messages back into the widge
 model in canvas pixels.
 
 `Panel.frame()` runs one frame (mouse, simulation steps, drawing, widgets, render; where one step takes longer
-than a frame may, the steps run in the background and the canvas keeps its last picture until one ends); `run(frames, screenshot)`
+than a frame may, the steps run in the background and the canvas keeps its last picture until one ends, moved
+to where a resized canvas's view shows it: lab.raster.carry_over); `run(frames, screenshot)`
 loops until the window closes or `frames` frames have been shown, then optionally saves the frame buffer. On a
 first start (numba's cache empty) `run` compiles the kernels in the background (`start_warm_up`, lab.warmup):
 the window opens at once with a progress window (`window:starting`) and the scene runs when they are ready;
@@ -48,7 +49,7 @@ from sim import INTEGRATORS, PRECISIONS, Params
 
 from .controls import BOOL_FIELDS, CHOICE_FIELDS, HEAT_BATH_FIELDS, LABELS, NUMERIC_FIELDS, tooltip
 from .panel_model import CANVAS_PX, EDIT_FIELDS, PanelModel
-from .raster import blank
+from .raster import blank, carry_over
 from .renderer import SceneRenderer
 from .scene_choice import SCENE_CHOICES, SEED_DEMO
 
@@ -368,9 +369,11 @@ class Panel:
         height = max(MIN_CANVAS_PX, dpg.get_viewport_client_height() - BELOW_CANVAS_PX)
         if (width, height) == (v.width, v.height):
             return False
-        old_texture, old_canvas = self._texture, self._canvas
+        old_texture, old_canvas, old_view = self._texture, self._canvas, v.state()
         self.model.resize_canvas(width, height)
         self._new_canvas_texture()
+        if self.model.stepping:  # nothing draws the new canvas until the step ends: the old picture stands in
+            carry_over(self._canvas, v, old_canvas, old_view)
         dpg.configure_item("canvas", texture_tag=self._texture, width=width, height=height)
         for plot in ("plot:energy", "plot:speeds"):
             dpg.configure_item(plot, width=width // 2 - 4)

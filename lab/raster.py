@@ -4,8 +4,9 @@ Contract: the canvas maps world (x, y) to pixel (col, row) = ((x - x0) * scale, 
 (`View`: the window onto the world, zoomed, panned and resized by the panel).
 `draw_discs` paints every particle in one compiled call (no draw item per particle), `draw_speed_discs` the same with
 the colour by speed looked up in the same pass; `draw_line` and
-`draw_rect_outline` paint the static scene, the partition grid and the drag spring. All functions write into an
-existing (H, W, 3) float32 RGB image with values in [0, 1] and clip at its edges.
+`draw_rect_outline` paint the static scene, the partition grid and the drag spring; `carry_over` fills a canvas
+with a picture drawn under another view (resampled: what a resized canvas shows before it is drawn again). All
+functions write into an existing (H, W, 3) float32 RGB image with values in [0, 1] and clip at its edges.
 """
 
 from __future__ import annotations
@@ -85,6 +86,22 @@ class View:
     def _centre_on(self, x, y):
         self.x0 = x - 0.5 * self.width / self.scale
         self.y_top = y + 0.5 * self.height / self.scale
+
+
+def carry_over(canvas: np.ndarray, view: View, old: np.ndarray, old_state) -> None:
+    """Paint into `canvas` (drawn through `view`) the picture `old` drawn through the view whose `View.state()`
+    was `old_state`, each pixel from the old pixel under its centre; pixels the old view did not show are left
+    as they are. Why: after a resize the panel has a new, blank canvas, and while a step runs in the background
+    (1M particles: a second or more) nothing draws it; the old picture, moved to where the new view shows it,
+    stands in until the step ends (it was blank)."""
+    old_width, old_height, old_x0, old_top, old_scale = old_state
+    x = view.x0 + (np.arange(view.width) + 0.5) / view.scale
+    y = view.y_top - (np.arange(view.height) + 0.5) / view.scale
+    cols = np.floor((x - old_x0) * old_scale).astype(np.int64)
+    rows = np.floor((old_top - y) * old_scale).astype(np.int64)
+    col_in = (cols >= 0) & (cols < min(old_width, old.shape[1]))
+    row_in = (rows >= 0) & (rows < min(old_height, old.shape[0]))
+    canvas[np.ix_(row_in, col_in)] = old[np.ix_(rows[row_in], cols[col_in])]
 
 
 @njit(cache=True, inline="always")

@@ -514,6 +514,41 @@ def test_the_kernel_cache_check_and_the_warm_up_itself():
     assert "ZeroDivisionError" in failing.error
 
 
+def test_a_resize_while_a_step_runs_in_the_background_keeps_the_picture_where_the_view_puts_it(driver, output_dir):
+    """While a step runs in the background (1M particles: a second or more), nothing draws the canvas; a resize
+    then gave a blank one until the step ended. The old picture now stands in, each particle where the new view
+    shows it. The background step is a step that has not ended (a pending future), so nothing moves."""
+    import concurrent.futures
+    panel = driver.panel
+    model = panel.model
+    wid = xdo("search", "--name", "particle-lab").split()[0]
+    origin = driver.origin
+    panel.toggle_pause()
+    driver.frames(3)
+    pos = model.sim.pos.copy()
+    model._stepping = concurrent.futures.Future()  # a step that runs on (model.sim would wait for it)
+    try:
+        assert model.stepping
+        xdo("windowmove", wid, 0, 0)
+        driver.origin = (0, 0)
+        xdo("windowsize", wid, 1260, 800)
+        driver.frames(6)
+        assert (model.view.width, model.view.height) == (760, 610) and model.stepping
+        canvas = canvas_pixels(panel.screenshot(output_dir / "panel-resized-mid-step.png"), panel)
+        assert canvas.shape[:2] == (610, 760)
+        shown = [canvas[int(row), int(col)].max() > 60
+                 for col, row in (model.view.to_pixel(*p) for p in pos)]
+        assert len(shown) >= 9 and np.mean(shown) > 0.9, shown  # blank, every one was the background
+    finally:
+        model._stepping = None
+        panel.toggle_pause()
+        xdo("windowsize", wid, 1100, 790)
+        xdo("windowmove", wid, *origin)
+        driver.origin = origin
+        driver.frames(6)
+    assert (model.view.width, model.view.height) == (600, 600)
+
+
 def test_the_canvas_grows_with_the_window_and_the_wheel_a_drag_and_fit_all_move_the_view(driver, output_dir):
     panel = driver.panel
     model, dpg = panel.model, panel.dpg

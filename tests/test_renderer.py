@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from lab.palette import packed_colors
-from lab.raster import View, blank, draw_grid
+from lab.raster import View, blank, carry_over, draw_grid
 from lab.renderer import OBSTACLE_FILL, SceneRenderer, disc_radius_px, speed_scale, surface_offset
 from sim import Params, Rect, Simulation
 
@@ -43,6 +43,27 @@ def test_particles_are_drawn_in_their_colours_where_they_are():
     scenery, _ = render(sim, renderer)
     changed = np.any(img != scenery, axis=2).sum()
     assert changed == pytest.approx(sim.n * np.pi * radius ** 2, rel=0.25)
+
+
+def test_a_picture_carried_over_to_a_resized_view_shows_each_particle_where_the_new_view_puts_it():
+    """After a resize (wider and taller, so the scale and the window onto the world change), the old picture
+    carried over shows every particle's colour at its pixel under the new view, and the strip the old view did
+    not show keeps the new canvas's background."""
+    sim = Simulation(Params(grid_size=5))
+    sim.step(300)
+    img, renderer = render(sim)
+    view = renderer.view
+    old_state = view.state()
+    colors = recorded_colors(sim)[:, :3] / 255.0
+    view.resize(900, 700)
+    canvas = blank(900, 700)
+    carry_over(canvas, view, img, old_state)
+    for i in range(sim.n):
+        col, row = view.to_pixel(*sim.pos[i])
+        np.testing.assert_allclose(canvas[int(row), int(col)], colors[i], atol=1e-6)
+    old_left = int(np.ceil(view.to_pixel(old_state[2], 0.0)[0]))  # where the old view's left edge falls
+    assert old_left > 10 and np.all(canvas[:, :old_left - 1] == blank(1, 1)[0, 0])
+    assert np.any(canvas[:, old_left + 1:] != blank(1, 1)[0, 0])
 
 
 def test_obstacles_are_filled_and_go_when_obstacles_are_off():
