@@ -1,6 +1,7 @@
 """The control panel in a real window under Xvfb, driven by real X input events (xdotool). What the panel does
 without a window is tested in test_panel_model.py; this is the window: widgets, mouse, screenshots."""
 
+import contextlib
 import os
 import shutil
 import subprocess
@@ -514,34 +515,23 @@ def test_the_kernel_cache_check_and_the_warm_up_itself():
     assert "ZeroDivisionError" in failing.error
 
 
-def test_a_resize_while_a_step_runs_in_the_background_keeps_the_picture_where_the_view_puts_it(driver, output_dir):
-    """While a step runs in the background (1M particles: a second or more), nothing draws the canvas; a resize
-    then gave a blank one until the step ended. The old picture now stands in, each particle where the new view
-    shows it. The background step is a step that has not ended (a pending future), so nothing moves."""
-    import concurrent.futures
-    panel = driver.panel
-    model = panel.model
+@contextlib.contextmanager
+def bigger_window(driver):
+    """The window moved to the screen's corner and made 1260 x 800 (160 px wider, 10 px taller than it starts:
+    all of it goes to the canvas, 760 x 610), and back to 1100 x 790 where it was after the block."""
+    model = driver.panel.model
     wid = xdo("search", "--name", "particle-lab").split()[0]
     origin = driver.origin
-    panel.toggle_pause()
-    driver.frames(3)
-    pos = model.sim.pos.copy()
-    model._stepping = concurrent.futures.Future()  # a step that runs on (model.sim would wait for it)
     try:
-        assert model.stepping
-        xdo("windowmove", wid, 0, 0)
+        xdo("windowmove", wid, 0, 0)  # the whole of a bigger window on the 1280 x 800 screen
         driver.origin = (0, 0)
         xdo("windowsize", wid, 1260, 800)
         driver.frames(6)
-        assert (model.view.width, model.view.height) == (760, 610) and model.stepping
-        canvas = canvas_pixels(panel.screenshot(output_dir / "panel-resized-mid-step.png"), panel)
-        assert canvas.shape[:2] == (610, 760)
-        shown = [canvas[int(row), int(col)].max() > 60
-                 for col, row in (model.view.to_pixel(*p) for p in pos)]
-        assert len(shown) >= 9 and np.mean(shown) > 0.9, shown  # blank, every one was the background
+        assert (model.view.width, model.view.height) == (760, 610)
+        yield
     finally:
-        model._stepping = None
-        panel.toggle_pause()
+        if model.paused:
+            driver.panel.toggle_pause()
         xdo("windowsize", wid, 1100, 790)
         xdo("windowmove", wid, *origin)
         driver.origin = origin
@@ -549,17 +539,34 @@ def test_a_resize_while_a_step_runs_in_the_background_keeps_the_picture_where_th
     assert (model.view.width, model.view.height) == (600, 600)
 
 
+def test_a_resize_while_a_step_runs_in_the_background_keeps_the_picture_where_the_view_puts_it(driver, output_dir):
+    """While a step runs in the background (1M particles: a second or more), nothing draws the canvas; a resize
+    then gave a blank one until the step ended. The old picture now stands in, each particle where the new view
+    shows it. The background step is a step that has not ended (a pending future), so nothing moves."""
+    import concurrent.futures
+    panel = driver.panel
+    model = panel.model
+    panel.toggle_pause()
+    driver.frames(3)
+    pos = model.sim.pos.copy()
+    model._stepping = concurrent.futures.Future()  # a step that runs on (model.sim would wait for it)
+    try:
+        with bigger_window(driver):
+            assert model.stepping
+            canvas = canvas_pixels(panel.screenshot(output_dir / "panel-resized-mid-step.png"), panel)
+            assert canvas.shape[:2] == (610, 760)
+            shown = [canvas[int(row), int(col)].max() > 60
+                     for col, row in (model.view.to_pixel(*p) for p in pos)]
+            assert len(shown) >= 9 and np.mean(shown) > 0.9, shown  # blank, every one was the background
+            model._stepping = None  # the step ends: the window goes back (the block's exit) with it drawn
+    finally:
+        model._stepping = None
+
+
 def test_the_canvas_grows_with_the_window_and_the_wheel_a_drag_and_fit_all_move_the_view(driver, output_dir):
     panel = driver.panel
     model, dpg = panel.model, panel.dpg
-    wid = xdo("search", "--name", "particle-lab").split()[0]
-    origin = driver.origin
-    try:
-        xdo("windowmove", wid, 0, 0)  # the whole of a bigger window on the 1280 x 800 screen
-        driver.origin = (0, 0)
-        xdo("windowsize", wid, 1260, 800)  # 160 px wider, 10 px taller: all of it goes to the canvas
-        driver.frames(6)
-        assert (model.view.width, model.view.height) == (760, 610)
+    with bigger_window(driver):
         assert tuple(dpg.get_item_rect_size("canvas")) == (760, 610)
         panel.toggle_pause()
         i = 4
@@ -600,11 +607,3 @@ def test_the_canvas_grows_with_the_window_and_the_wheel_a_drag_and_fit_all_move_
         assert canvas[row - 1:row + 2, col - 1:col + 2].max() > 120  # the far particle is drawn where it is
         driver.click("button:home")
         assert model.view.world_rect()[1::2] == pytest.approx((-0.04, 1.04))
-    finally:
-        if model.paused:
-            panel.toggle_pause()
-        xdo("windowsize", wid, 1100, 790)
-        xdo("windowmove", wid, *origin)
-        driver.origin = origin
-        driver.frames(6)
-    assert (model.view.width, model.view.height) == (600, 600)
