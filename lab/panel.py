@@ -104,6 +104,7 @@ class Panel:
         self._canvas = None
         self._mouse_was_down = False
         self._retired = None  # (texture, buffer) replaced by a resize, deleted after the next frame
+        self._drawn = None    # (buffer, View.state()) of the picture last drawn: what a resize carries over
         self._shown_run_state = None  # (paused, status) as last copied into the widgets
         self._shown_potential_range = None  # the potential plot's y range as last set
         self._warm_up = None  # lab.warmup.WarmUp while the kernels compile on a first start
@@ -369,11 +370,12 @@ class Panel:
         height = max(MIN_CANVAS_PX, dpg.get_viewport_client_height() - BELOW_CANVAS_PX)
         if (width, height) == (v.width, v.height):
             return False
-        old_texture, old_canvas, old_view = self._texture, self._canvas, v.state()
+        old_texture, old_canvas = self._texture, self._canvas
         self.model.resize_canvas(width, height)
         self._new_canvas_texture()
-        if self.model.stepping:  # nothing draws the new canvas until the step ends: the old picture stands in
-            carry_over(self._canvas, v, old_canvas, old_view)
+        if self.model.stepping and self._drawn is not None:  # nothing draws it until the step ends: the picture
+            carry_over(self._canvas, v, *self._drawn)  # last drawn stands in (as drawn, whatever zoom or resize
+            # came since: a second resize does not lose what the first cut off)
         dpg.configure_item("canvas", texture_tag=self._texture, width=width, height=height)
         for plot in ("plot:energy", "plot:speeds"):
             dpg.configure_item(plot, width=width // 2 - 4)
@@ -621,6 +623,7 @@ class Panel:
             self._show_message("steps_per_frame")
         if not self.model.stepping:  # else the last picture stays: a step is running in the background (1M)
             self.renderer.draw(self.model.sim, self._canvas)
+            self._drawn = (self._canvas, self.model.view.state())
         if self.first_frame_seconds is None and self._run_started is not None:
             from .warmup import seconds_since_process_start
             since_start = seconds_since_process_start()

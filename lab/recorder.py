@@ -46,7 +46,8 @@ Contract.
   counts what the threads Rerun started for the recording cost (they encode and write on the cores the steps
   use): the bytes logged times their CPU time a byte (lab.thread_time, `threads_seconds()`, as
   `writer_busy_seconds` reads it), and how much longer a frame's steps take after a logged frame than after one
-  left out (their means); `not_simulating()` leaves the time since the last frame out of the simulating time.
+  left out (their means; until AFTER_FRAMES of each are timed, one frame in TIMING_EVERY is left out to time
+  them); `not_simulating()` leaves the time since the last frame out of the simulating time.
 - `writer_busy_seconds()`: how much longer those threads are estimated to be busy with what was sent (the bytes
   of each send times their CPU time a byte, as read from the first batch of RATE_BATCH_BYTES on,
   WRITER_SECONDS_PER_BYTE before; 0 after a drain), so a caller that steps on every core can leave them one
@@ -99,9 +100,11 @@ BUDGET_RESERVE = 0.4         # of a budget, kept for what the recorder cannot ti
                              # was sent, two runs each: with 0.3 14.2-20.2% at 1k and 10k; with 0.5 3.6-10.0%, 5-32%
                              # of the frames logged; with 0.4 6.6-14.8%, 17-55%, and 0.7% in one 1.3 s run at 1k,
                              # whose recording's start was counted then: see should_log. Counting the steps slowed
-                             # after a logged frame too, 9.2-9.4% at 1k and 7.4-14.0% at 10k, 28-54% of the frames,
-                             # where without it 11.1-14.9% and 7.1-19.2%, 29-85%)
-AFTER_FRAMES = 10            # frames after a logged frame, and after one left out, before a budget compares them
+                             # after a logged frame too, two runs taking turns with the code before: 9.4% and 9.2%
+                             # at 1k, 14.0% and 7.4% at 10k (28-30% and 39-54% of the frames logged), where 11.1%
+                             # and 14.9%, 19.2% and 7.1% before (29-32% and 72-85%))
+AFTER_FRAMES = 10            # frames after a logged frame, and after one left out, before a budget compares them;
+TIMING_EVERY = 20            # until it has them, one frame in this many is left out to time the steps after it
 BACKGROUND_READ_SECONDS = 0.25  # Rerun's threads' CPU time is read this often at most (a read costs tens of
                                 # microseconds)
 WRITER_SECONDS_PER_BYTE = 4e-9  # their CPU time a byte sent, until it is read, for how long they are busy after a
@@ -348,6 +351,7 @@ class Recorder:
         self._first_frame = None           # (logging seconds, bytes logged) before the second frame
         self._after = {True: [0.0, 0], False: [0.0, 0]}  # a budget's (simulating seconds, frames) after a frame
         self._last_logged = True                          # ...logged (True) or left out; the last frame's
+        self._logged_in_a_row = 0                         # frames a budget logged since it last left one out
         self._bytes_sent = 0                            # handed to Rerun, of the frames' batches
         self._writer_rate = WRITER_SECONDS_PER_BYTE     # Rerun's threads' CPU seconds a byte sent, as last read
         self._writer_rate_read_at = -math.inf
@@ -443,7 +447,9 @@ class Recorder:
         what came with it (the recording's start, loading the packing's compiled code, a drain before the
         second) is left out: at 1k particles it cost 54 ms in a process's first recording and 4.1 ms in its
         second, against tens of microseconds a frame after, and counted in the mean it held a 300-frame run's
-        recording to that one frame. The second frame is logged to time one."""
+        recording to that one frame. The second frame is logged to time one. Until AFTER_FRAMES frames after a
+        left-out one are timed, every TIMING_EVERY-th frame that fits is left out all the same (a budget that
+        never leaves one out would never see how much its logging slows the steps: _steps_slowed)."""
         now = time.perf_counter()
         stepped = now - self._last_wall
         self._sim_seconds += stepped
@@ -461,8 +467,12 @@ class Recorder:
         frames = len(self.logged_frames) - 1
         spent = (self._log_seconds - log_seconds + self._writer_rate * (self._bytes_logged() - nbytes)
                  + self._steps_slowed() * frames)
-        self._last_logged = spent + spent / frames <= (1.0 - BUDGET_RESERVE) * self.budget * self._sim_seconds
-        return self._last_logged
+        fits = spent + spent / frames <= (1.0 - BUDGET_RESERVE) * self.budget * self._sim_seconds
+        if fits and self._after[False][1] < AFTER_FRAMES and self._logged_in_a_row + 1 >= TIMING_EVERY:
+            fits = False  # left out to time the steps after it
+        self._logged_in_a_row = self._logged_in_a_row + 1 if fits else 0
+        self._last_logged = fits
+        return fits
 
     def _steps_slowed(self) -> float:
         """How much longer a frame's steps take after a logged frame than after one left out, by their means
@@ -509,6 +519,7 @@ class Recorder:
             if self._slabs is not None:  # another simulation's frames: sent before they are replaced
                 self._sent(self._slabs_bytes())
                 self._slabs.flush(self.rec)
+                self._after = {True: [0.0, 0], False: [0.0, 0]}  # (its steps are timed afresh)
             self._slabs = ParticleSlabs(sim.n, self.max_arrows, min(FLUSH_FRAMES, capacity_for(
                 sim.n, self.max_arrows, SLAB_BYTES)))
         sums = self._slabs.add(sim, frame, now, cells)  # ...and the state's sums, taken in the same pass

@@ -550,15 +550,18 @@ def test_a_resize_while_a_step_runs_in_the_background_keeps_the_picture_where_th
     driver.frames(3)
     pos = model.sim.pos.copy()
     model._stepping = concurrent.futures.Future()  # a step that runs on (model.sim would wait for it)
+    def particles_shown(name, size):
+        canvas = canvas_pixels(panel.screenshot(output_dir / name), panel)
+        assert canvas.shape[:2] == size
+        shown = [canvas[int(row), int(col)].max() > 60 for col, row in (model.view.to_pixel(*p) for p in pos)]
+        assert len(shown) >= 9
+        return np.mean(shown)
     try:
         with bigger_window(driver):
             assert model.stepping
-            canvas = canvas_pixels(panel.screenshot(output_dir / "panel-resized-mid-step.png"), panel)
-            assert canvas.shape[:2] == (610, 760)
-            shown = [canvas[int(row), int(col)].max() > 60
-                     for col, row in (model.view.to_pixel(*p) for p in pos)]
-            assert len(shown) >= 9 and np.mean(shown) > 0.9, shown  # blank, every one was the background
-            model._stepping = None  # the step ends: the window goes back (the block's exit) with it drawn
+            assert particles_shown("panel-resized-mid-step.png", (610, 760)) > 0.9  # blank, each was background
+        # ...and back to 600 x 600, the step still running: the picture as drawn, not the resized one cut again
+        assert model.stepping and particles_shown("panel-resized-back-mid-step.png", (600, 600)) > 0.9
     finally:
         model._stepping = None
 

@@ -352,8 +352,8 @@ def test_the_first_instruments_frame_does_not_set_their_cadence(tmp_path, monkey
 
 def test_a_budget_counts_the_time_of_rerun_s_threads(tmp_path):
     """A budget counts what Rerun's threads cost (they encode and write on the cores the steps use): the bytes
-    logged times their CPU time a byte. The same logging that fits the budget on its own is refused once they
-    are read as costly, and the threads the recording started are the ones read."""
+    logged times their CPU time a byte (as the writer-rate test reads it). The same logging that fits the budget
+    on its own is refused once their rate is costly."""
     sim = Simulation(Params(grid_size=10))
     with Recorder(sim, path=tmp_path / "budget.rrd", budget=0.15) as rec:
         assert rec._threads.tids  # Rerun's file writer and batcher, at least
@@ -394,33 +394,31 @@ def test_a_budget_leaves_out_the_recordings_start_and_its_first_frame(tmp_path, 
             sim.step(1)
             time.sleep(0.02)  # the steps of a frame: 20 ms, where logging one takes well under 1 ms
             rec.log_frame(sim)
-    assert len(rec.logged_frames) >= 30, rec.logged_frames
+    assert len(rec.logged_frames) >= 25, rec.logged_frames  # (one in TIMING_EVERY is left out to time the steps)
 
 
-def test_a_budget_counts_how_much_slower_the_steps_are_after_a_logged_frame(tmp_path, monkeypatch):
+def test_a_budget_counts_how_much_slower_the_steps_are_after_a_logged_frame(tmp_path):
     """The steps after a logged frame take longer (the pair sums the next call takes, the caches, a thread
     fewer while Rerun writes): a budget counts the difference of the means after a logged frame and after one
-    left out. Here a frame's steps take 10 ms, 20 ms after a logged frame, and logging one takes 2 ms: a 15%
-    budget (9% after its reserve) allows about 8% of the frames counting the slower steps, and about 80% if it
-    did not. Once both means are known (AFTER_FRAMES of each), the frames it logs are far fewer than 80%."""
+    left out, and leaves out one frame in TIMING_EVERY to time them until it has AFTER_FRAMES. Here a frame's
+    steps take 5 ms, 15 ms after a logged frame, and logging one well under 1 ms: logging alone fits a 15%
+    budget, so without the timing frames nothing would be left out and the slowing never seen; once it is seen
+    (after about TIMING_EVERY * AFTER_FRAMES frames), the budget logs no more (10 ms a logged frame is far over
+    it)."""
     sim = Simulation(Params(grid_size=6, obstacles_on=False))
-    slabs_add = recorder_module.ParticleSlabs.add
-
-    def slow_add(self, *args):
-        time.sleep(0.002)
-        return slabs_add(self, *args)
-    monkeypatch.setattr(recorder_module.ParticleSlabs, "add", slow_add)
+    sim.step(1)  # (this simulation's first step, which may load compiled code, before the recording's clock)
     with Recorder(sim, path=tmp_path / "budget.rrd", budget=0.15) as rec:
         rec.log_frame(sim, force=True)
         logged, decisions = True, []
-        for _ in range(120):
-            time.sleep(0.020 if logged else 0.010)  # the frame's steps
+        for _ in range(recorder_module.TIMING_EVERY * recorder_module.AFTER_FRAMES + 40):
+            time.sleep(0.015 if logged else 0.005)  # the frame's steps
             sim.step(1)
             logged = rec.log_frame(sim)
             decisions.append(logged)
         slowed = rec._steps_slowed()
-    assert 0.007 < slowed < 0.013
-    assert sum(decisions[60:]) <= 9, decisions  # 15% of the last 60
+    assert 0.005 < slowed < 0.02
+    assert decisions.count(False) >= recorder_module.AFTER_FRAMES
+    assert sum(decisions[-30:]) <= 3, decisions  # held back once the slowing is known
 
 
 def test_rerun_s_threads_are_reckoned_busy_after_a_send_for_its_bytes_at_their_rate(tmp_path, monkeypatch):
