@@ -50,7 +50,8 @@ its values into widgets, so all of it runs and is tested without a display.
   pauses the run with `pause_on_warning`); the read-out shows its energy error and the collisions' energy gain.
 - Read-outs: `frame_shown()` counts a displayed frame (for `fps` and the steady frame rate `steady_report()`);
   `refresh_readouts()`, every READOUT_EVERY-th frame (one dearer than READOUT_FREE_S waits until its cost is
-  at most READOUT_SHARE of the wall time since the last: 1M particles), samples the energy into `energy_history` (for the plot,
+  at most READOUT_SHARE of the wall time since the last: 1M particles; the model's first read-out, which loads
+  the compiled code, is not timed), samples the energy into `energy_history` (for the plot,
   the time to the precision of dt: `time_decimals`, and the particles outside the box when there are any),
   `energy_series()`), reads the instruments once (`measurements`: `sim.measure()`, the temperature, T/lambda, the
   virial and wall pressures, psi6; `speeds`: the speed histogram with the Rayleigh curve,
@@ -184,6 +185,9 @@ class PanelModel:
         self.snapshot_text = ""
         self._readout_started = 0.0  # perf_counter at the last read-out, and what it cost
         self._readout_seconds = 0.0
+        # The first read-out loads the instruments' compiled code (90 ms here, seconds on a loaded machine, in
+        # a process's first model): timed as a read-out's cost, it held back the next ones for ten times that.
+        self._readouts_timed = False
 
     @property
     def sim(self) -> Simulation:
@@ -772,7 +776,9 @@ class PanelModel:
             f"speed {self.speed_text} sim s per s (achieved {self.achieved_speed:.3g})   "
             f"steps/s {self.achieved_speed / sim.params.dt:,.0f}",
         ]
-        self._readout_seconds = time.perf_counter() - started
+        if self._readouts_timed:
+            self._readout_seconds = time.perf_counter() - started
+        self._readouts_timed = True
         return True
 
     def energy_series(self) -> dict[str, tuple[list, list]]:

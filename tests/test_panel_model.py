@@ -367,6 +367,30 @@ def test_a_dear_read_out_waits_until_it_is_a_small_share_of_the_time(model, monk
     assert min(np.diff(refreshed[1:])) >= 0.06 / READOUT_SHARE - 0.01
 
 
+def test_the_first_read_out_loading_the_compiled_code_does_not_hold_back_the_next(model, monkeypatch):
+    # A process's first read-out loads the instruments' compiled code: 90 ms here, a second or more on a loaded
+    # machine (made 0.5 s here). Timed as a read-out's cost, it held the next ones back for 5 s (CI's watchdog
+    # test saw no read-out in its 40 frames).
+    from lab.panel_model import READOUT_EVERY
+    measure = model.sim.measure
+    calls = []
+
+    def first_dear(*args, **kwargs):
+        calls.append(1)
+        if len(calls) == 1:
+            time.sleep(0.5)
+        return measure(*args, **kwargs)
+
+    monkeypatch.setattr(model.sim, "measure", first_dear)
+    model.set_steps_per_frame("1")
+    refreshed = 0
+    for _ in range(8 * READOUT_EVERY):
+        model.advance()
+        model.frame_shown()
+        refreshed += model.refresh_readouts()
+    assert refreshed == 1 + 8  # the first frame's and every READOUT_EVERY-th after it
+
+
 def test_a_step_that_outlasts_a_frame_runs_in_the_background_and_nothing_reads_it_half_done(model, monkeypatch):
     # As a step of 1M particles does (80 ms here): a step made to take 0.12 s, four frames' worth at 1/30 s.
     model.set_steps_per_frame("1")
