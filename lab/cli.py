@@ -356,8 +356,14 @@ def _run_and_report(args, session, stop, run_headless) -> int:
         except RecordingError as e:
             _usage_error(str(e))
     recorder = session.recorder
+    told = set()
+
+    def notify(line):  # a warning or a recording's failure, said when it happens (a run can last hours)
+        told.add(line)
+        sys.stderr.write(f"particle-lab: {line}\n")
+        sys.stderr.flush()
     try:
-        report = run_headless(session, args.frames, args.steps_per_frame, args.verify, stop=stop)
+        report = run_headless(session, args.frames, args.steps_per_frame, args.verify, stop=stop, notify=notify)
     finally:
         session.close()  # the recording ends at a complete frame
     if recorder is not None:
@@ -390,9 +396,11 @@ def _run_and_report(args, session, stop, run_headless) -> int:
         print(f"accuracy: energy error {_or_nan(report['energy_error']):.3g}, energy put in by collisions "
               f"{_or_nan(report['collision_gain']):.3g} (of the energy in play)")
     for line in report["warnings"]:
-        sys.stderr.write(f"particle-lab: warning: {line}\n")
+        if f"warning: {line}" not in told:
+            notify(f"warning: {line}")
     if recorder is not None and session.recording_failure:
-        sys.stderr.write(f"particle-lab: {session.recording_failure}\n")
+        if session.recording_failure not in told:  # (it failed on close)
+            notify(session.recording_failure)
     elif recorder is not None and not args.json and recorder.path:
         sys.stderr.write(f"particle-lab: recorded {len(recorder.logged_frames)} frames to {recorder.path}\n")
     if report["blowup"]:

@@ -12,6 +12,9 @@ finite, such as the wall pressure before any step, as null, so the report stays 
 the particle and the step. Every complete frame is ended with `session.end_frame()` (where the recording hooks
 in), never a failed one. `stop()` (if given: the CLI's Ctrl-C and SIGTERM) is asked before each frame, and a
 KeyboardInterrupt is caught: either stops the run between frames, and the report then has `interrupted: true`.
+`notify(line)` (if given: the CLI writes it to stderr) is told each watchdog warning (`warning: ...`) and a
+recording's failure (the session's `recording_failure`) when they happen, not only in the report at the end: a
+long run streaming to a viewer that went away says so while it goes on.
 Closing the session is the caller's part.
 """
 
@@ -39,8 +42,19 @@ def force_deviation(sim: Simulation) -> float:
 
 
 def run_headless(session: Session, frames: int, steps_per_frame: int = 10, verify_every: int = 0,
-                 stop=None) -> dict:
+                 stop=None, notify=None) -> dict:
     sim = session.sim
+    notify = notify or (lambda line: None)
+    told = [session.recording_failure]  # (a failure from before this run was told by whoever ran that)
+
+    def tell(warnings):
+        # the watchdog's new warnings, and the recording's failure if it is new
+        for line in warnings:
+            notify(f"warning: {line}")
+        if session.recording_failure is not None and session.recording_failure is not told[0]:
+            told[0] = session.recording_failure
+            notify(told[0])
+
     params = sim.params
     e0 = sim.energy()
     watchdog = Watchdog()
@@ -59,7 +73,9 @@ def run_headless(session: Session, frames: int, steps_per_frame: int = 10, verif
     try:
         for frame in range(frames):
             if frame % CHECK_EVERY == CHECK_EVERY - 1:
-                watchdog.check(sim)
+                tell(watchdog.check(sim))
+            elif told[0] is not session.recording_failure:
+                tell(())
             if stop is not None and stop():
                 interrupted = True
                 break
@@ -86,7 +102,7 @@ def run_headless(session: Session, frames: int, steps_per_frame: int = 10, verif
     interrupted = interrupted or (stop is not None and stop())  # a signal that cut the last frame short
     wall = time.perf_counter() - t0
     e1 = sim.energy()
-    watchdog.check(sim, e1)
+    tell(watchdog.check(sim, e1))
     m = sim.measure()
     return {
         "particles": sim.n,

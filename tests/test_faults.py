@@ -44,8 +44,9 @@ def no_child_left_behind():
             proc.wait()
 
 
-def start(*args, preexec=None):
-    """The CLI in a child process, with the signal dispositions a run started from a terminal has."""
+def start(*args, preexec=None, stderr=subprocess.PIPE):
+    """The CLI in a child process, with the signal dispositions a run started from a terminal has (`stderr`: a
+    file to read while it runs, instead of a pipe read when it ends)."""
     def child():
         # A suite started in the background (`cmd &` without job control ignores SIGINT; nohup, SIGHUP) passes
         # the ignored signals on, and the tests that stop a run with them would wait for nothing.
@@ -53,7 +54,7 @@ def start(*args, preexec=None):
             signal.signal(s, signal.SIG_DFL)
         if preexec is not None:
             preexec()
-    proc = subprocess.Popen([*PYTHON, *map(str, args)], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+    proc = subprocess.Popen([*PYTHON, *map(str, args)], cwd=ROOT, stdout=subprocess.PIPE, stderr=stderr,
                             text=True, preexec_fn=child)
     STARTED.append(proc)
     return proc
@@ -103,22 +104,29 @@ def listening(port):
 def test_a_viewer_that_goes_away_stops_the_recording_and_the_run_goes_on(tmp_path):
     # A real gRPC server (Rerun's viewer, headless) that is killed while the run streams to it.
     port = free_port()
+    log_path = tmp_path / "stderr.txt"
+    log = open(log_path, "w")
     viewer = subprocess.Popen([os.path.join(os.path.dirname(sys.executable), "rerun"), "--serve-grpc",
                                "--port", str(port)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
                               start_new_session=True)  # the `rerun` script runs the viewer as its child
     try:
         wait_for(listening(port), 60, "the viewer to listen")
         run = start("run", "--frames", "10000000", "--grid-size", "10", "--connect",
-                    f"rerun+http://127.0.0.1:{port}/proxy", "--flush-timeout", "3")
+                    f"rerun+http://127.0.0.1:{port}/proxy", "--flush-timeout", "3", stderr=log)
         # 3 s, not 1: the first flush (the viewer taking the recording) ran past 1 s once on a loaded CI machine
         wait_for(lambda: cpu_seconds(run) > 3.0, 240, "the run to stream")
     finally:
         os.killpg(viewer.pid, signal.SIGKILL)
         viewer.wait()
-    time.sleep(15)      # the recorder's next check (within HEALTH_SECONDS + 3 s) finds the viewer gone; the run goes on
+    # The recorder's next check (within HEALTH_SECONDS + 3 s on an idle machine) finds the viewer gone; the run
+    # goes on. (A fixed 15 s wait here was too short under a loaded machine's I/O.)
+    wait_for(lambda: "the run goes on without it" in log_path.read_text(), 180, "the recording to stop")
+    time.sleep(1.0)
     alive = run.poll() is None
     run.send_signal(signal.SIGINT)
-    out, err = run.communicate(timeout=240)
+    out, _ = run.communicate(timeout=240)
+    log.close()
+    err = log_path.read_text()
     assert alive and run.returncode == 130, err
     assert "recording stopped: the viewer at" in err and "the run goes on without it" in err
     assert "particles," in out and "frames" in out  # the summary of the whole run

@@ -79,3 +79,14 @@ def test_the_panel_shows_the_warning_and_can_pause(pause):
     assert model.status.text.startswith("Warning: energy error")
     assert model.paused == pause
     assert any(line.startswith("energy error") for line in model.stats_lines)
+
+
+def test_a_headless_run_says_a_warning_when_it_is_raised_not_only_at_the_end():
+    from lab.headless import run_headless
+    from lab.session import Session
+    session = Session(Simulation(Params(grid_size=10, dt=0.01, lambda_=10.0)))
+    told = []
+    report = run_headless(session, 300, notify=lambda line: told.append((session.sim.frame, line)))
+    assert told and told[0][1].startswith("warning: energy error")
+    assert told[0][0] < 100 < report["frames"]  # said within the first hundred frames of the 300
+    assert [line for _, line in told] == [f"warning: {w}" for w in report["warnings"]]  # each once, all of them
