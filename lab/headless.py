@@ -45,15 +45,16 @@ def run_headless(session: Session, frames: int, steps_per_frame: int = 10, verif
                  stop=None, notify=None) -> dict:
     sim = session.sim
     notify = notify or (lambda line: None)
-    told = [session.recording_failure]  # (a failure from before this run was told by whoever ran that)
+    told = session.recording_failure  # (a failure from before this run was told by whoever ran that)
 
     def tell(warnings):
         # the watchdog's new warnings, and the recording's failure if it is new
+        nonlocal told
         for line in warnings:
             notify(f"warning: {line}")
-        if session.recording_failure is not None and session.recording_failure is not told[0]:
-            told[0] = session.recording_failure
-            notify(told[0])
+        if session.recording_failure is not None and session.recording_failure is not told:
+            told = session.recording_failure
+            notify(told)
 
     params = sim.params
     e0 = sim.energy()
@@ -72,10 +73,7 @@ def run_headless(session: Session, frames: int, steps_per_frame: int = 10, verif
     done_since_verify = 0
     try:
         for frame in range(frames):
-            if frame % CHECK_EVERY == CHECK_EVERY - 1:
-                tell(watchdog.check(sim))
-            elif told[0] is not session.recording_failure:
-                tell(())
+            tell(watchdog.check(sim) if frame % CHECK_EVERY == CHECK_EVERY - 1 else ())
             if stop is not None and stop():
                 interrupted = True
                 break
