@@ -29,7 +29,7 @@ from numba import njit, prange
 
 from .one_thread import one_thread
 from .partition import clamp_axis
-from .shapes import PLANE_KIND, pack_shapes
+from .shapes import PLANE_KIND, pack_shapes, seated
 
 MAX_PASSES = 4
 
@@ -320,6 +320,7 @@ def events_from_rows(rows) -> CollisionEvents:
 def handle_collision_reference(old_pos, old_vel, new_pos, new_vel, friction, obstacles):
     """The same rule through the Python Shape2D classes, one particle at a time (slow; for tests)."""
     rows = []
+    obstacles = seated(obstacles)
     for i in range(new_pos.shape[0]):
         pos = new_pos[i].copy()
         vel = new_vel[i].copy()

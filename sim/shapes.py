@@ -10,8 +10,10 @@ Contract. A shape answers three questions, for one point or many:
 - `intersect(xmin, ymin, xmax, ymax)`: does the solid's interior overlap that closed axis-aligned box (used to
   give each partition cell its obstacle list).
 
+A rectangle standing on an axis-aligned plane (a box on the floor) meets particles as if it reached through
+that plane (`seated`): a particle the plane holds exactly on its surface is inside the box, not on its face.
 These classes are the readable statement of the rule and the public API. The compiled kernels in
-`sim.collision` read the same shapes as rows of a packed float64 table (`pack_shapes`): [kind, a, b, c, d] with
+`sim.collision` read the same shapes, seated, as rows of a packed float64 table (`pack_shapes`): [kind, a, b, c, d] with
 kind `ShapeKind.PLANE` (a, b = a point on it, c, d = unit outward normal) or `ShapeKind.RECT` (xmin, ymin,
 xmax, ymax).
 Tests hold both paths to the same results.
@@ -185,16 +187,48 @@ class Rect(Shape2D):
 
 
 MAX_SHAPES = 63  # the kernels keep a cell's obstacle list as the bits of one int64
+SEAT_DEPTH = 1e6  # how far a seated rectangle reaches into the plane it stands on (see `seated`)
+
+
+def seated(shapes) -> list:
+    """The shapes as the collision rule meets them: each Rect that reaches the surface of an axis-aligned Plane2D
+    from its free side (a box standing on the floor, or against a wall) reaches SEAT_DEPTH into that plane's
+    solid instead, the same box above the surface. Why: the plane holds a particle exactly on its surface (the
+    floor's response puts it at y = 0), which is the box's face too, and on a face is outside the open
+    rectangle, so a particle sliding along the floor went through the box standing on it (in the seed's scene,
+    from t = 2.53 s on). Seated, such a particle is inside and meets the box's side. Order and count are kept
+    (events name shapes by index)."""
+    shapes = list(shapes)
+    planes = [s for s in shapes if isinstance(s, Plane2D)]
+    out = []
+    for s in shapes:
+        if isinstance(s, Rect):
+            xmin, ymin, xmax, ymax = s.xmin, s.ymin, s.xmax, s.ymax
+            for plane in planes:
+                (px, py), (nx, ny) = plane.point, plane.normal
+                if nx == 0.0 and ny > 0.0 and ymin <= py < ymax:
+                    ymin = min(ymin, py - SEAT_DEPTH)
+                elif nx == 0.0 and ny < 0.0 and ymin < py <= ymax:
+                    ymax = max(ymax, py + SEAT_DEPTH)
+                elif ny == 0.0 and nx > 0.0 and xmin <= px < xmax:
+                    xmin = min(xmin, px - SEAT_DEPTH)
+                elif ny == 0.0 and nx < 0.0 and xmin < px <= xmax:
+                    xmax = max(xmax, px + SEAT_DEPTH)
+            if (xmin, ymin, xmax, ymax) != (s.xmin, s.ymin, s.xmax, s.ymax):
+                s = Rect(xmin, ymin, xmax, ymax)
+        out.append(s)
+    return out
 
 
 def pack_shapes(shapes) -> np.ndarray:
-    """The (M, 5) float64 table the kernels read; row m is shape m."""
+    """The (M, 5) float64 table the kernels read; row m is shape m, as `seated` gives it."""
     shapes = list(shapes)
     if len(shapes) > MAX_SHAPES:
         raise ValueError(f"at most {MAX_SHAPES} obstacles are supported, got {len(shapes)}")
-    table = np.zeros((len(shapes), 5), dtype=np.float64)
     for m, s in enumerate(shapes):
         if not isinstance(s, Shape2D):
             raise TypeError(f"obstacle {m} is not a Shape2D: {s!r}")
+    table = np.zeros((len(shapes), 5), dtype=np.float64)
+    for m, s in enumerate(seated(shapes)):
         table[m] = s.pack()
     return table

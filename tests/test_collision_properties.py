@@ -6,6 +6,7 @@ from hypothesis import strategies as st
 
 from sim import Params, Rect, Simulation, handle_collision, handle_collision_reference
 from sim.partition import cell_box
+from sim.shapes import seated
 from sim.scene import scene_obstacles
 
 SCENE = [shape for _, shape in scene_obstacles(Params())]  # floor, ceiling, walls, square, floating rect
@@ -93,7 +94,8 @@ def test_cell_obstacle_lists_are_exactly_the_overlapping_obstacles():
         assert len(masks) == grid.ncx * grid.ncy
         for c in range(grid.ncx * grid.ncy):
             box = cell_box(grid, c)
-            expected = sum(1 << m for m, s in enumerate(sim.obstacles) if s.intersect(*box))
+            # (the shapes as the rule meets them: the box on the floor reaches below it, sim.shapes.seated)
+            expected = sum(1 << m for m, s in enumerate(seated(sim.obstacles)) if s.intersect(*box))
             assert masks[c] == expected, (c, box)
         empty += np.count_nonzero(masks == 0)
         listed += np.count_nonzero(masks)

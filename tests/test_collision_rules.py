@@ -127,3 +127,37 @@ def test_bad_arguments():
         handle_collision(a, a, a.copy(), np.zeros((2, 2)), 0.5, [FLOOR])
     with pytest.raises(TypeError):
         handle_collision(a, a, a.copy(), a.copy(), 0.5, ["floor"])
+
+
+@pytest.mark.parametrize("side, old, new, face_x", [("left", (0.10, 0.0), (0.13, 0.0), 0.12),
+                                                     ("right", (0.32, 0.0), (0.29, 0.0), 0.30)])
+def test_a_particle_sliding_along_the_floor_meets_the_side_of_a_box_standing_on_it(side, old, new, face_x):
+    # The floor holds a particle exactly at y = 0, the box's bottom face: on a face is outside the open
+    # rectangle, so it slid through the box (the seed's scene from t = 2.53 s). The box is seated on the floor.
+    from sim.scene import SQUARE
+    vx = 0.6 if side == "left" else -0.6
+    pos, vel, ev = collide(old, (vx, 0.0), new, (vx, 0.0), 0.5, [FLOOR, SQUARE])
+    assert pos == pytest.approx((face_x, 0.0), abs=1e-15)
+    assert vel[0] == pytest.approx(-0.5 * vx) and vel[1] == 0.0  # the normal part reversed, times friction
+    assert list(ev.obstacle) == [1]
+
+
+def test_a_particle_found_inside_a_box_on_the_floor_leaves_by_its_nearest_free_face():
+    # Left there by a run before the fix (or by a drag): at y = 0, 0.05 from the right face, it leaves by that
+    # face, not by the bottom into the floor (the seated box reaches far below it).
+    from sim.scene import SQUARE
+    pos, _, ev = collide((0.25, 0.0), (0.1, 0.0), (0.25, 0.0), (0.1, 0.0), 0.5, [FLOOR, SQUARE])
+    assert pos == pytest.approx((0.30, 0.0), abs=1e-15) and list(ev.obstacle) == [1]
+
+
+def test_no_particle_of_the_seed_scene_gets_inside_the_box_standing_on_the_floor():
+    from sim import Params, Simulation
+    from sim.scene import SQUARE
+    sim = Simulation(Params())
+    inside_at = []
+    for _ in range(700):  # 3.5 s: a particle sliding along the floor entered at 2.53 s and crossed it
+        sim.step(50)
+        x, y = sim.pos[:, 0], sim.pos[:, 1]
+        if np.any((x > SQUARE.xmin) & (x < SQUARE.xmax) & (y >= SQUARE.ymin) & (y < SQUARE.ymax)):
+            inside_at.append(sim.time)
+    assert sim.collisions > 0 and inside_at == []
