@@ -61,6 +61,18 @@ PARAM_FLAGS = {
 }
 
 
+# A Params message names the field ("grid_size = 0: ..."); the CLI's says the flag that set it
+FIELD_FLAGS = {field: "--" + flag.replace("_", "-") for flag, field in PARAM_FLAGS.items()} | {
+    "thermostat_target": "--thermostat T", "thermostat_tau": "--thermostat TAU", "seed": "--seed"}
+
+
+def as_flags(message: str) -> str:
+    """`message` with a leading `field = ` spelled as the flag that sets it (`--grid-size = 0: ...`)."""
+    field, sep, rest = message.partition(" = ")
+    flag = FIELD_FLAGS.get(field) if sep else None
+    return f"{flag} = {rest}" if flag else message
+
+
 def _add_param_args(p):
     p.add_argument("--grid-size", type=int, help="n for the n x n block (default 3)")
     p.add_argument("--integrator", choices=INTEGRATORS, help="time integrator (default verlet)")
@@ -157,8 +169,7 @@ def scene_from_args(args) -> tuple[str, Params]:
             return scene, params.replace(dt=auto_dt(params))
         return scene, params.replace(**changes)
     except ValueError as exc:
-        # Show the flag's spelling, not the Python field name.
-        _usage_error(str(exc).replace("lambda_ =", "lambda ="))
+        _usage_error(as_flags(str(exc)))
 
 
 def build_parser():
@@ -310,8 +321,8 @@ def _note_if_compiling():
     (the cache locator is numba's private API, hence the guard)."""
     from .warmup import kernels_cached
     if kernels_cached() is False:
-        sys.stderr.write("particle-lab: first run: numba is compiling the physics kernels (about a minute on two cores; "
-                         "later runs load them from its cache in under a second)\n")
+        sys.stderr.write("particle-lab: first run: numba is compiling the physics kernels (one to two minutes on two "
+                         "cores; later runs load them from its cache in under a second)\n")
         sys.stderr.flush()
 
 
@@ -328,6 +339,8 @@ def cmd_run(args) -> int:
         _usage_error(f"--verify = {args.verify}: must be an integer >= 0 (0 = off)")
     if args.record_budget is not None and not (0 < args.record_budget <= 1):
         _usage_error(f"--record-budget = {args.record_budget}: must be in (0, 1]")
+    if args.save:
+        _check_save_path(args.save)
     if args.engine == "lammps":
         from .lammps_cli import cmd_run_lammps
         return cmd_run_lammps(args)
@@ -342,6 +355,16 @@ def cmd_run(args) -> int:
         return _run_and_report(args, Session(_run_simulation(args)), stop, run_headless)
     finally:
         stop.restore()
+
+
+def _check_save_path(text: str):
+    """Before the run: a --save name that could only fail after it, or write over a recording, is said now."""
+    import pathlib
+    path = pathlib.Path(text)
+    if text.endswith(("/", os.sep)) or path.is_dir() or not path.name:
+        _usage_error(f"--save {text}: a folder; give the snapshot's file name (e.g. run.npz)")
+    if path.name.endswith((".rrd", ".rrd.partial")):
+        _usage_error(f"--save {text}: a recording's name; a snapshot is an .npz file (e.g. run.npz)")
 
 
 def _run_and_report(args, session, stop, run_headless) -> int:
@@ -378,10 +401,15 @@ def _run_and_report(args, session, stop, run_headless) -> int:
         except OSError as e:
             sys.stderr.write(f"particle-lab: error: --save {args.save}: {e.strerror or e}\n")
             return EXIT_USAGE
+        if not args.json:
+            sys.stderr.write(f"particle-lab: saved the run's state at frame {session.sim.frame} to {args.save}\n")
     if args.json:
         print(json.dumps(report))
     else:
-        print(f"{report['particles']} particles, {report['frames']} frames, {report['steps']} steps, "
+        first = report["first_frame"]
+        frames = f"{report['frames']} frames" if not first else \
+            f"{report['frames'] - first} frames (the run's {first}-{report['frames']})"
+        print(f"{report['particles']} particles, {frames}, {report['steps']} steps, "
               f"t = {report['sim_time']:.4g} s in {report['wall_s']:.3g} s wall "
               f"({report['particle_steps_per_s']:.3g} particle-steps/s)")
         print(f"energy {report['energy_initial']:.6g} -> {report['energy_final']:.6g} "
@@ -461,7 +489,7 @@ def _run_simulation(args):
         if changes:
             sim.apply_live(sim.params.replace(**changes))
     except (SnapshotError, ValueError) as e:
-        _usage_error(str(e).replace("lambda_ =", "lambda ="))
+        _usage_error(as_flags(str(e)))
     except OSError as e:
         _usage_error(f"{args.load or args.from_recording}: {e.strerror or e}")
     return sim
@@ -514,7 +542,8 @@ def cmd_replay(args) -> int:
     not a recording is refused in one line, before any viewer starts."""
     import pathlib
     import subprocess
-    from .repair import verify, viewer_executable
+    from .repair import verify
+    from .viewer import display_available, replay_command
     path = pathlib.Path(args.file)
     if not path.is_file():
         _usage_error(f"replay: {args.file}: no such file")
@@ -522,8 +551,10 @@ def cmd_replay(args) -> int:
     if problem:
         _usage_error(f"replay: {args.file}: not a readable recording ({problem}); a cut one can be mended with "
                      f"`particle-lab repair`")
-    # An absolute path never reads as an option of the viewer (a file named -h.rrd is a file).
-    return subprocess.call([viewer_executable(), str(path.resolve())])
+    ok, why = display_available()
+    if not ok:
+        _usage_error(f"replay: no display to open the viewer on ({why}); {args.file} is a valid recording")
+    return subprocess.call(replay_command(path))
 
 
 def cmd_bench(args) -> int:
@@ -659,7 +690,7 @@ def _bench_recording(args, sizes) -> int:
 
 
 def cmd_panel(args) -> int:
-    from .panel import display_available, run_panel
+    from .viewer import display_available
     ok, why = display_available()
     if not ok:
         sys.stderr.write(f"particle-lab: no display ({why}); the panel needs one. "
@@ -671,5 +702,6 @@ def cmd_panel(args) -> int:
         _usage_error(f"--panel-steps-per-frame = {args.panel_steps_per_frame}: must be an integer >= 1")
     scene, params = scene_from_args(args)
     _note_if_compiling()
+    from .panel import run_panel
     return run_panel(frames=args.frames, screenshot=args.screenshot, params=params,
                      steps_per_frame=args.panel_steps_per_frame, report=args.report_fps, scene=scene)

@@ -60,7 +60,7 @@ def run_headless(session: Session, frames: int, steps_per_frame: int = 10, verif
     e0 = sim.energy()
     watchdog = Watchdog()
     watchdog.check(sim, e0)
-    steps0 = sim.steps
+    steps0, frame0 = sim.steps, sim.frame  # (a continued run's count from its own start: --load, --from)
     max_err = None
     blowup = None
     interrupted = False
@@ -105,6 +105,7 @@ def run_headless(session: Session, frames: int, steps_per_frame: int = 10, verif
     return {
         "particles": sim.n,
         "frames": sim.frame,
+        "first_frame": frame0,
         "steps": sim.steps,
         "sim_time": sim.time,
         "wall_s": wall,

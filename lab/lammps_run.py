@@ -66,8 +66,8 @@ def run_with_lammps(sim: Simulation, frames: int, steps_per_frame: int, ranks: i
     return {
         "engine": "lammps", "ranks": ranks, "approximations": info["approximations"],
         "lammps_dir": str(workdir) if workdir else None,
-        "particles": sim.n, "frames": sim.frame, "steps": sim.steps, "sim_time": sim.time,
-        "wall_s": wall, "compile_s": None,
+        "particles": sim.n, "frames": sim.frame, "first_frame": sim.frame - frames, "steps": sim.steps,
+        "sim_time": sim.time, "wall_s": wall, "compile_s": None,
         "particle_steps_per_s": sim.n * steps / wall if wall else None,
         "energy_initial": e0.total, "energy_final": e1.total,
         "energy_final_plus_ledger": e1.total, "energy_terms_final": e1._asdict(),

@@ -40,9 +40,7 @@ Item tags are stable for tests: `input:<field>`, `msg:<field>`, `mark:<field>`, 
 
 from __future__ import annotations
 
-import os
 import pathlib
-import sys
 import time
 
 from sim import INTEGRATORS, PRECISIONS, Params
@@ -85,13 +83,6 @@ MIN_CANVAS_PX = 200
 COMPACT_SPACING_PX = 2     # between the control column's rows...
 COMPACT_PADDING_PX = 2     # ...and inside its fields, vertically (theme:compact)
 BACKGROUND_FRAME_S = 1 / 12  # a frame's length while a step outlasts frames (model.stepping): 12 fps
-
-
-def display_available():
-    """(True, "") if a window can open here, else (False, why)."""
-    if sys.platform.startswith("linux") and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
-        return False, "DISPLAY is not set"
-    return True, ""
 
 
 class Panel:

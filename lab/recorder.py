@@ -91,6 +91,7 @@ from .frame_slabs import ContactSlabs, ParticleSlabs, capacity_for
 from .instrument_plots import speed_plot
 from .palette import CLASS_COLORS
 from .thread_time import ThreadClock, started_threads, thread_seconds
+from .viewer import ViewerError, spawn_viewer, viewer_url
 
 APP_ID = "particle_lab"
 RECORDINGS = pathlib.Path("recordings")
@@ -164,8 +165,8 @@ def partial_path(path) -> pathlib.Path:
 
 def file_destination(path) -> pathlib.Path:
     """The file a recording to `path` ends as: `path` itself, or `<timestamp>.rrd` inside it when it is a folder
-    (an existing one, or a name ending in a separator). Raises RecordingError for a name Rerun cannot take or a
-    path that is not a regular file."""
+    (an existing one, or a name ending in a separator). Raises RecordingError for a name Rerun cannot take, a
+    path that is not a regular file, or a file name that does not end in .rrd."""
     text = os.fspath(path)
     try:
         text.encode("utf-8")
@@ -178,6 +179,8 @@ def file_destination(path) -> pathlib.Path:
             return default_recording_path(target)
         if target.exists() and not target.is_file():
             raise RecordingError(f"{text}: not a regular file; give the path of a .rrd file")
+        if target.suffix != ".rrd":  # a snapshot or notes given by mistake would be written over
+            raise RecordingError(f"{text}: a recording's name ends in .rrd; give a .rrd path or a folder")
         os.stat(target.parent)  # a name too long, or a parent that is a file, is said here
     except FileNotFoundError:
         pass  # folders that do not exist yet are made
@@ -287,15 +290,6 @@ def _first_line(error) -> str:
     return text.splitlines()[0]
 
 
-def _put_this_environment_on_path():
-    """Rerun spawns the viewer by name from PATH: put this interpreter's scripts folder (where pip installed the
-    `rerun` viewer with rerun-sdk) first, so a venv that is not activated still finds its own viewer."""
-    import sys
-    scripts = os.path.dirname(sys.executable)
-    if scripts not in os.environ.get("PATH", "").split(os.pathsep):
-        os.environ["PATH"] = scripts + os.pathsep + os.environ.get("PATH", "")
-
-
 class Recorder:
     def __init__(self, sim, path=None, spawn: bool = False, connect: str | None = None, max_arrows: int = 2000,
                  budget: float | None = None, recording_id: str | None = None, full_state: bool = True,
@@ -327,11 +321,16 @@ class Recorder:
             self.destination = "a spawned viewer" if spawn else f"the viewer at {connect or 'the default address'}"
             try:
                 if spawn:
-                    _put_this_environment_on_path()
-                    self.rec.spawn(default_blueprint=blueprint())
+                    try:
+                        spawn_viewer()  # (not rec.spawn: its viewer listens on every interface, lab.viewer)
+                    except ViewerError as e:  # before any connection: nothing to disconnect
+                        raise RecordingError(f"spawning a Rerun viewer: {e}") from None
+                    self.rec.connect_grpc(viewer_url(), default_blueprint=blueprint())
                 else:
                     self.rec.connect_grpc(connect or None, default_blueprint=blueprint())
                 self.rec.flush(timeout_sec=self.flush_timeout)  # a viewer that is not there is said now
+            except RecordingError:
+                raise
             except Exception as e:
                 what = "spawning a Rerun viewer" if spawn else f"--connect {connect}"
                 self._disconnect()

@@ -6,8 +6,8 @@ manifest written anew) to `out` (default: `path` without `.partial` when it ends
 through a temporary sibling renamed into place, then checks the result with `rerun rrd verify` and counts its
 frames with Rerun's catalog reader. Returns a `Repaired` (the output, the frames that have particles, and the
 frames a run can continue from). Raises RepairError (one line) for a missing input, an existing output, a file
-with nothing readable, or a result Rerun does not accept. `viewer_executable()` is the `rerun` binary of this
-environment (the one `pip install rerun-sdk` put beside the interpreter), found without PATH.
+with nothing readable, or a result Rerun does not accept. It runs Rerun's tools through
+lab.viewer.viewer_executable (this environment's `rerun`, found without PATH).
 
 What can be recovered: whatever reached the file. The recorder sends its frames at least every
 FLUSH_SECONDS (lab.recorder: 2 s), and Rerun writes them soon after, so a SIGKILL loses at most the frames of the
@@ -19,12 +19,12 @@ from __future__ import annotations
 
 import os
 import pathlib
-import shutil
 import subprocess
 import sys
 from typing import NamedTuple
 
 from .recorder import PARTIAL_SUFFIX
+from .viewer import viewer_executable
 
 
 class RepairError(Exception):
@@ -37,11 +37,6 @@ class Repaired(NamedTuple):
     resumable: list[int]    # frames a run can continue from (lab.resume)
 
 
-def viewer_executable() -> str:
-    beside = pathlib.Path(sys.executable).with_name("rerun")
-    return str(beside) if beside.exists() else (shutil.which("rerun") or "rerun")
-
-
 def default_output(path: pathlib.Path) -> pathlib.Path:
     if path.name.endswith(PARTIAL_SUFFIX):
         return path.with_name(path.name[: -len(PARTIAL_SUFFIX)])
@@ -51,9 +46,8 @@ def default_output(path: pathlib.Path) -> pathlib.Path:
 RRD_MAGIC = b"RRF2"  # the first bytes of every .rrd Rerun 0.41 writes (its decoder's "FourCC header")
 
 
-def verify(path) -> str | None:
-    """None if Rerun reads `path` as a valid recording, else its first error line. (`rerun rrd verify` accepts
-    a file too short to hold a message as an empty stream: such a file is refused here by its header.)"""
+def header_problem(path) -> str | None:
+    """None if `path` starts as a recording does (RRD_MAGIC), else why not, in a few words."""
     try:
         with open(path, "rb") as f:
             head = f.read(len(RRD_MAGIC))
@@ -61,6 +55,15 @@ def verify(path) -> str | None:
         return e.strerror or str(e)
     if head != RRD_MAGIC:
         return f"not an RRD file: it does not start with Rerun's header {RRD_MAGIC.decode()!r}"
+    return None
+
+
+def verify(path) -> str | None:
+    """None if Rerun reads `path` as a valid recording, else its first error line. (`rerun rrd verify` accepts
+    a file too short to hold a message as an empty stream: such a file is refused here by its header.)"""
+    problem = header_problem(path)
+    if problem:
+        return problem
     r = subprocess.run([viewer_executable(), "rrd", "verify", os.path.abspath(path)], capture_output=True,
                        text=True, env=dict(os.environ, RUST_LOG="error"))
     if r.returncode == 0:
@@ -82,6 +85,9 @@ def repair(path, out=None) -> Repaired:
     path = pathlib.Path(path)
     if not path.is_file():
         raise RepairError(f"{path}: no such file")
+    problem = header_problem(path)  # (Rerun's merge makes an empty recording of any file at all)
+    if problem:
+        raise RepairError(f"{path}: nothing to repair ({problem})")
     out = pathlib.Path(out) if out else default_output(path)
     if out.exists():
         raise RepairError(f"{out}: exists; give another --out (repair never overwrites)")

@@ -29,6 +29,7 @@ Contract.
 from __future__ import annotations
 
 import dataclasses
+import errno
 import json
 import pathlib
 import time
@@ -140,7 +141,7 @@ def _values(table, column, dtype):
 def _checked(path) -> pathlib.Path:
     path = pathlib.Path(path)
     if not path.is_file():
-        raise FileNotFoundError(f"{path}: no such recording")
+        raise FileNotFoundError(errno.ENOENT, "no such recording", str(path))
     return path
 
 
@@ -176,7 +177,10 @@ def _opened(path, action):
     except SnapshotError:
         raise
     except Exception as exc:  # the catalog's errors are of its own kinds (DataFusion, FFI, runtime)
-        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        # Its first line speaks of its own tables ("Index 'frame' does not exist in the dataset" for a file
+        # that is no recording at all): Rerun's verifier says what is wrong with the file, where it finds it
+        from .repair import verify
+        first = verify(path) or (str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__)
         raise SnapshotError(f"{path}: not a readable recording ({first})") from None
 
 

@@ -32,12 +32,13 @@ def test_run_verify_reports_the_largest_deviation():
 
 
 @pytest.mark.parametrize("args,field", [
-    (["--dt", "-1"], "dt"), (["--dt", "nan"], "dt"), (["--grid-size", "0"], "grid_size"),
-    (["--grid-size", "100000"], "grid_size"), (["--friction", "2"], "friction"), (["--lambda", "-3"], "lambda"),
-    (["--integrator", "leapfrog"], "integrator"), (["--grid-size", "abc"], "grid-size"),
-    (["--verify", "-2"], "verify"), (["--frames", "-1"], "frames"),
-    (["--thermostat", "-1"], "thermostat_target"), (["--thermostat", "0.1,0"], "thermostat_tau"),
-    (["--thermostat", "warm"], "thermostat_target"), (["--scene", "plasma"], "scene"), (["--seed", "-1"], "seed"),
+    (["--dt", "-1"], "--dt = -1"), (["--dt", "nan"], "--dt = nan"), (["--grid-size", "0"], "--grid-size = 0:"),
+    (["--grid-size", "100000"], "--grid-size = 100000:"), (["--friction", "2"], "--friction = 2"),
+    (["--lambda", "-3"], "--lambda = -3"), (["--integrator", "leapfrog"], "integrator"),
+    (["--grid-size", "abc"], "grid-size"), (["--verify", "-2"], "--verify = -2"), (["--frames", "-1"], "--frames = -1"),
+    (["--thermostat", "-1"], "--thermostat T = -1"), (["--thermostat", "0.1,0"], "--thermostat TAU = 0"),
+    (["--thermostat", "warm"], "thermostat_target"), (["--scene", "plasma"], "scene"),
+    (["--seed", "-1"], "--seed = -1"),
 ])
 def test_bad_arguments_give_one_line_and_exit_2(args, field):
     frames = [] if "--frames" in args else ["--frames", "3"]
@@ -57,8 +58,9 @@ def test_blowup_exits_3_and_reports_it():
     assert "particle" in r.stderr and "step" in r.stderr
 
 
-@pytest.mark.parametrize("args,field", [(["--grid-size", "0"], "grid_size"), (["--lambda", "-3"], "lambda"),
-                                        (["--load", "SNAPSHOT", "--friction", "2"], "friction")])
+@pytest.mark.parametrize("args,field", [(["--grid-size", "0"], "--grid-size = 0"),
+                                        (["--lambda", "-3"], "--lambda = -3"),
+                                        (["--load", "SNAPSHOT", "--friction", "2"], "--friction = 2")])
 def test_a_bad_argument_is_one_line_when_numba_would_compile_first(tmp_path, monkeypatch, capsys, args, field):
     """With an empty numba cache the run says it is compiling, but only once every flag and file passed its
     checks: a bad one is still one line (the cache is faked empty here; the suite's is warm)."""
@@ -261,3 +263,14 @@ def test_r0_auto_is_the_blocks_own_spacing_and_every_flag_has_help():
     for flag in ("--spring-k", "--spring-damping", "--spring-rest-length", "--flush-timeout"):
         after = text.split(flag, 2)[-1].split("\n  -")[0]   # the flag's entry in the options list
         assert len(after.split()) > 2, flag              # more than the metavar: a help text
+
+
+def test_a_continued_run_says_which_of_its_frames_this_run_stepped(tmp_path):
+    saved = tmp_path / "mid.npz"
+    r = run_cli("run", "--frames", 30, "--save", saved)
+    assert r.returncode == 0 and f"saved the run's state at frame 30 to {saved}" in r.stderr
+    r = run_cli("run", "--load", saved, "--frames", 20)
+    assert r.returncode == 0 and "9 particles, 20 frames (the run's 30-50), 500 steps" in r.stdout, r.stdout
+    r = run_cli("run", "--load", saved, "--frames", 20, "--json")
+    report = json.loads(r.stdout)
+    assert (report["first_frame"], report["frames"]) == (30, 50)

@@ -336,11 +336,25 @@ def test_a_folder_records_a_timestamped_file_inside(tmp_path):
     (["chart", "--quick", "--out", "/dev/full"], "--out /dev/full: not a folder"),
     (["chart", "--quick", "--scheduler", "tcp://127.0.0.1:9"], "cannot reach a dask scheduler"),
     (["chart", "--quick", "--scheduler", "notanaddress"], "cannot reach a dask scheduler"),
+    # Said before the run, not after it (a traceback for "."), and never written over a recording or a snapshot
+    (["run", "--frames", "1", "--save", "."], "--save .: a folder"),
+    (["run", "--frames", "1", "--save", "/tmp/kept.rrd"], "--save /tmp/kept.rrd: a recording's name"),
+    (["run", "--frames", "1", "--record", "/tmp/mid.npz"], "/tmp/mid.npz: a recording's name ends in .rrd"),
 ])
 def test_user_errors_are_one_line_and_exit_2(args, field):
     r = run_cli(*args, timeout=120)
     assert r.returncode == 2, r.stderr
     assert field in one_line(r.stderr)
+
+
+def test_repair_of_a_file_that_is_no_recording_says_so_in_one_line(tmp_path):
+    # Rerun's merge makes an empty recording of any file; the catalog then spoke of its own tables ("Index
+    # 'frame' does not exist in the dataset").
+    notes = tmp_path / "notes.rrd"
+    notes.write_text("some notes\n")
+    r = run_cli("repair", notes)
+    assert r.returncode == 2 and "nothing to repair (not an RRD file" in one_line(r.stderr)
+    assert not (tmp_path / "notes.repaired.rrd").exists()
 
 
 def test_replay_checks_its_argument_with_rerun_before_starting_a_viewer(tmp_path, monkeypatch):
@@ -354,6 +368,7 @@ def test_replay_checks_its_argument_with_rerun_before_starting_a_viewer(tmp_path
     assert run_cli("run", "--frames", "2", "--record", odd).returncode == 0
     import lab.cli
     monkeypatch.setenv("RUST_LOG", "off")   # what main() would set, undone after the test
+    monkeypatch.setenv("DISPLAY", ":99")    # (the viewer is not started: a display is only asked for)
     calls = []
     monkeypatch.setattr(subprocess, "call", lambda argv: calls.append(argv) or 0)
     assert lab.cli.main(["replay", "--", str(odd)]) == 0

@@ -586,26 +586,64 @@ def test_viewer_opens_the_recording_and_shows_it(tmp_path, output_dir):
     assert distinct > 50 and std > 5  # a real picture (panels, plots, particles), not a blank frame
 
 
-def test_spawn_finds_this_environments_viewer_when_path_lacks_it(tmp_path):
-    # A venv that is not activated: its bin/ is not on PATH, and Rerun spawns the viewer by name from PATH. The
-    # recorder puts this interpreter's scripts folder first; the spawn is replaced by a probe (a real spawned
-    # viewer would listen on all interfaces), which reports what PATH resolves `rerun` to at that moment.
+def test_the_viewer_is_this_environments_own_when_path_lacks_it(monkeypatch):
+    # A venv that is not activated: its bin/ is not on PATH. The lab runs the viewer (spawn, replay) and Rerun's
+    # tools (verify, repair) from beside this interpreter, not by name from PATH.
+    from lab.viewer import replay_command, viewer_executable
     venv_bin = str(pathlib.Path(sys.executable).parent)
-    probe = (
-        "import os, shutil, rerun as rr\n"
-        "from sim import Params, Simulation\n"
-        "from lab.recorder import Recorder\n"
-        "seen = []\n"
-        "rr.RecordingStream.spawn = lambda self, **kw: seen.append(shutil.which('rerun'))\n"
-        "rr.RecordingStream.flush = lambda self, **kw: None\n"
-        "assert shutil.which('rerun') is None or not shutil.which('rerun').startswith(" + repr(venv_bin) + ")\n"
-        "rec = Recorder(Simulation(Params(grid_size=3)), spawn=True)\n"
-        "print(seen[0])\n")
-    path = os.pathsep.join(p for p in os.environ.get("PATH", "").split(os.pathsep) if p != venv_bin)
-    r = subprocess.run([sys.executable, "-c", probe], cwd=ROOT, env={**os.environ, "PATH": path},
-                       capture_output=True, text=True, timeout=300)
-    assert r.returncode == 0, r.stderr[-2000:]
-    assert r.stdout.strip() == os.path.join(venv_bin, "rerun")
+    monkeypatch.setenv("PATH", os.pathsep.join(p for p in os.environ.get("PATH", "").split(os.pathsep)
+                                                if p != venv_bin))
+    assert viewer_executable() == os.path.join(venv_bin, "rerun")
+    assert replay_command("x.rrd")[:3] == [os.path.join(venv_bin, "rerun"), "--bind", "127.0.0.1"]
+
+
+def listening_sockets(port: int) -> set[str]:
+    """The local addresses listening on `port` (from /proc/net/tcp and tcp6, as hex)."""
+    found = set()
+    for table in ("/proc/net/tcp", "/proc/net/tcp6"):
+        try:
+            rows = open(table).read().splitlines()[1:]
+        except OSError:
+            continue
+        for row in rows:
+            local, state = row.split()[1], row.split()[3]
+            address, hex_port = local.split(":")
+            if state == "0A" and int(hex_port, 16) == port:  # 0A: LISTEN
+                found.add(address)
+    return found
+
+
+@pytest.mark.ui  # the real Rerun viewer, in its own Xvfb
+def test_a_spawned_viewer_listens_on_this_machine_only(monkeypatch):
+    # Rerun's own spawn starts a viewer listening on 0.0.0.0:9876: anyone on the network could stream into it.
+    import socket
+    from lab.viewer import spawn_viewer
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    with xvfb_display() as display:
+        monkeypatch.setenv("DISPLAY", display)
+        viewer = spawn_viewer(port=port, timeout=120)
+        try:
+            assert viewer is not None and viewer.poll() is None
+            assert listening_sockets(port) == {"0100007F"}  # 127.0.0.1, and no other address
+            assert spawn_viewer(port=port) is None  # one listens there: used, not started again
+        finally:
+            os.killpg(viewer.pid, signal.SIGKILL)
+            viewer.wait()
+
+
+def test_spawn_and_replay_without_a_display_are_one_line_and_exit_2(tmp_path):
+    env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
+    started = time.monotonic()
+    r = run_cli("run", "--frames", 5, "--spawn", env=env)
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1, r.stderr
+    assert "spawning a Rerun viewer: no display to open a viewer on" in r.stderr
+    assert time.monotonic() - started < 60  # said before any viewer or connection is tried
+    path = tmp_path / "ok.rrd"
+    assert run_cli("run", "--frames", 5, "--record", path).returncode == 0
+    r = run_cli("replay", path, env=env)
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1 and "no display" in r.stderr, r.stderr
 
 
 def test_a_disconnect_that_never_returns_does_not_hang_the_close(tmp_path, monkeypatch):

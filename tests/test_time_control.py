@@ -274,6 +274,9 @@ def test_a_recording_without_state_or_not_a_recording_is_one_line(tmp_path):
             read_state(path, 1)
         r = run_cli("run", "--from", path, "--frame", 1, "--frames", 1)
         assert r.returncode == 2 and why in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
+        assert "Index 'frame'" not in r.stderr  # the catalog's own words for "no recording here"
+    r = run_cli("run", "--from", tmp_path / "missing.rrd", "--frame", 1, "--frames", 1)
+    assert r.returncode == 2 and r.stderr.count("missing.rrd") == 1 and "no such recording" in r.stderr, r.stderr
 
 
 def test_keyframes_come_every_few_frames_and_where_the_run_changed(tmp_path):
