@@ -359,12 +359,10 @@ def cmd_run(args) -> int:
 
 def _check_save_path(text: str):
     """Before the run: a --save name that could only fail after it, or write over a recording, is said now."""
-    import pathlib
-    path = pathlib.Path(text)
-    if text.endswith(("/", os.sep)) or path.is_dir() or not path.name:
-        _usage_error(f"--save {text}: a folder; give the snapshot's file name (e.g. run.npz)")
-    if path.name.endswith((".rrd", ".rrd.partial")):
-        _usage_error(f"--save {text}: a recording's name; a snapshot is an .npz file (e.g. run.npz)")
+    from sim.snapshot import unfit_path
+    problem = unfit_path(text)
+    if problem:
+        _usage_error(f"--save {text}: {problem}")
 
 
 def _run_and_report(args, session, stop, run_headless) -> int:

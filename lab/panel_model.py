@@ -374,13 +374,18 @@ class PanelModel:
 
     def save(self, path=None) -> tuple[bool, str]:
         """Write the run's state to `path` (default snapshots/<timestamp>.npz); returns (ok, message)."""
-        path = pathlib.Path(path) if path else SNAPSHOTS / datetime.datetime.now().strftime("%Y%m%d-%H%M%S.npz")
+        path = pathlib.Path(str(path).strip()) if path else \
+            SNAPSHOTS / datetime.datetime.now().strftime("%Y%m%d-%H%M%S.npz")
         try:
-            path.parent.mkdir(parents=True, exist_ok=True)
+            if snapshot.unfit_path(path) is None:  # (no folder is made for a name refused below)
+                path.parent.mkdir(parents=True, exist_ok=True)
             state = dataclasses.replace(self.sim.capture(), extra={"scene": self.scene})
             snapshot.write(path, state)
         except OSError as exc:
             self.snapshot_text = f"cannot save {path}: {exc.strerror or exc}"
+            return False, self.snapshot_text
+        except ValueError as exc:  # a folder, or the recording just loaded (sim.snapshot.unfit_path)
+            self.snapshot_text = f"cannot save {exc}"
             return False, self.snapshot_text
         self.snapshot_path = path
         self.snapshot_text = f"saved {path} (frame {self.sim.frame})"

@@ -12,7 +12,7 @@ Contract.
   M from where it was captured (on a machine with the same numba thread count).
 - `to_parts(state)` splits it into named numpy arrays and a JSON-able dict, `from_parts(arrays, meta, source)`
   joins them again and checks them; the file and the recording (lab.recorder) both store these parts.
-- `write(path, state)` writes an `.npz` archive (uncompressed: a million particles save in well under a second)
+- `write(path, state)` writes an `.npz` archive (to any name but a folder's or a recording's: `unfit_path`) (uncompressed: a million particles save in well under a second)
   of the arrays plus `meta.json`, to a temporary sibling renamed into place, so a file is complete or absent.
   `read(path)` raises `SnapshotError` (a ValueError) naming the file and what is wrong: not an archive or cut
   short, not a particle-lab snapshot, written by a newer version, a missing or misshapen array.
@@ -131,8 +131,26 @@ def from_parts(arrays: dict, meta: dict, source: str = "snapshot") -> RunState:
                     impulses, dict(meta["last_step"]), window, initial, dict(meta.get("extra", {})))
 
 
+RECORDING_SUFFIXES = (".rrd", ".rrd.partial")
+
+
+def unfit_path(path) -> str | None:
+    """Why a snapshot cannot go to `path`, said before anything is written, or None: a folder, or a recording's
+    name (a Save after loading a recording's frame would write the snapshot over the recording)."""
+    text = os.fspath(path)
+    name = pathlib.Path(text).name
+    if text.endswith(("/", os.sep)) or os.path.isdir(text) or not name or name in (".", ".."):
+        return "a folder; give the snapshot's file name (e.g. run.npz)"
+    if name.endswith(RECORDING_SUFFIXES):
+        return "a recording's name; a snapshot is an .npz file (e.g. run.npz)"
+    return None
+
+
 def write(path, state: RunState) -> pathlib.Path:
-    """Write `state` to `path` (see module); returns the path."""
+    """Write `state` to `path` (see module); returns the path. A path `unfit_path` refuses raises ValueError."""
+    problem = unfit_path(path)
+    if problem:
+        raise ValueError(f"{os.fspath(path)}: {problem}")
     path = pathlib.Path(path)
     arrays, meta = to_parts(state)
     buffer = io.BytesIO()

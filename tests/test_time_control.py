@@ -466,3 +466,19 @@ def test_panel_reverse_save_and_load(tmp_path):
     frame = model.sim.frame
     ok, msg = model.load(tmp_path / "missing.npz")
     assert not ok and "cannot load" in msg and model.sim.frame == frame  # nothing changed
+
+
+def test_the_panel_never_saves_a_snapshot_over_the_recording_it_loaded(tmp_path):
+    # Save and Load share the panel's path box: after loading a recording's frame, Save wrote a zip over it.
+    record = tmp_path / "run.rrd"
+    assert run_cli("run", "--frames", 20, "--grid-size", 5, "--record", record).returncode == 0
+    before = record.read_bytes()
+    model = PanelModel(Params(grid_size=5), steps_per_frame=10)
+    ok, _ = model.load(record, frame=10)
+    assert ok
+    for target in (record, tmp_path, tmp_path / "cut.rrd.partial"):
+        ok, msg = model.save(target)
+        assert not ok and msg.startswith(f"cannot save {target}: a "), msg
+    assert record.read_bytes() == before and not (tmp_path / "cut.rrd.partial").exists()
+    ok, msg = model.save(tmp_path / "run.npz")
+    assert ok and Simulation.load(tmp_path / "run.npz").frame == model.sim.frame
