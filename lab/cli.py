@@ -635,9 +635,9 @@ def _print_precision(r):
 def _bench_vs_lammps(args, sizes) -> int:
     from .vs_lammps import find_lammps, vs_lammps
     if find_lammps() is None:
-        sys.stderr.write("particle-lab: LAMMPS is not installed; pip install -e '.[bench]' adds it "
-                         "(PyPI packages lammps and mpich)\n")
-        return 1
+        sys.stderr.write("particle-lab: error: --vs-lammps: LAMMPS is not installed; pip install -e '.[bench]' adds "
+                         "it (PyPI packages lammps and mpich)\n")
+        return EXIT_USAGE
     rows = vs_lammps(sizes, repeats=max(1, args.repeats),
                      progress=None if args.json else (lambda m: print(m, flush=True)))
     if args.json:

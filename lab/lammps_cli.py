@@ -75,6 +75,10 @@ def cmd_run_lammps(args) -> int:
         _usage_error(f"--frames = {args.frames}: must be an integer >= 1 with --engine lammps")
     if not 1 <= args.ranks <= 4096:
         _usage_error(f"--ranks = {args.ranks}: must be an integer in [1, 4096]")
+    from .vs_lammps import find_lammps
+    if find_lammps() is None:  # a missing tool, as a viewer or a scheduler out of reach: exit 2, before the run
+        _usage_error("--engine lammps: LAMMPS is not installed: pip install -e '.[bench]' (PyPI packages lammps "
+                     "and mpich)")
     sim = _run_simulation(args)
     record = None
     if args.record is not None:

@@ -175,7 +175,7 @@ def test_bench_vs_lammps_runs_both_codes_or_says_what_is_missing():
     from lab.vs_lammps import find_lammps
     r = run_cli("bench", "--vs-lammps", "--sizes", "400", "--repeats", "1", "--json", timeout=600)
     if find_lammps() is None:
-        assert r.returncode == 1 and "LAMMPS is not installed" in r.stderr and "[bench]" in r.stderr
+        assert r.returncode == 2 and "LAMMPS is not installed" in r.stderr and "[bench]" in r.stderr
         return
     assert r.returncode == 0, r.stderr[-2000:]
     row = json.loads(r.stdout)[0]
@@ -274,3 +274,16 @@ def test_a_continued_run_says_which_of_its_frames_this_run_stepped(tmp_path):
     r = run_cli("run", "--load", saved, "--frames", 20, "--json")
     report = json.loads(r.stdout)
     assert (report["first_frame"], report["frames"]) == (30, 50)
+
+
+def test_without_lammps_the_lammps_engine_and_bench_are_one_line_and_exit_2(monkeypatch, capsys):
+    import lab.vs_lammps
+    from lab.cli import main
+    monkeypatch.setattr(lab.vs_lammps, "find_lammps", lambda: None)
+    with pytest.raises(SystemExit) as exit_:
+        main(["run", "--engine", "lammps", "--frames", "1"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert exit_.value.code == 2 and len(err) == 1 and "--engine lammps: LAMMPS is not installed" in err[0]
+    assert main(["bench", "--vs-lammps", "--sizes", "400"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--vs-lammps: LAMMPS is not installed" in err[0]
