@@ -327,7 +327,12 @@ class Recorder:
                         raise RecordingError(f"spawning a Rerun viewer: {e}") from None
                     self.rec.connect_grpc(viewer_url(), default_blueprint=blueprint())
                 else:
-                    self.rec.connect_grpc(connect or None, default_blueprint=blueprint())
+                    try:
+                        self.rec.connect_grpc(connect or None, default_blueprint=blueprint())
+                    except Exception as e:  # refused at once, before any connection: the address itself
+                        self._disconnect()
+                        raise RecordingError(f"--connect {connect}: not a Rerun viewer's address "
+                                             f"({_first_line(e)})") from None
                 self.rec.flush(timeout_sec=self.flush_timeout)  # a viewer that is not there is said now
             except RecordingError:
                 raise

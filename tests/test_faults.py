@@ -85,7 +85,8 @@ def test_no_viewer_listening_is_one_line_and_exit_2_within_the_deadline():
 
 def test_a_malformed_viewer_address_is_one_line():
     r = run_cli("run", "--frames", "5", "--connect", "notaurl")
-    assert r.returncode == 2 and "--connect notaurl" in one_line(r.stderr)
+    assert r.returncode == 2 and "--connect notaurl: not a Rerun viewer's address" in one_line(r.stderr)
+    assert "within" not in r.stderr  # refused at once: not "no viewer took the recording within 5 s"
 
 
 def free_port() -> int:
