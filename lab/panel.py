@@ -55,7 +55,7 @@ AMBER = (240, 180, 40)
 RED = (255, 90, 90)
 GREY = (170, 170, 170)
 RECORD_TO_LABELS = {"file": "to file", "viewer": "to viewer"}
-SERIES_LABELS = {"conserved": "total + ledger", "kinetic": "kinetic", "potential": "U + gravity"}
+SERIES_LABELS = {"conserved": "total+ledger", "kinetic": "kinetic", "potential": "U+gravity"}  # (fits the width)
 # Checkboxes two to a row, the live one first (a restart-only one's "pending" mark then has the end of the row).
 CHECKBOX_ROWS = (("gravity_on", "boundary_on"), ("show_partition", "obstacles_on"))
 PLOT_HEIGHT = 168
@@ -218,7 +218,7 @@ class Panel:
         with dpg.group(horizontal=True):
             dpg.add_button(label="Save", tag="button:save", width=60, callback=lambda: self.save())
             dpg.add_button(label="Load", tag="button:load", width=60, callback=lambda: self.load())
-            dpg.add_input_text(tag="input:snapshot", width=220, hint="snapshot .npz, or .rrd and a frame")
+            dpg.add_input_text(tag="input:snapshot", width=220, hint="file.npz, or .rrd + frame:")
             dpg.add_input_int(tag="input:snapshot_frame", width=90, default_value=0, step=0)
         dpg.add_text("", tag="text:snapshot", wrap=480, show=False)
         with dpg.group(horizontal=True):

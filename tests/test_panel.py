@@ -136,8 +136,10 @@ def test_starts_with_the_demo_and_shows_particles_and_obstacles(driver, output_d
     canvas = canvas_pixels(shot, panel)
     obstacle_fill = np.all(np.abs(canvas - [56, 56, 66]) <= 3, axis=2)
     assert obstacle_fill.sum() > 2000  # the two obstacles are drawn (filled)
-    bluish = (canvas[..., 2] > 150) & (canvas[..., 0] < 120)
-    assert bluish.sum() > 9 * 50  # nine particles of more than 50 pixels each, coloured by speed
+    # Nine particles of more than 50 pixels each, coloured by speed: the ramp's saturated colours, from blue at
+    # rest to green and yellow (how fast the block falls by frame 30 depends on the frame rate)
+    ramp = canvas.max(axis=2) - canvas.min(axis=2) > 80
+    assert ramp.sum() > 9 * 50
 
 
 def test_the_potential_diagram_has_room_at_the_first_window_size(driver, output_dir):
