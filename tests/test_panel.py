@@ -360,7 +360,13 @@ def test_the_gas_scene_and_a_bad_time_constant(driver, output_dir):
     panel.choose_scene("gas")
     assert panel.model.sim.n == 400 and panel.dpg.get_value("check:thermostat_on") is True
     driver.frames(40)
-    assert shown_temperature(panel) / 0.1 == pytest.approx(2.0, rel=0.15)
+    # The bath holds the kinetic temperature at 2 lambda with a spread of 4.6% at 400 particles (one read-out
+    # came to 2.33, 3.5 of them, in a CI run): the mean of eight read-outs a few frames apart, 1.6%
+    shown = []
+    for _ in range(8):
+        driver.frames(4)
+        shown.append(shown_temperature(panel))
+    assert np.mean(shown) / 0.1 == pytest.approx(2.0, rel=0.1) and len(set(shown)) > 1  # (read-outs, not one)
     driver.type_into("input:thermostat_tau", "-1")
     assert panel.model.sim.params.thermostat_tau == 0.05 and panel.dpg.get_value("input:thermostat_tau") == "0.05"
     assert panel.dpg.get_value("msg:thermostat_tau").startswith("thermostat_tau =")
