@@ -6,7 +6,8 @@ beside the interpreter), found without PATH. `display_available()` is (True, "")
 127.0.0.1:port only, unless something listens there already (a viewer the user started), and returns its process
 (or None) once it listens; its URL for `RecordingStream.connect_grpc` is `viewer_url(port)`. No display, a
 viewer that exits before it listens, or one that does not listen within `timeout` seconds raises ViewerError
-with one line (the viewer's own first error line where it gave one). `replay_command(path)` is the command that opens a recording in a viewer bound the same way.
+with one line (the viewer's own first error line where it gave one). `replay_command(path)` is the command that
+opens a recording in a viewer bound the same way.
 Why not Rerun's own `spawn`: its viewer listens on every interface (0.0.0.0:9876), so anyone on the network
 could stream into it or read from it; the lab binds every server it starts to 127.0.0.1.
 """

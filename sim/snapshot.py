@@ -12,8 +12,9 @@ Contract.
   M from where it was captured (on a machine with the same numba thread count).
 - `to_parts(state)` splits it into named numpy arrays and a JSON-able dict, `from_parts(arrays, meta, source)`
   joins them again and checks them; the file and the recording (lab.recorder) both store these parts.
-- `write(path, state)` writes an `.npz` archive (to any name but a folder's or a recording's: `unfit_path`) (uncompressed: a million particles save in well under a second)
-  of the arrays plus `meta.json`, to a temporary sibling renamed into place, so a file is complete or absent.
+- `write(path, state)` writes an `.npz` archive (uncompressed: a million particles save in well under a second)
+  of the arrays plus `meta.json`, to a temporary sibling renamed into place, so a file is complete or absent;
+  a folder or a recording's name (`unfit_path`) is refused with a ValueError before anything is written.
   `read(path)` raises `SnapshotError` (a ValueError) naming the file and what is wrong: not an archive or cut
   short, not a particle-lab snapshot, written by a newer version, a missing or misshapen array.
 """
