@@ -379,7 +379,7 @@ def _run_and_report(args, session, stop, run_headless) -> int:
     recorder = session.recorder
     told = set()
 
-    def notify(line):  # a warning or a recording's failure, said when it happens (a run can last hours)
+    def notify(line):  # each warning and a recording's failure, said when it happens (a run can last hours)
         told.add(line)
         sys.stderr.write(f"particle-lab: {line}\n")
         sys.stderr.flush()
@@ -421,11 +421,8 @@ def _run_and_report(args, session, stop, run_headless) -> int:
             print(f"grid vs brute force: largest relative deviation {report['max_verify_error']:.3g}")
         print(f"accuracy: energy error {_or_nan(report['energy_error']):.3g}, energy put in by collisions "
               f"{_or_nan(report['collision_gain']):.3g} (of the energy in play)")
-    for line in report["warnings"]:
-        if f"warning: {line}" not in told:
-            notify(f"warning: {line}")
     if recorder is not None and session.recording_failure:
-        if session.recording_failure not in told:  # (it failed on close)
+        if session.recording_failure not in told:  # (it failed on close, after the run had said the rest)
             notify(session.recording_failure)
     elif recorder is not None and not args.json and recorder.path:
         sys.stderr.write(f"particle-lab: recorded {len(recorder.logged_frames)} frames to {recorder.path}\n")

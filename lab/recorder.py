@@ -319,25 +319,20 @@ class Recorder:
             self.destination = str(self.path)
         elif spawn or connect is not None:
             self.destination = "a spawned viewer" if spawn else f"the viewer at {connect or 'the default address'}"
+            what = "spawning a Rerun viewer" if spawn else f"--connect {connect}"
+            if spawn:
+                try:
+                    spawn_viewer()  # (not rec.spawn: its viewer listens on every interface, lab.viewer)
+                except ViewerError as e:  # before any connection: nothing to disconnect
+                    raise RecordingError(f"{what}: {e}") from None
             try:
-                if spawn:
-                    try:
-                        spawn_viewer()  # (not rec.spawn: its viewer listens on every interface, lab.viewer)
-                    except ViewerError as e:  # before any connection: nothing to disconnect
-                        raise RecordingError(f"spawning a Rerun viewer: {e}") from None
-                    self.rec.connect_grpc(viewer_url(), default_blueprint=blueprint())
-                else:
-                    try:
-                        self.rec.connect_grpc(connect or None, default_blueprint=blueprint())
-                    except Exception as e:  # refused at once, before any connection: the address itself
-                        self._disconnect()
-                        raise RecordingError(f"--connect {connect}: not a Rerun viewer's address "
-                                             f"({_first_line(e)})") from None
+                self.rec.connect_grpc(viewer_url() if spawn else connect or None, default_blueprint=blueprint())
+            except Exception as e:  # refused at once, before any connection: the address itself
+                self._disconnect()
+                raise RecordingError(f"{what}: not a Rerun viewer's address ({_first_line(e)})") from None
+            try:
                 self.rec.flush(timeout_sec=self.flush_timeout)  # a viewer that is not there is said now
-            except RecordingError:
-                raise
             except Exception as e:
-                what = "spawning a Rerun viewer" if spawn else f"--connect {connect}"
                 self._disconnect()
                 raise RecordingError(f"{what}: no Rerun viewer took the recording within {self.flush_timeout:g} s "
                                      f"({_first_line(e)})") from None
