@@ -16,7 +16,8 @@ Contract.
   (`state_changed`; `changes` counts such calls), and grows the neighbour list after a call that found it too
   small; its last force pass also sums the pair energy and virial of the final state, the pairs of particles a
   collision then moved corrected to where it put them (`listed_pair_sums` returns them while the state is
-  unchanged). `refresh_forces(p)` evaluates the forces at the current state. The diagnostics (energy, cells for
+  unchanged). `refresh_forces(p)` evaluates the forces at the current state (the run's next step starts from
+  them); `forces_aside(p)` the same in copies, for a read-out that leaves the run alone. The diagnostics (energy, cells for
   display) use a workspace of their own (`diagnostics`), so they never disturb the neighbour list's order
   between steps.
 - `capture()` is the engine's part of a snapshot (`EngineState`): the state, the force and the spring's damping
@@ -44,7 +45,7 @@ from .integrators import copy_pair, reference_step
 from .ledger import blew_up, book_damping, book_step, new_call_stats
 from .thermostat import Bath, apply_bath, bath_applies
 from .neighbors import gather, half_list_sums, restore_list, with_capacity
-from .workspace import StepParams, new_state, new_workspace
+from .workspace import StepParams, copied, new_state, new_workspace
 
 # The neighbour list's status fields a snapshot keeps (sim.neighbors.NL_STATUS).
 LIST_FIELDS = ("valid", "rebuilds", "need", "slots_current")
@@ -225,6 +226,16 @@ class Engine:
         self._ended_with = None
         self._unchanged_for = None
         return clamps
+
+    def forces_aside(self, p: StepParams) -> np.ndarray:
+        """The forces at the current state by the run's path, computed in copies of the state and the workspace:
+        the force the run carries into its next step (taken before the last step's collisions moved particles),
+        its neighbour list and its change detection stay as they were, so a check between two calls (run --verify)
+        leaves the run as it would have been."""
+        state, ws = copied(self.state), copied(self.ws)
+        with threads_for(self.n):
+            compute_forces(state, ws, p, 0.0)
+        return state.force
 
     def state_changed(self, p: StepParams) -> bool:
         """Whether the state or the parameters changed since the last complete call: a write into pos or vel, a

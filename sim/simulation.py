@@ -12,8 +12,9 @@ Contract.
   recomputed first.
 - `.apply_live(params)` takes the live fields (time step, gravity, show partition, friction, spring) at once;
   a restart-only field that differs from the one in force raises ValueError naming it (`restart` takes those).
-- `.forces()` is the net force (pair + gravity + spring) by the run's force path, `.forces_reference()` the same
-  by brute force over all pairs (seed A's animate2()).
+- `.forces()` is the net force (pair + gravity + spring) by the run's force path, computed aside (asking leaves
+  the run as it would have been), `.forces_reference()` the same by brute force over all pairs (seed A's
+  animate2()).
 - `.energy()` returns `EnergyTerms`: kinetic, potential (pair, with the force limit's potential: see
   sim.forces), gravity, spring, total, and the ledger (sim.ledger). `total + ledger` is what the physics
   conserves; for velocity Verlet it stays constant up to the integration error.
@@ -374,11 +375,12 @@ class Simulation:
 
     # ----------------------------------------------------------------------------------------------- forces
     def forces(self) -> np.ndarray:
-        """The net force on each particle at the current state, by the run's force path."""
+        """The net force on each particle at the current state, by the run's force path, computed aside: the run
+        goes on as if it had not been asked (`force` is what the next step starts from, taken before the last
+        step's collisions moved particles)."""
         if not self.finite():  # the passes would skip a NaN particle and give its neighbours finite forces
             return np.full_like(self.pos, np.nan)
-        self._engine.refresh_forces(self.step_params())
-        return self.force.copy()
+        return self._engine.forces_aside(self.step_params())
 
     def forces_reference(self) -> np.ndarray:
         """The same by brute force over all pairs (seed A's animate2())."""

@@ -13,7 +13,8 @@ new tuple, made in Python by `_replace`).
 - `Workspace`: the partition's sort (`sim.partition.CellSort`), the obstacles and their cells, the state in
   slot order (`Slots`), the neighbour list, the call's hits and event log, RK4's accumulators, and the
   rollback snapshot (after a call with no bad step it holds the final positions and velocities).
-`new_state`, `new_workspace` allocate them for n particles.
+`new_state`, `new_workspace` allocate them for n particles; `copied(x)` is a deep copy of either (the same types,
+every array copied), for work beside a run that must not touch the run's own arrays.
 """
 
 from __future__ import annotations
@@ -112,3 +113,12 @@ def new_workspace(n: int, table: np.ndarray, max_cells: int, list_room: int = 0,
         rk=RK4Scratch(np.zeros((rk_n, 2)), np.zeros((rk_n, 2))),
         backup=Snapshot(np.zeros((n, 2)), np.zeros((n, 2))),
     )
+
+
+def copied(x):
+    """`x` (a State, a Workspace or any NamedTuple of them and arrays) with every array copied."""
+    if isinstance(x, np.ndarray):
+        return x.copy()
+    if isinstance(x, tuple) and hasattr(x, "_fields"):
+        return type(x)(*(copied(field) for field in x))
+    return x

@@ -230,3 +230,27 @@ def test_pair_law_matches_the_reference_table(r_over_r0, u, f):
                      positions=np.array([[0.5, 0.5], [0.5 + r, 0.5]]))
     assert sim.forces()[0] == pytest.approx([-lam / r0 * f, 0.0], rel=1e-12, abs=1e-12)
     assert sim.pair_energy() == pytest.approx(lam * u, rel=1e-12)
+
+
+@pytest.mark.parametrize("path", ["cells", "neighbor_list"])
+def test_asking_for_the_forces_between_steps_leaves_the_run_as_it_would_have_been(path):
+    # The block falls onto the floor and the obstacles: at the end of many calls a collision has just moved
+    # particles, and the force a run carries into its next step is the one taken before it did. forces() (what
+    # run --verify asks every K-th step) gives the forces where the particles are now, without that force, the
+    # neighbour list or the run's change count seeing it: the run with the checks ends bit for bit as the one
+    # without (it had ended 7.5e-10 away after one check, and 0.1 r0 away after 6,000 steps of checks).
+    params = Params(grid_size=20)
+    plain, checked = Simulation(params, force_path=path), Simulation(params, force_path=path)
+    differed = 0
+    for _ in range(60):
+        plain.step(50)
+        checked.step(50)
+        carried = checked.force.copy()
+        now = checked.forces()
+        differed += not np.array_equal(now, carried)
+        np.testing.assert_array_equal(checked.force, carried)
+        assert np.abs(now - checked.forces_reference()).max() <= 1e-10 * np.abs(now).max()
+    assert checked.collisions > 0 and differed > 0  # the checks came where a collision had moved particles
+    np.testing.assert_array_equal(checked.pos, plain.pos)
+    np.testing.assert_array_equal(checked.vel, plain.vel)
+    assert checked.changes == plain.changes and checked.list_rebuilds == plain.list_rebuilds
