@@ -1,7 +1,9 @@
 """`particle-lab measure`: run a scene, then measure its structure and its speeds.
 
 Contract. `cmd_measure(args)` builds the scene of the flags (`--scene`, or the seed's demo with the parameter
-flags; see lab.cli), runs it headless for `--frames` frames of `--steps-per-frame` steps, and writes to `--out`:
+flags; see lab.cli), runs it headless for `--frames` frames of `--steps-per-frame` steps (by default
+DEFAULT_FRAMES, or the scene's SETTLE_FRAMES: the liquid's crystal melts in 5-10 s, and 200 frames, 0.2 s,
+measured the crystal), and writes to `--out`:
 - `g_of_r.csv` (r, r / r0, g): the radial distribution of the final positions up to `--r-max` r0
   (`sim.instruments.radial_distribution` over the simulation's free area, `--bins` shells);
 - `speeds.csv` (v_from, v_to, density, rayleigh): the histogram of the thermal speeds and the 2D Maxwell-Boltzmann
@@ -29,6 +31,8 @@ from .instrument_plots import speed_plot
 PEAK_MIN = 1.2          # g above this (the ideal gas is 1) to count as a peak
 PEAK_SEPARATION = 0.2   # r0 between peaks (a triangular crystal has them at sqrt(3) and 2)
 MAX_PEAKS = 4
+DEFAULT_FRAMES = 200
+SETTLE_FRAMES = {"liquid": 10_000}  # 10 s at 10 steps a frame, melted (sim.matter): 7-20 s of wall time
 
 
 def find_peaks(r: np.ndarray, g: np.ndarray, separation: float) -> list[tuple[float, float]]:
@@ -49,7 +53,7 @@ def find_peaks(r: np.ndarray, g: np.ndarray, separation: float) -> list[tuple[fl
 
 def cmd_measure(args) -> int:
     from .cli import EXIT_BLOWUP, _note_if_compiling, _usage_error, scene_from_args
-    if args.frames < 0:
+    if args.frames is not None and args.frames < 0:
         _usage_error(f"--frames = {args.frames}: must be an integer >= 0")
     if args.steps_per_frame < 1:
         _usage_error(f"--steps-per-frame = {args.steps_per_frame}: must be an integer >= 1")
@@ -62,8 +66,9 @@ def cmd_measure(args) -> int:
     from .headless import run_headless
     from .scene_choice import build_simulation
     from .session import Session
+    frames = args.frames if args.frames is not None else SETTLE_FRAMES.get(scene, DEFAULT_FRAMES)
     with Session(build_simulation(scene, params)) as session:
-        report = run_headless(session, args.frames, args.steps_per_frame)
+        report = run_headless(session, frames, args.steps_per_frame)
     if report["blowup"]:
         sys.stderr.write(f"particle-lab: {report['blowup']['message']}\n")
         return EXIT_BLOWUP

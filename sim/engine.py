@@ -17,9 +17,9 @@ Contract.
   small; its last force pass also sums the pair energy and virial of the final state, the pairs of particles a
   collision then moved corrected to where it put them (`listed_pair_sums` returns them while the state is
   unchanged). `refresh_forces(p)` evaluates the forces at the current state (the run's next step starts from
-  them); `forces_aside(p)` the same in copies, for a read-out that leaves the run alone. The diagnostics (energy, cells for
-  display) use a workspace of their own (`diagnostics`), so they never disturb the neighbour list's order
-  between steps.
+  them); `forces_aside(p)` the same in copies, for a read-out that leaves the run alone. The diagnostics
+  (energy, cells for display) use a workspace of their own (`diagnostics`), so they never disturb the neighbour
+  list's order between steps.
 - `capture()` is the engine's part of a snapshot (`EngineState`): the state, the force and the spring's damping
   term it carries into the next step, and on the neighbour-list path the slot order and where the slots were at
   the list's build. `restore(saved, p)` puts it back into an engine of the same size and path so that the next

@@ -6,8 +6,11 @@ takes no heat; the seed's lossy walls would cool the gas the bath heats), the pa
 lambda = `LAMBDA`, and the heat bath holding the scene's temperature; `scene(name, ...)` the (Params, positions, velocities) it starts from.
 Temperatures are in units of lambda (T / lambda), as the panel shows them:
 - `solid`: a triangular crystal at the law's minimum r_min (`well_minimum`, within 0.3% of r0), at T = 0.02;
-- `liquid`: the same crystal at T = 0.45, which melts into a drop (below the law's critical temperature the
-  dilute box holds a liquid drop and its vapour, as in PhET's "States of Matter");
+- `liquid`: the same crystal at T = 0.36, which melts into a drop and its vapour (as in PhET's "States of
+  Matter"): by 10 s the largest cluster (neighbours within 1.5 r0) holds 86-91% of the particles and psi6 is
+  0.46-0.51, at 40 s 75-88% and 0.43-0.46 (seeds 0 and 1). This cut, short-ranged law condenses only a little
+  above: at T = 0.40 the drop held 40-71% at 10 s, and at 0.45 (the scene's first temperature) it evaporated,
+  16-19% at 10 s;
 - `gas`: the particles spread evenly over the box (spacing 1 / n_side: 2 r0 for the default 20 x 20) at T = 2.
 Velocities start from the 2D Maxwell-Boltzmann distribution at the scene's temperature, seeded.
 """
@@ -25,7 +28,7 @@ from .simulation import Simulation
 SCENES = ("solid", "liquid", "gas")
 R0 = 0.025
 LAMBDA = 0.1
-TEMPERATURE = {"solid": 0.02, "liquid": 0.45, "gas": 2.0}  # T / lambda
+TEMPERATURE = {"solid": 0.02, "liquid": 0.36, "gas": 2.0}  # T / lambda
 DT = 1e-4
 TAU = 0.05
 

@@ -125,13 +125,37 @@ def test_solid_g_of_r_peaks_at_the_triangular_lattice_shells():
         assert abs(peak / (shell * r0) - 1) < 0.02, (shell, peak / r0)
 
 
-def test_psi6_tells_solid_from_liquid_from_gas():
+def test_psi6_tells_solid_from_melting_crystal_from_gas():
     readings = {}
     for name in matter.SCENES:
         sim = matter.make(name)
-        sim.step(10000)
+        sim.step(10000)  # 1 s: the liquid's crystal is melting (psi6 0.64 at seeds 0 and 1), the gas is a gas
         readings[name] = sim.psi6()
-    assert readings["solid"] > 0.9 > 0.5 > readings["liquid"] > readings["gas"]
+    assert readings["solid"] > 0.9 > readings["liquid"] > 0.5 > readings["gas"]
+
+
+def largest_cluster(pos: np.ndarray, reach: float) -> int:
+    """The particles of the largest cluster, two particles within `reach` of each other being in one."""
+    near = np.linalg.norm(pos[:, None, :] - pos[None, :, :], axis=2) < reach
+    label = np.arange(len(pos))
+    while True:  # every particle takes the smallest label among its neighbours until none changes
+        smallest = np.where(near, label[None, :], len(pos)).min(axis=1)
+        if np.array_equal(smallest, label):
+            return int(np.bincount(label).max())
+        label = smallest
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", [0, 1])
+def test_the_liquid_scene_melts_into_a_drop_and_its_vapour(seed):
+    # At T = 0.45 lambda, where the scene first was, the drop evaporated: its largest cluster held 16-19% of the
+    # particles at 10 s. At 0.36 it holds 86-91%, and it is not a crystal.
+    sim = matter.make("liquid", seed=seed)
+    sim.step(100_000)  # 10 s
+    drop = largest_cluster(sim.pos, 1.5 * matter.R0)
+    assert 0.8 * sim.n <= drop < sim.n  # a drop, and a vapour beside it
+    assert sim.psi6() < 0.55  # a solid block stays above 0.9 (the solid scene), the melting crystal at 0.64
+    assert largest_cluster(matter.make("gas", seed=seed).pos, 1.5 * matter.R0) == 1  # the measure's own check
 
 
 @pytest.mark.slow
