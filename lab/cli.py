@@ -40,6 +40,7 @@ RECORD_EVERY_FRAME_UP_TO = 200_000  # run --record logs every frame up to this m
                                     # 11-23% at 10k, 9-16% at 100k, Rerun's threads inside; README)
 EXIT_RECORDING = 5   # run: the recording stopped early (disk full, write error, viewer gone); the run went on
 MAX_STEPS_PER_FRAME = 10**12
+STEPS_PER_FRAME = 10  # run's default; a run continued from a recording takes the recording's (lab.resume)
 
 
 class _OneLineParser(argparse.ArgumentParser):
@@ -185,7 +186,8 @@ def build_parser():
     run = sub.add_parser("run", help="run headless")
     run.error = parser.error
     run.add_argument("--frames", type=int, required=True, help="number of frames")
-    run.add_argument("--steps-per-frame", type=int, default=10, help="time steps per frame (default 10)")
+    run.add_argument("--steps-per-frame", type=int, default=None,
+                     help="time steps per frame (default 10; a run continued --from a recording: the recording's)")
     run.add_argument("--verify", type=int, default=0, metavar="K",
                      help="cross-check grid forces against brute force every K-th step")
     run.add_argument("--json", action="store_true", help="print one JSON object")
@@ -331,8 +333,10 @@ def _note_if_compiling():
 def cmd_run(args) -> int:
     if args.frames < 0:
         _usage_error(f"--frames = {args.frames}: must be an integer >= 0")
-    if not 1 <= args.steps_per_frame <= MAX_STEPS_PER_FRAME:
+    if args.steps_per_frame is not None and not 1 <= args.steps_per_frame <= MAX_STEPS_PER_FRAME:
         _usage_error(f"--steps-per-frame = {args.steps_per_frame}: must be an integer in [1, {MAX_STEPS_PER_FRAME:.0e}]")
+    if args.steps_per_frame is None and not args.from_recording:
+        args.steps_per_frame = STEPS_PER_FRAME
     if args.max_arrows < 1:
         _usage_error(f"--max-arrows = {args.max_arrows}: must be an integer >= 1")
     if args.flush_timeout is not None and not 0 < args.flush_timeout < 1e6:
@@ -479,6 +483,8 @@ def _run_simulation(args):
                 _usage_error(f"--frame = {args.frame}: must be an integer >= 0")
             from .resume import read_state
             state = read_state(args.from_recording, args.frame)
+            if getattr(args, "steps_per_frame", 0) is None:  # (run's flag, not given): the recording's own cadence
+                args.steps_per_frame = state.extra.get("steps_per_frame") or STEPS_PER_FRAME
         if changes:
             Params(**state.params).replace(**changes)  # the live flags checked before anything compiles
         _note_if_compiling()

@@ -23,7 +23,9 @@ Contract.
   for bit. A frame that was not logged (a budgeted recording skips frames) raises `MissingFrame` naming the
   nearest logged frames; a recording without state, or not a recording, raises `SnapshotError` (a ValueError)
   naming the file. (A budgeted recording that skipped frames is stepped on in one call per logged frame, not per
-  frame: the positions come out the same, the wall-pressure window and the ledger's last bits may not.)
+  frame: the positions come out the same, the wall-pressure window and the ledger's last bits may not.) The
+  state's `extra` names the recording and frame (`resumed_from`) and the run's steps per frame there
+  (`steps_per_frame(steps, frame)`, from the logged step counts), which `run --from` goes on with unless told.
 """
 
 from __future__ import annotations
@@ -190,6 +192,19 @@ def logged_frames(path) -> list[int]:
     return sorted(_opened(path, _logged))
 
 
+def steps_per_frame(steps: dict[int, int], frame: int) -> int | None:
+    """The run's steps per frame at logged `frame`, from the step counts of the logged frames beside it (the one
+    before, else the one after; a budget may have left frames out between them): None where they do not divide
+    evenly or there is no other frame (a panel's run may change its cadence, or step back)."""
+    frames = sorted(steps)
+    i = frames.index(frame)
+    if len(frames) < 2:
+        return None
+    a, b = (frames[i - 1], frame) if i > 0 else (frame, frames[i + 1])
+    gained = steps[b] - steps[a]
+    return gained // (b - a) if gained > 0 and gained % (b - a) == 0 else None
+
+
 def read_state(path, frame: int) -> RunState:
     """See the module docstring."""
     path = _checked(path)
@@ -210,9 +225,10 @@ def read_state(path, frame: int) -> RunState:
         row = dataset.filter_contents(["/state/**"]).reader(
             index="frame", fill_latest_at=True, using_index_values=np.array([keys[-1]], np.int64)).to_arrow_table()
         static = dataset.filter_contents(["/state/initial"]).reader(index=None).to_arrow_table()
-        return row, static, keys[-1], [(f, steps[f]) for f in frames if keys[-1] <= f <= frame]
+        return (row, static, keys[-1], [(f, steps[f]) for f in frames if keys[-1] <= f <= frame],
+                steps_per_frame(steps, frame))
 
-    row, static, key, path_to = _opened(path, query)
+    row, static, key, path_to, cadence = _opened(path, query)
     try:
         meta = json.loads(row.column(_column("run", "meta"))[0].values[0].as_py())
         arrays = {name: _values(row, _column("particles", name), np.float64).reshape(-1, 2) for name in LARGE}
@@ -227,6 +243,8 @@ def read_state(path, frame: int) -> RunState:
     except (KeyError, TypeError, ValueError, IndexError) as exc:
         raise SnapshotError(f"{path}: frame {frame}: incomplete state in the recording ({exc})") from None
     meta.setdefault("extra", {})["resumed_from"] = f"{path}#frame={frame}"
+    if cadence is not None:
+        meta["extra"]["steps_per_frame"] = cadence
     state = from_parts(arrays, meta, f"{path} (frame {key})")
     if key == frame:
         return state

@@ -18,7 +18,7 @@ from conftest import FakeClock, run_cli
 from lab.history import MAX_BYTES, History
 from lab.panel_model import PanelModel, REVERSE_NOTES
 from lab.recorder import Recorder
-from lab.resume import MissingFrame, read_state
+from lab.resume import MissingFrame, read_state, steps_per_frame
 from sim import Params, Simulation, matter, snapshot
 from sim.scenes import SCENES, reversal_distances
 from sim.snapshot import SnapshotError
@@ -253,6 +253,26 @@ def test_a_run_resumed_from_a_recorded_frame_ends_where_the_recording_does(tmp_p
     resumed = read_positions(second, k + m)
     assert recorded.shape == (400, 2) and np.array_equal(resumed, recorded)
     assert not np.array_equal(read_state(first, k).engine.pos, recorded)  # it moved in between
+
+
+def test_a_run_continued_from_a_recording_keeps_its_steps_per_frame_unless_told(tmp_path):
+    # Recorded at 7 steps a frame; continued without the flag it went on at the default 10 (t 0.12 where the
+    # recording's run reached 0.105), unasked
+    first, second = tmp_path / "first.rrd", tmp_path / "second.rrd"
+    assert run_cli("run", "--frames", 15, "--grid-size", 12, "--steps-per-frame", 7, "--record", first).returncode == 0
+    r = run_cli("run", "--from", first, "--frame", 5, "--frames", 10, "--record", second, "--json")
+    assert r.returncode == 0, r.stderr
+    report = json.loads(r.stdout)
+    assert report["steps"] == 15 * 7 and np.array_equal(read_positions(second, 15), read_positions(first, 15))
+    r = run_cli("run", "--from", first, "--frame", 5, "--frames", 10, "--steps-per-frame", 3, "--json")
+    assert json.loads(r.stdout)["steps"] == 5 * 7 + 10 * 3  # a given flag wins
+
+
+def test_the_steps_per_frame_are_read_from_the_logged_step_counts_beside_the_frame():
+    assert steps_per_frame({0: 0, 1: 7, 2: 14}, 0) == 7 and steps_per_frame({0: 0, 1: 7, 2: 14}, 2) == 7
+    assert steps_per_frame({0: 0, 3: 30, 7: 70}, 7) == 10  # frames a budget left out between them
+    assert steps_per_frame({0: 0, 3: 31, 7: 70}, 3) is None  # not a steady cadence
+    assert steps_per_frame({4: 40}, 4) is None and steps_per_frame({0: 0, 1: 0}, 1) is None
 
 
 def test_a_recording_without_state_or_not_a_recording_is_one_line(tmp_path):
