@@ -8,8 +8,10 @@ max |F_ref|) is reported. The instruments' reading of the final state (`sim.meas
 `temperature`, `temperature_over_lambda`, `pressure_virial`, `pressure_wall` and `psi6` (a figure that is not
 finite, such as the wall pressure before any step, as null, so the report stays valid JSON). The accuracy watchdog
 (sim.watchdog) checks the energy every CHECK_EVERY frames and at the end: `energy_error`, `collision_gain` and
-`warnings` (one line each) are in the report. A blow-up stops the run; the report then has `nan: true` and a `blowup` entry naming
-the particle and the step. Every complete frame is ended with `session.end_frame()` (where the recording hooks
+`warnings` (one line each) are in the report. A final state with particles on one point (a collision can put
+several onto a box corner: their pair has no direction, the virial pressure is NaN) is found when the virial is
+not finite, warned of, and listed as `coincident` (groups of particle indices, the first COINCIDENT_LISTED). A
+blow-up stops the run; the report then has `nan: true` and a `blowup` entry naming the particle and the step. Every complete frame is ended with `session.end_frame()` (where the recording hooks
 in), never a failed one. `stop()` (if given: the CLI's Ctrl-C and SIGTERM) is asked before each frame, and a
 KeyboardInterrupt is caught: either stops the run between frames, and the report then has `interrupted: true`.
 `notify(line)` (if given: the CLI writes it to stderr) is told each watchdog warning (`warning: ...`) and a
@@ -102,6 +104,11 @@ def run_headless(session: Session, frames: int, steps_per_frame: int = 10, verif
     e1 = sim.energy()
     tell(watchdog.check(sim, e1))
     m = sim.measure()
+    coincident, shared = [], []
+    if not math.isfinite(m.pressure.virial) and sim.finite():  # the one way a finite state gives a NaN virial
+        coincident = sim.coincident()
+        shared = [coincident_warning(sim, coincident)] if coincident else []
+        tell(shared)
     return {
         "particles": sim.n,
         "frames": sim.frame,
@@ -120,6 +127,7 @@ def run_headless(session: Session, frames: int, steps_per_frame: int = 10, verif
         "collisions": sim.collisions,
         "max_penetration": sim.max_penetration,
         "escaped": sim.escaped(),
+        "coincident": [group.tolist() for group in coincident[:COINCIDENT_LISTED]],
         "temperature": _finite_or_none(m.temperature),
         "temperature_over_lambda": _finite_or_none(m.temperature_over_lambda),
         "pressure_virial": _finite_or_none(m.pressure.virial),
@@ -127,13 +135,27 @@ def run_headless(session: Session, frames: int, steps_per_frame: int = 10, verif
         "psi6": _finite_or_none(m.psi6),
         "energy_error": _finite_or_none(watchdog.energy_error),
         "collision_gain": _finite_or_none(watchdog.collision_gain),
-        "warnings": watchdog.warnings,
+        "warnings": watchdog.warnings + shared,
         "nan": blowup is not None,
         "blowup": blowup,
         "interrupted": interrupted,
         "params": {k: v for k, v in params.to_dict().items()} | {"r0_in_force": params.spacing},
     }
 
+
+
+COINCIDENT_LISTED = 20  # groups of coincident particles the report lists (the warning counts them all)
+
+
+def coincident_warning(sim: Simulation, groups) -> str:
+    """One line: how many particles share how many points, the first group named with its point."""
+    first = groups[0]
+    x, y = sim.pos[first[0]]
+    names = ", ".join(str(i) for i in first[:4]) + (f" and {len(first) - 4} more" if len(first) > 4 else "")
+    return (f"{sum(len(g) for g in groups)} particles sit on {len(groups)} shared point(s) (particles {names} at "
+            f"({x:.6g}, {y:.6g})): the pair force between them has no direction, so the virial pressure and their "
+            f"forces are undefined (a collision put them onto one box corner or face point: the time step is "
+            f"likely too large for this scene; try a smaller dt)")
 
 
 def _finite_or_none(x: float):

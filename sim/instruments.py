@@ -266,7 +266,7 @@ def psi6_cells(spos, scell, cell_start, grid, r_cut):
                 dx = spos[m, 0] - spos[k, 0]
                 dy = spos[m, 1] - spos[k, 1]
                 r2 = dx * dx + dy * dy
-                if r2 < r_cut2 and m != k:
+                if r2 < r_cut2 and r2 > 0.0:  # not itself, nor one on the same point (a bond with no direction)
                     # exp(6 i theta) = ((dx + i dy)^2)^3 / r^6: no trigonometry (atan2, cos and sin per bond
                     # were most of this pass)
                     a = dx * dx - dy * dy

@@ -469,6 +469,16 @@ class Simulation:
         idx = np.flatnonzero(hits.obstacle >= 0)
         return CollisionEvents(idx, hits.obstacle[idx].copy(), hits.contact[idx].copy(), hits.normal[idx].copy())
 
+    def coincident(self) -> list[np.ndarray]:
+        """The groups of particles that sit on exactly the same point (each an array of their indices, smallest
+        first), in the order of their points. A collision can project several particles onto one box corner:
+        the pair force between them has no direction (the next force evaluation there is a blow-up), and the
+        virial and their forces are NaN. A sort: for a report, not for every frame."""
+        rows = np.ascontiguousarray(self.pos).view(np.dtype((np.void, 16))).ravel()
+        _, inverse, counts = np.unique(rows, return_inverse=True, return_counts=True)
+        shared = np.flatnonzero(counts > 1)
+        return [np.flatnonzero(inverse == point) for point in shared]
+
     def escaped(self) -> int:
         """Particles outside the unit box (a non-finite position is nowhere in it)."""
         p = self.pos

@@ -4,6 +4,8 @@ import numpy as np
 import pytest
 
 from sim import BlowUp, Params, Simulation
+from lab.headless import run_headless
+from lab.session import Session
 
 
 def unstable_params():
@@ -79,3 +81,22 @@ def test_coincident_particles_are_reported_not_raised_as_an_arithmetic_error(pat
         sim.step(3)
     assert exc.value.particle in (0, 1) and exc.value.step == 1
     assert np.all(np.isfinite(sim.pos))
+
+
+def test_particles_on_one_point_are_found_named_and_warned_of_at_the_end_of_a_run():
+    # A collision can project several particles onto one box corner (a new user's run at dt = 0.01 ended with
+    # 24 on 6 points): the state is finite, so no blow-up, but their pair has no direction and the virial is NaN.
+    # The report said "pressure virial nan" and nothing else; psi6 was NaN too.
+    spread = [[0.2 + 0.05 * i, 0.5] for i in range(10)]
+    pos = np.array([[0.0, 0.0], [1.0, 1.0], [0.0, 0.0], [0.6, 0.9], [0.0, 0.0], [1.0, 1.0]] + spread)
+    sim = Simulation(Params(gravity_on=False, obstacles_on=False), positions=pos)
+    assert [g.tolist() for g in sim.coincident()] == [[0, 2, 4], [1, 5]]  # by point: (0, 0) before (1, 1)
+    assert np.isfinite(sim.psi6())  # a bond with no direction is left out
+    told = []
+    report = run_headless(Session(sim), 0, notify=told.append)
+    assert report["coincident"] == [[0, 2, 4], [1, 5]] and report["pressure_virial"] is None
+    assert not report["nan"] and report["blowup"] is None
+    line = "5 particles sit on 2 shared point(s) (particles 0, 2, 4 at (0, 0))"
+    assert line in told[-1] and line in report["warnings"][-1]
+    apart = Simulation(Params(gravity_on=False, obstacles_on=False), positions=np.array(spread))
+    assert apart.coincident() == [] and run_headless(Session(apart), 0)["coincident"] == []
