@@ -10,7 +10,8 @@ measured the crystal), and writes to `--out`:
   density at the measured temperature (lab.instrument_plots.speed_plot);
 - `measure.png`: both as a figure (matplotlib, from the `chart` extra, imported only here; without it the CSVs are
   still written and a line says how to get the figure).
-It prints the temperature, psi6 and the peaks of g(r) in units of r0 (a triangular crystal: 1, sqrt(3) = 1.73,
+It prints the temperature, psi6, the speeds' Kolmogorov-Smirnov test against the 2D Maxwell-Boltzmann law at
+that temperature (sim.instruments.ks_test: D and p) and the peaks of g(r) in units of r0 (a triangular crystal: 1, sqrt(3) = 1.73,
 2; a liquid: a first peak near 1 and a damped second; a gas: hardly any). A peak is a local maximum of g above
 PEAK_MIN, at least PEAK_SEPARATION r0 from a higher one, its position refined by a parabola through the three
 bins around it (so it is not quantised to the bin width). Bad flags exit 2 with one line, a blow-up exits 3.
@@ -31,6 +32,7 @@ from .instrument_plots import speed_plot
 PEAK_MIN = 1.2          # g above this (the ideal gas is 1) to count as a peak
 PEAK_SEPARATION = 0.2   # r0 between peaks (a triangular crystal has them at sqrt(3) and 2)
 MAX_PEAKS = 4
+KS_ALPHA = 0.05  # the speeds' Kolmogorov-Smirnov test: p below this says they are not Maxwell-Boltzmann's
 DEFAULT_FRAMES = 200
 SETTLE_FRAMES = {"liquid": 10_000}  # 10 s at 10 steps a frame, melted (sim.matter): 7-20 s of wall time
 
@@ -93,6 +95,10 @@ def cmd_measure(args) -> int:
     figure = _figure(out / "measure.png", r / r0, g, peaks, speeds, scene, m.temperature_over_lambda)
     print(f"{scene}: {sim.n} particles after {report['frames']} frames (t = {sim.time:.4g} s); "
           f"T {m.temperature:.4g} (T/lambda {m.temperature_over_lambda:.4g}), psi6 {m.psi6:.3f}")
+    d, p_value = instruments.ks_test(instruments.thermal_speeds(sim.vel),
+                                     lambda v: instruments.rayleigh_cdf(v, m.temperature))
+    print(f"speeds against the 2D Maxwell-Boltzmann law at T: Kolmogorov-Smirnov D {d:.4f}, p {p_value:.3g}"
+          f" ({'consistent' if p_value >= KS_ALPHA else 'not consistent'} at the {KS_ALPHA:.0%} level)")
     if peaks:
         print("g(r) peaks at " + ", ".join(f"{x:.3f} r0 (g = {h:.2f})" for x, h in peaks))
     else:

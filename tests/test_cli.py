@@ -246,6 +246,9 @@ def test_measure_writes_g_of_r_and_speeds_and_finds_the_crystal_peaks(tmp_path):
     assert sum(float(row["density"]) for row in rows) * width == pytest.approx(1.0)
     assert (out / "measure.png").stat().st_size > 10_000
     assert "psi6 0.9" in r.stdout  # a crystal
+    ks = next(l for l in r.stdout.splitlines() if "Kolmogorov-Smirnov" in l)
+    d, p = float(ks.split(" D ")[1].split(",")[0]), float(ks.split(" p ")[1].split(" ")[0])
+    assert 0 < d < 0.1 and p > 0.05 and "(consistent at the 5% level)" in ks  # the bath's Maxwellian start
 
 
 def test_measure_bad_arguments_exit_2():
