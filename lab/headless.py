@@ -12,12 +12,12 @@ finite, such as the wall pressure before any step, as null, so the report stays 
 several onto a box corner: their pair has no direction, the virial pressure is NaN) is found when the virial is
 not finite, warned of, and listed as `coincident` (groups of particle indices, the first COINCIDENT_LISTED). A
 blow-up stops the run; the report then has `nan: true` and a `blowup` entry naming the particle and the step.
-Every complete frame is ended with `session.end_frame()` (where the recording hooks in), never a failed one. `stop()` (if given: the CLI's Ctrl-C and SIGTERM) is asked before each frame, and a
-KeyboardInterrupt is caught: either stops the run between frames, and the report then has `interrupted: true`.
-`notify(line)` (if given: the CLI writes it to stderr) is told each watchdog warning (`warning: ...`) and a
-recording's failure (the session's `recording_failure`) when they happen, not only in the report at the end: a
-long run streaming to a viewer that went away says so while it goes on.
-Closing the session is the caller's part.
+Every complete frame is ended with `session.end_frame()` (where the recording hooks in), never a failed one.
+`stop()` (if given: the CLI's Ctrl-C and SIGTERM) is asked before each frame, and a KeyboardInterrupt is caught:
+either stops the run between frames, and the report then has `interrupted: true`. `notify(line)` (if given: the CLI
+writes it to stderr) is told each watchdog warning (`warning: ...`) and a recording's failure (the session's
+`recording_failure`) when they happen, not only in the report at the end: a long run streaming to a viewer that went
+away says so while it goes on. Closing the session is the caller's part.
 """
 
 from __future__ import annotations

@@ -10,11 +10,11 @@ measured the crystal), and writes to `--out`:
   density at the measured temperature (lab.instrument_plots.speed_plot);
 - `measure.png`: both as a figure (matplotlib, from the `chart` extra, imported only here; without it the CSVs are
   still written and a line says how to get the figure).
-It prints the temperature, psi6, the speeds' Kolmogorov-Smirnov test against the 2D Maxwell-Boltzmann law at
-that temperature (sim.instruments.ks_test: D and p) and the peaks of g(r) in units of r0 (a triangular crystal: 1, sqrt(3) = 1.73,
-2; a liquid: a first peak near 1 and a damped second; a gas: hardly any). A peak is a local maximum of g above
-PEAK_MIN, at least PEAK_SEPARATION r0 from a higher one, its position refined by a parabola through the three
-bins around it (so it is not quantised to the bin width). Bad flags exit 2 with one line, a blow-up exits 3.
+It prints the temperature, psi6, the speeds' Kolmogorov-Smirnov test against the 2D Maxwell-Boltzmann law at that
+temperature (sim.instruments.ks_test: D and p) and the peaks of g(r) in units of r0 (a triangular crystal: 1,
+sqrt(3) = 1.73, 2; a liquid: a first peak near 1 and a damped second; a gas: hardly any). A peak is a local maximum
+of g above PEAK_MIN, at least PEAK_SEPARATION r0 from a higher one, its position refined by a parabola through the
+three bins around it (so it is not quantised to the bin width). Bad flags exit 2 with one line, a blow-up exits 3.
 """
 
 from __future__ import annotations
