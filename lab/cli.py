@@ -411,9 +411,11 @@ def _run_and_report(args, session, stop, run_headless) -> int:
         print(json.dumps(report))
     else:
         first = report["first_frame"]
+        first_step, steps = report["first_step"], report["steps"]
         frames = f"{report['frames']} frames" if not first else \
             f"{report['frames'] - first} frames (the run's {first}-{report['frames']})"
-        print(f"{report['particles']} particles, {frames}, {report['steps']} steps, "
+        steps = f"{steps} steps" if not first_step else f"{steps - first_step} steps (the run's {first_step}-{steps})"
+        print(f"{report['particles']} particles, {frames}, {steps}, "
               f"t = {report['sim_time']:.4g} s in {report['wall_s']:.3g} s wall "
               f"({report['particle_steps_per_s']:.3g} particle-steps/s)")
         print(f"energy {report['energy_initial']:.6g} -> {report['energy_final']:.6g} "

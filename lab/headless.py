@@ -114,6 +114,7 @@ def run_headless(session: Session, frames: int, steps_per_frame: int = 10, verif
         "frames": sim.frame,
         "first_frame": frame0,
         "steps": sim.steps,
+        "first_step": steps0,
         "sim_time": sim.time,
         "wall_s": wall,
         "compile_s": compile_s,

@@ -273,10 +273,11 @@ def test_a_continued_run_says_which_of_its_frames_this_run_stepped(tmp_path):
     r = run_cli("run", "--frames", 30, "--save", saved)
     assert r.returncode == 0 and f"saved the run's state at frame 30 to {saved}" in r.stderr
     r = run_cli("run", "--load", saved, "--frames", 20)
-    assert r.returncode == 0 and "9 particles, 20 frames (the run's 30-50), 500 steps" in r.stdout, r.stdout
+    said = "9 particles, 20 frames (the run's 30-50), 200 steps (the run's 300-500)"
+    assert r.returncode == 0 and said in r.stdout, r.stdout
     r = run_cli("run", "--load", saved, "--frames", 20, "--json")
     report = json.loads(r.stdout)
-    assert (report["first_frame"], report["frames"]) == (30, 50)
+    assert (report["first_frame"], report["frames"], report["first_step"], report["steps"]) == (30, 50, 300, 500)
 
 
 def test_without_lammps_the_lammps_engine_and_bench_are_one_line_and_exit_2(monkeypatch, capsys):
