@@ -7,7 +7,8 @@ Contract.
   done.
 - `.step(n)` advances n time steps (seed A's animate()), in one compiled call or, past about 0.1 s, several
   (sim.interrupt: a signal then stops it early, at a complete step), and returns a `StepStats`;
-  `.step(n, threads=k)` runs on at most k threads (`.step_threads` uncapped), the same bits.
+  `.step(n, threads=k)` runs on at most k threads (uncapped: `.step_threads`, or one while one is measured to
+  be faster, on a busy machine: sim.thread_choice), the same bits.
   Positions or velocities written between calls (and live parameter changes) are honoured: the forces are then
   recomputed first.
 - `.apply_live(params)` takes the live fields (time step, gravity, show partition, friction, spring) at once;
@@ -57,6 +58,7 @@ from .scene import initial_block, scene_obstacles
 from .shapes import Plane2D, Rect, pack_shapes
 from . import snapshot
 from .snapshot import RunState, SnapshotError
+from .thread_choice import ThreadChoice
 from .thermostat import Thermostat
 from .workspace import StepParams
 
@@ -142,6 +144,7 @@ class Simulation:
         self.ledger = Ledger()
         self.last_step_stats = StepStats()
         self._clock = StepClock()  # wall time per step, to cut long calls into interruptible pieces
+        self._thread_choice = ThreadChoice(1)  # the pool or one thread, by their measured speed (made per pool)
         self._sums_wanted = False  # the pair sums were asked for since the last call: the next one takes them
         self._step_params = None   # (params, engine, (picked, target), StepParams) last made
         self.time = 0.0
@@ -431,9 +434,18 @@ class Simulation:
         p = self.step_params()
         bath, drawn_from = self._thermostat.bath(self.params, self.n, self.steps + done, k)
         before = StepStats.from_record(stats)  # the pieces before this one (a record's copy costs twice as much)
+        choice = None
+        if threads is None:  # uncapped: the pool, or one thread while that is faster (sim.thread_choice)
+            choice = self._thread_choice
+            if choice.pool != self.step_threads:
+                choice = self._thread_choice = ThreadChoice(self.step_threads)
+            threads = choice.threads()
         t0 = time.perf_counter()
         self._engine.run(p, k, bath, stats, grow=False, sums=self._sums_wanted, threads=threads)
-        self._clock.observe(k, time.perf_counter() - t0)
+        elapsed = time.perf_counter() - t0
+        self._clock.observe(k, elapsed)
+        if choice is not None:
+            choice.observe(threads, k, elapsed)
         if blew_up(stats):
             particle = int(stats[0]["bad_particle"])
             why = reason(self.pos, self.vel, particle, self.params.dt)
