@@ -104,11 +104,8 @@ def run_headless(session: Session, frames: int, steps_per_frame: int = 10, verif
     e1 = sim.energy()
     tell(watchdog.check(sim, e1))
     m = sim.measure()
-    coincident, shared = [], []
-    if not math.isfinite(m.pressure.virial) and sim.finite():  # the one way a finite state gives a NaN virial
-        coincident = sim.coincident()
-        shared = [coincident_warning(sim, coincident)] if coincident else []
-        tell(shared)
+    coincident, shared = shared_points(sim, m)
+    tell(shared)
     return {
         "particles": sim.n,
         "frames": sim.frame,
@@ -128,7 +125,7 @@ def run_headless(session: Session, frames: int, steps_per_frame: int = 10, verif
         "collisions": sim.collisions,
         "max_penetration": sim.max_penetration,
         "escaped": sim.escaped(),
-        "coincident": [group.tolist() for group in coincident[:COINCIDENT_LISTED]],
+        "coincident": coincident,
         "temperature": _finite_or_none(m.temperature),
         "temperature_over_lambda": _finite_or_none(m.temperature_over_lambda),
         "pressure_virial": _finite_or_none(m.pressure.virial),
@@ -146,6 +143,18 @@ def run_headless(session: Session, frames: int, steps_per_frame: int = 10, verif
 
 
 COINCIDENT_LISTED = 20  # groups of coincident particles the report lists (the warning counts them all)
+
+
+def shared_points(sim: Simulation, m) -> tuple[list, list]:
+    """(the report's `coincident`: groups of particles on one point, the first COINCIDENT_LISTED; the warning, as a
+    list of none or one line), looked for only where the final reading `m`'s virial is not finite in a finite
+    state (the one way that happens)."""
+    if math.isfinite(m.pressure.virial) or not sim.finite():
+        return [], []
+    groups = sim.coincident()
+    if not groups:
+        return [], []
+    return [group.tolist() for group in groups[:COINCIDENT_LISTED]], [coincident_warning(sim, groups)]
 
 
 def coincident_warning(sim: Simulation, groups) -> str:

@@ -21,7 +21,7 @@ import tempfile
 from sim import Simulation
 from sim.watchdog import Watchdog
 
-from .headless import _finite_or_none
+from .headless import _finite_or_none, shared_points
 from .lammps_export import command, export, loop_time
 from .lammps_import import import_dump, read_frames
 
@@ -59,6 +59,7 @@ def run_with_lammps(sim: Simulation, frames: int, steps_per_frame: int, ranks: i
         e1 = sim.energy()
         watchdog.check(sim, e1)
         m = sim.measure()
+        coincident, shared = shared_points(sim, m)
         recorded = import_dump(dump, record, sim.params, start_time, start_steps) if record else None
     finally:
         if workdir is None:
@@ -67,18 +68,19 @@ def run_with_lammps(sim: Simulation, frames: int, steps_per_frame: int, ranks: i
         "engine": "lammps", "ranks": ranks, "approximations": info["approximations"],
         "lammps_dir": str(workdir) if workdir else None,
         "particles": sim.n, "frames": sim.frame, "first_frame": sim.frame - frames, "steps": sim.steps,
+        "first_step": sim.steps - steps,
         "sim_time": sim.time, "wall_s": wall, "compile_s": None,
         "particle_steps_per_s": sim.n * steps / wall if wall else None,
         "energy_initial": e0.total, "energy_final": e1.total,
         "energy_final_plus_ledger": e1.total, "energy_terms_final": e1._asdict(),
         "max_verify_error": None, "clamp_hits": None, "collisions": None, "max_penetration": None,
-        "escaped": sim.escaped(),
+        "escaped": sim.escaped(), "coincident": coincident,
         "temperature": _finite_or_none(m.temperature),
         "temperature_over_lambda": _finite_or_none(m.temperature_over_lambda),
         "pressure_virial": _finite_or_none(m.pressure.virial), "pressure_wall": None,
         "psi6": _finite_or_none(m.psi6),
         "energy_error": _finite_or_none(watchdog.energy_error), "collision_gain": None,
-        "warnings": watchdog.warnings, "nan": False, "blowup": None, "interrupted": False,
+        "warnings": watchdog.warnings + shared, "nan": False, "blowup": None, "interrupted": False,
         "params": sim.params.to_dict() | {"r0_in_force": sim.params.spacing},
         "recording": str(record) if record else None, "recorded_frames": recorded,
     }
