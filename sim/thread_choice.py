@@ -2,18 +2,18 @@
 
 Contract. `ThreadChoice(pool)` for a simulation whose step calls would run on `pool` threads (sim.engine.
 step_threads). `threads()` is the count for the next call: the one in use, or, once PROBE_SECONDS of stepping
-(and PROBE_CALLS of its calls) have passed since the last probe, the other (a probe: one call). `observe(threads, steps, seconds)` takes each
-call's (or piece's) wall time: the count in use keeps its seconds a step over its last WINDOW calls; a probe of
-one thread that took less than MARGIN times their least, or a probe of the pool that took less, becomes the count
-in use. With a pool of one there is nothing to choose (`threads()`
-is 1). Which count runs never changes a result: a call on fewer threads computes the same bits (sim.engine).
+(and PROBE_CALLS of its calls) have passed since the last probe, the other (a probe: one call).
+`observe(threads, steps, seconds)` takes each call's (or piece's) wall time: the count in use keeps its seconds a
+step over its last WINDOW calls; a probe of one thread that took less than MARGIN times their least, or a probe of
+the pool that took less, becomes the count in use. With a pool of one there is nothing to choose (`threads()` is
+1). Which count runs never changes a result: a call on fewer threads computes the same bits (sim.engine).
 
 Why: a parallel loop waits at its end for every thread of the pool, so when another process holds a core, each
 loop waits for a thread the kernel has not scheduled. On this 2-core machine, with one core kept busy by another
-process, a step call of 10 steps took 5.4 ms at 1,024 particles on two threads and 1.9 on one, 30.5 and 10.8 ms
+process, a step call of 10 steps took 3.99 ms at 1,024 particles on two threads and 1.73 on one, 34.2 and 14.7 ms
 at 10k; with both cores busy, 306 ms on two threads at 400 particles against 2.9 on one. On a quiet machine the
-pool is faster (1.2 against 1.5 ms at 1,024, 10 against 18 at 10k), so the choice is measured, not assumed
-(`python benchmarks/wait_policy.py`: the policies, and the pool, one thread and this choice, quiet and busy).
+pool is faster (1.04 against 1.57 ms at 1,024, 8.72 against 10.96 at 10k), so the choice is measured, not assumed
+(`python benchmarks/wait_policy.py`: the pool, one thread and this choice in turn, quiet and busy).
 """
 
 from __future__ import annotations
@@ -22,9 +22,8 @@ import collections
 
 PROBE_SECONDS = 2.0  # of stepping between two probes of the other count
 MARGIN = 0.67        # one thread is taken when a probe's seconds a step are below this times the pool's (the pool
-# back as soon as a probe of it is faster): this VM's speed swings by tens of percent from one second to the next,
-# and with 0.8 a quiet machine's noisy probes put 10k and 100k particles on one thread for a while (9.5 and 132 ms
-# a frame against the pool's 7.6 and 93); a busy core makes one thread 1.7-3 times faster at 1k and 10k
+# back as soon as a probe of it is faster): a clear gain, not a noisy call, as this VM's speed swings by tens of
+# percent from one second to the next; a busy core makes one thread 2.3 times faster at 1k and 10k
 WINDOW = 5           # the count in use's seconds a step: the least of its last this many calls (a first call,
 # which builds the list and warms the caches, took tens of times longer a step: in a running mean it made the
 # pool look slow for the next tens of calls, and `bench` at 10k ran a quarter slower on one thread)
