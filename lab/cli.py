@@ -241,9 +241,10 @@ def build_parser():
     measure = sub.add_parser("measure", help="run a scene, then write g(r) and the speed distribution (CSV, PNG)")
     measure.error = parser.error
     measure.add_argument("--frames", type=int, default=None,
-                         help="frames before measuring (default 200; the liquid scene 10,000: 10 s, for its crystal "
-                              "to melt)")
-    measure.add_argument("--steps-per-frame", type=int, default=10, help="time steps per frame (default 10)")
+                         help="frames before measuring (default 200; the liquid scene as many as 10 s of its time "
+                              "take, for its crystal to melt)")
+    measure.add_argument("--steps-per-frame", type=int, default=STEPS_PER_FRAME,
+                         help=f"time steps per frame (default {STEPS_PER_FRAME})")
     measure.add_argument("--out", default="measure", help="output folder (default ./measure)")
     measure.add_argument("--r-max", type=float, default=3.0, help="g(r) up to this many r0 (default 3)")
     measure.add_argument("--bins", type=int, default=150, help="g(r) bins (default 150)")

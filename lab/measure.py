@@ -1,8 +1,8 @@
 """`particle-lab measure`: run a scene, then measure its structure and its speeds.
 
-Contract. `cmd_measure(args)` builds the scene of the flags (`--scene`, or the seed's demo with the parameter
-flags; see lab.cli), runs it headless for `--frames` frames of `--steps-per-frame` steps (by default
-DEFAULT_FRAMES, or the scene's SETTLE_FRAMES: the liquid's crystal melts in 5-10 s, and 200 frames, 0.2 s,
+Contract. `cmd_measure(args)` builds the scene of the flags (`--scene`, or the seed's demo with the parameter flags;
+see lab.cli), runs it headless for `--frames` frames of `--steps-per-frame` steps (by default DEFAULT_FRAMES, or as
+many as the scene's SETTLE_SECONDS of simulated time: the liquid's crystal melts in 5-10 s, and 200 frames, 0.2 s,
 measured the crystal), and writes to `--out`:
 - `g_of_r.csv` (r, r / r0, g): the radial distribution of the final positions up to `--r-max` r0
   (`sim.instruments.radial_distribution` over the simulation's free area, `--bins` shells);
@@ -20,6 +20,7 @@ three bins around it (so it is not quantised to the bin width). Bad flags exit 2
 from __future__ import annotations
 
 import csv
+import math
 import pathlib
 import sys
 
@@ -34,7 +35,7 @@ PEAK_SEPARATION = 0.2   # r0 between peaks (a triangular crystal has them at sqr
 MAX_PEAKS = 4
 KS_ALPHA = 0.05  # the speeds' Kolmogorov-Smirnov test: p below this says they are not Maxwell-Boltzmann's
 DEFAULT_FRAMES = 200
-SETTLE_FRAMES = {"liquid": 10_000}  # 10 s at 10 steps a frame, melted (sim.matter): 7-20 s of wall time
+SETTLE_SECONDS = {"liquid": 10.0}  # melted (sim.matter): 10,000 frames of 10 steps, 7-20 s of wall time
 
 
 def find_peaks(r: np.ndarray, g: np.ndarray, separation: float) -> list[tuple[float, float]]:
@@ -68,7 +69,9 @@ def cmd_measure(args) -> int:
     from .headless import run_headless
     from .scene_choice import build_simulation
     from .session import Session
-    frames = args.frames if args.frames is not None else SETTLE_FRAMES.get(scene, DEFAULT_FRAMES)
+    settle = SETTLE_SECONDS.get(scene)
+    frames = args.frames if args.frames is not None else (
+        DEFAULT_FRAMES if settle is None else math.ceil(settle / (params.dt * args.steps_per_frame) - 1e-9))
     with Session(build_simulation(scene, params)) as session:
         report = run_headless(session, frames, args.steps_per_frame)
     if report["blowup"]:

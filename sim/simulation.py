@@ -486,7 +486,7 @@ class Simulation:
         first), in the order of their points. A collision can project several particles onto one box corner:
         the pair force between them has no direction (the next force evaluation there is a blow-up), and the
         virial and their forces are NaN. A sort: for a report, not for every frame."""
-        rows = np.ascontiguousarray(self.pos).view(np.dtype((np.void, 16))).ravel()
+        rows = (self.pos + 0.0).view(np.dtype((np.void, 16))).ravel()  # (+ 0.0: -0.0 and 0.0 are one point)
         _, inverse, counts = np.unique(rows, return_inverse=True, return_counts=True)
         shared = np.flatnonzero(counts > 1)
         return [np.flatnonzero(inverse == point) for point in shared]

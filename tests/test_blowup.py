@@ -100,3 +100,6 @@ def test_particles_on_one_point_are_found_named_and_warned_of_at_the_end_of_a_ru
     assert line in told[-1] and line in report["warnings"][-1]
     apart = Simulation(Params(gravity_on=False, obstacles_on=False), positions=np.array(spread))
     assert apart.coincident() == [] and run_headless(Session(apart), 0)["coincident"] == []
+    signed = Simulation(Params(gravity_on=False, obstacles_on=False),
+                        positions=np.array([[0.0, 0.5], [-0.0, 0.5]] + spread))
+    assert [g.tolist() for g in signed.coincident()] == [[0, 1]]  # -0.0 and 0.0 are one point
