@@ -45,8 +45,9 @@ def test_the_bath_holds_its_target_and_samples_maxwell_boltzmann(name):
     (temps,) = averaged(sim, 200, 500, lambda s: s.temperature())
     assert abs(temps[100:].mean() / target - 1) < 0.02
     # Speeds of one frame against the 2D Maxwell-Boltzmann (Rayleigh) law at the measured temperature.
+    # Under the law p is uniform: a bound of 0.01 would fail one machine's run in a hundred.
     d, p = I.ks_test(I.thermal_speeds(sim.vel), lambda v: I.rayleigh_cdf(v, sim.temperature()))
-    assert p > 0.01, (d, p)
+    assert p > 1e-3, (d, p)
     # The heat the bath exchanged is booked: total + ledger stays the conserved quantity.
     assert abs(sim.energy().total_plus_ledger - e0) < 1e-3 * abs(e0)
 
@@ -59,7 +60,9 @@ def test_equipartition_between_x_and_y():
     sim.step(5000)
     (kxy,) = averaged(sim, 100, 1000, kinetic_xy)
     kx, ky = kxy.mean(axis=0)
-    assert abs(kx / ky - 1) < 0.02
+    # Seeds 1-6 (on one thread): -1.5% to +1.7%, a spread of 1.1%. A machine whose pool has another size runs
+    # another trajectory (sim.engine), so the bound is 4.5 of those, not the 2% that this seed's run passed.
+    assert abs(kx / ky - 1) < 0.05
 
 
 def test_the_bath_is_reproducible_and_split_calls_give_the_same_bits():
@@ -149,12 +152,17 @@ def largest_cluster(pos: np.ndarray, reach: float) -> int:
 @pytest.mark.parametrize("seed", [0, 1])
 def test_the_liquid_scene_melts_into_a_drop_and_its_vapour(seed):
     # At T = 0.45 lambda, where the scene first was, the drop evaporated: its largest cluster held 16-19% of the
-    # particles at 10 s. At 0.36 it holds 86-91%, and it is not a crystal.
+    # particles at 10 s. At 0.36 it holds 84-92% (seeds 0-7), and it is not a crystal. The trajectory differs in its
+    # last bits from machine to machine (a pool of another size sums its threads' parts in another order), and in
+    # 10 s the difference has grown to the whole state: these bounds hold for any run, not for one.
     sim = matter.make("liquid", seed=seed)
-    sim.step(100_000)  # 10 s
+    sim.step(80_000)
+    (order,) = averaged(sim, 20, 1000, lambda s: s.psi6())  # 8-10 s
     drop = largest_cluster(sim.pos, 1.5 * matter.R0)
-    assert 0.8 * sim.n <= drop < sim.n  # a drop, and a vapour beside it
-    assert sim.psi6() < 0.55  # a solid block stays above 0.9 (the solid scene), the melting crystal at 0.64
+    assert 0.75 * sim.n <= drop < sim.n  # a drop, and a vapour beside it (seeds 0-7: 338-368 of 400)
+    # A solid block stays above 0.9 (the solid scene), the melting crystal reads 0.61-0.68 at 1 s. Seeds 0-7:
+    # means 0.46-0.52, one frame 0.43-0.54 (and 0.555 on the CI's machine).
+    assert order.mean() < 0.6
     assert largest_cluster(matter.make("gas", seed=seed).pos, 1.5 * matter.R0) == 1  # the measure's own check
 
 
@@ -168,9 +176,12 @@ def test_cooling_a_gas_freezes_it():
         target = max(target / 1.25, 0.1 * LAMBDA)
         sim.apply_live(sim.params.replace(thermostat_target=target))
         sim.step(10000)
-    sim.step(50000)
-    assert sim.temperature() / LAMBDA == pytest.approx(0.1, rel=0.1)
-    assert sim.psi6() > 0.7
+    sim.step(30000)
+    # One frame's T fluctuates by 5% (400 particles: sqrt(2 / N_f)); 40 frames one tau apart average to 1%.
+    # Seeds 0-5: means 0.0996-0.1025, one frame 0.097-0.110 (and 0.0898 on the CI's machine).
+    (temps,) = averaged(sim, 40, 500, lambda s: s.temperature() / LAMBDA)
+    assert temps.mean() == pytest.approx(0.1, rel=0.05)
+    assert sim.psi6() > 0.6  # a polycrystal (seeds 0-5: 0.71-0.76), where the liquid is near 0.5 and the gas 0.16
 
 
 def test_a_rolled_back_call_replays_the_same_bath_draws():
