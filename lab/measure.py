@@ -79,7 +79,7 @@ def cmd_measure(args) -> int:
         return EXIT_BLOWUP
     sim = session.sim
     r0 = sim.params.spacing
-    r, g = instruments.radial_distribution(sim.pos, args.r_max * r0, args.bins, area=sim.area)
+    r, g = sim.radial_distribution(args.r_max * r0, args.bins)
     speeds = speed_plot(sim.vel)
     out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

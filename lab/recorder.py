@@ -83,7 +83,7 @@ import pyarrow as pa
 import rerun as rr
 import rerun.blueprint as rrb
 
-from sim import Plane2D, Rect, instruments
+from sim import Plane2D, Rect
 
 from . import resume
 from .columns import FrameColumns, ScalarRows, send_all
@@ -717,7 +717,7 @@ class Recorder:
                                                    widths=np.full(len(speeds.centres), speeds.width)))
         pos = sim.pos if self._g_of_r_subset is None else sim.pos[self._g_of_r_subset]
         r0 = sim.params.spacing
-        r, g = instruments.radial_distribution(pos, G_OF_R_RANGE * r0, G_OF_R_BINS, area=sim.area)
+        r, g = sim.radial_distribution(G_OF_R_RANGE * r0, G_OF_R_BINS, pos)
         rec.log("distributions/g_of_r", rr.BarChart(g, abscissa=r / r0,
                                                     widths=np.full(len(r), G_OF_R_RANGE / G_OF_R_BINS)))
 

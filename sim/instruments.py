@@ -11,9 +11,17 @@ once per frame, not per step. Formulas:
   length of their faces, from the collision pass's impulses over a window of simulated time.
 - Speeds: the distribution of |v_i - v_cm| against the 2D Maxwell-Boltzmann (Rayleigh) law
   p(v) = (v / T) exp(-v^2 / (2 T)), with a Kolmogorov-Smirnov test (`ks_test`) against its CDF.
-- g(r): pair counts in shells of r (each pair counted from both ends), normalised by the ideal-gas count
-  N (N - 1) 2 pi r dr / A over the free area A (a crystal that fills part of the box therefore peaks far above
-  1); centres are all particles up to `G_OF_R_CENTRES`, else an even subset of them (the cost stays bounded).
+- g(r): pair counts in shells of r (each pair counted from both ends), normalised by the count an ideal gas
+  (points uniform in the free region D, area A) puts in the shell: N (N - 1) / A^2 times the integral over the
+  shell of 2 pi r gamma(r) dr, gamma(r) the region's isotropised set covariance (the mean over directions u of
+  the area of D and D shifted by r u in common; Stoyan and Stoyan, "Fractals, random shapes and point fields",
+  1994). gamma = A for the unbounded plane, so the count is the familiar N (N - 1) 2 pi r dr / A; in a box it
+  falls as A - L r / pi (L the boundary's length), since a centre near a wall has part of its shell outside.
+  Without it a uniform gas in the unit box read 1 - 4 r / pi + r^2 / pi: 0.91 at 3 r0 of the scenes, 0.71 at 3 r0
+  of the seed's r0. `region_covariance` computes gamma for a box less rectangles exactly (the shifted areas by
+  inclusion and exclusion of rectangles' overlaps, the mean over 720 directions). A crystal that fills part of
+  the box peaks far above 1. Centres are all particles up to `G_OF_R_CENTRES`, else an even subset of them (the
+  cost stays bounded).
 - psi6: the local bond-orientational order min(|sum_k exp(6 i theta_jk)| / 6, 1) over the neighbours k within
   `PSI6_SHELL` r0 (between the triangular lattice's first shell at r0 and its second at sqrt(3) r0), averaged
   over the particles. Divided by the lattice's coordination 6 rather than by the neighbour count, so that a
@@ -23,6 +31,7 @@ once per frame, not per step. Formulas:
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -237,16 +246,64 @@ def _pair_counts(pos, centres, r_max, bins):
     return counts
 
 
-def radial_distribution(pos: np.ndarray, r_max: float, bins: int = 100, area: float = 1.0):
-    """(bin centres, g(r)) of the positions (see module)."""
+def radial_distribution(pos: np.ndarray, r_max: float, bins: int = 100, area: float = 1.0, region=None):
+    """(bin centres, g(r)) of the positions (see module): `region` = (box, holes) as `region_covariance` takes
+    them, the free region whose edges the ideal gas's count allows for (its area then replaces `area`); None: the
+    unbounded plane at the density N / `area`."""
     n = pos.shape[0]
     step = max(1, -(-n // G_OF_R_CENTRES))
     centres = np.arange(0, n, step, dtype=np.int64)
     counts = _pair_counts(np.ascontiguousarray(pos, dtype=np.float64), centres, float(r_max), int(bins))
     edges = np.linspace(0.0, r_max, bins + 1)
-    shell = math.pi * (edges[1:] ** 2 - edges[:-1] ** 2)
-    ideal = len(centres) * (n - 1) / area * shell  # pairs an ideal gas of the same density puts in each shell
+    if region is None:
+        shell = math.pi * np.diff(edges ** 2) / area  # the integral of 2 pi r A dr / A^2 over each shell
+    else:
+        shell = _shell_fractions(region[0], tuple(region[1]), float(r_max), int(bins))
+    ideal = len(centres) * (n - 1) * shell  # pairs an ideal gas of the same density puts in each shell
     return 0.5 * (edges[1:] + edges[:-1]), counts / np.maximum(ideal, 1e-300)
+
+
+COVARIANCE_DIRECTIONS = 720  # the integrand is smooth between a few kinks: the mean is exact to about 1e-6
+SHELL_NODES = 4  # Gauss-Legendre nodes a shell: exact for gamma of a polynomial of degree 6 or less in r
+
+
+def _overlap(a, b, dx, dy):
+    """|a and b shifted by (dx, dy)|, a and b as (xmin, ymin, xmax, ymax), dx and dy arrays."""
+    w = np.minimum(a[2], b[2] + dx) - np.maximum(a[0], b[0] + dx)
+    h = np.minimum(a[3], b[3] + dy) - np.maximum(a[1], b[1] + dy)
+    return np.maximum(w, 0.0) * np.maximum(h, 0.0)
+
+
+def region_covariance(r, box, holes=()) -> np.ndarray:
+    """gamma(r) (see module) of the rectangle `box` less the rectangles `holes`, each (xmin, ymin, xmax, ymax), at
+    the distances `r`. The holes are clipped to the box and must not overlap one another (the scene's obstacles do
+    not): D and D + x then share |B & B+x| - sum |H_i & B+x| - sum |B & H_i+x| + sum |H_i & H_j+x|."""
+    box = tuple(float(v) for v in box)
+    holes = [h for h in ((max(h[0], box[0]), max(h[1], box[1]), min(h[2], box[2]), min(h[3], box[3]))
+                         for h in holes) if h[0] < h[2] and h[1] < h[3]]
+    theta = (np.arange(COVARIANCE_DIRECTIONS) + 0.5) * (2.0 * math.pi / COVARIANCE_DIRECTIONS)
+    r = np.asarray(r, dtype=np.float64)
+    dx = r[..., None] * np.cos(theta)
+    dy = r[..., None] * np.sin(theta)
+    shared = _overlap(box, box, dx, dy)
+    for h in holes:
+        shared -= _overlap(h, box, dx, dy) + _overlap(box, h, dx, dy)
+        for g in holes:
+            shared += _overlap(h, g, dx, dy)
+    return shared.mean(axis=-1)
+
+
+@functools.lru_cache(maxsize=16)
+def _shell_fractions(box, holes, r_max, bins) -> np.ndarray:
+    """For each of `bins` shells up to r_max: the chance that a point uniform in the region lies in the shell
+    around another (the integral of 2 pi r gamma(r) / A^2 over it), by Gauss-Legendre in each shell."""
+    area = float(region_covariance(np.zeros(1), box, holes)[0])
+    edges = np.linspace(0.0, r_max, bins + 1)
+    x, w = np.polynomial.legendre.leggauss(SHELL_NODES)
+    half = 0.5 * np.diff(edges)
+    r = (0.5 * (edges[1:] + edges[:-1]))[:, None] + half[:, None] * x[None, :]
+    integrand = 2.0 * math.pi * r * region_covariance(r, box, holes)
+    return (integrand * w[None, :]).sum(axis=1) * half / (area * area)
 
 
 @njit(cache=True, parallel=True)

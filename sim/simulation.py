@@ -623,6 +623,17 @@ class Simulation:
     def pressure(self) -> Pressure:
         return self._pressure(self.temperature(), self.pair_sums()[1])
 
+    def radial_distribution(self, r_max: float, bins: int, pos: np.ndarray | None = None):
+        """g(r) of the positions (`pos`: a subset of them; None: all) against an ideal gas in the free region:
+        the unit box less the obstacles, edges allowed for, where the boundary is on (sim.instruments). Without
+        it the region is open at the sides and the top: the unbounded plane at the density of the free area (as
+        no wall pressure is measured there)."""
+        region = None
+        if self.params.boundary_on:
+            region = ((0.0, 0.0, 1.0, 1.0),
+                      tuple((r.xmin, r.ymin, r.xmax, r.ymax) for r in self.obstacles if isinstance(r, Rect)))
+        return I.radial_distribution(self.pos if pos is None else pos, r_max, bins, area=self.area, region=region)
+
     def psi6(self) -> float:
         """The mean local hexatic order (sim.instruments)."""
         grid, spos, scell, cell_start = self._cell_order()

@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from sim import BlowUp, Simulation, matter
+from sim import BlowUp, Params, Rect, Simulation, matter
 from sim import instruments as I
 from sim.thermostat import EVERY
 
@@ -121,7 +121,7 @@ def test_solid_g_of_r_peaks_at_the_triangular_lattice_shells():
     sim = matter.make("solid")
     sim.step(2000)
     r0 = sim.params.spacing
-    r, g = I.radial_distribution(sim.pos, 2.3 * r0, bins=230, area=sim.area)
+    r, g = sim.radial_distribution(2.3 * r0, bins=230)
     for shell in (1.0, math.sqrt(3.0), 2.0):
         window = (r > (shell - 0.15) * r0) & (r < (shell + 0.15) * r0)
         peak = r[window][np.argmax(g[window])]
@@ -227,6 +227,42 @@ def test_g_of_r_counts_every_pair_within_range_as_all_against_all_does():
         np.add.at(want, np.minimum((d / (r_max / bins)).astype(int), bins - 1), 1)
     np.testing.assert_array_equal(got, want)
     assert want.sum() > 1000
+
+
+def test_the_region_covariance_of_a_box_is_the_closed_form_and_of_a_hole_the_decomposition():
+    # A rectangle a x b: gamma(r) = a b - 2 (a + b) r / pi + r^2 / pi for r <= min(a, b) (Stoyan and Stoyan).
+    r = np.linspace(0.0, 0.5, 11)
+    a, b = 1.0, 0.7
+    np.testing.assert_allclose(I.region_covariance(r, (0.2, 0.1, 0.2 + a, 0.1 + b)),
+                               a * b - 2 * (a + b) * r / np.pi + r ** 2 / np.pi, rtol=0, atol=1e-6)
+    # A hole H well inside (farther than r from the walls): gamma_B - 2 |H| + gamma_H
+    hole = (0.4, 0.4, 0.6, 0.5)
+    r = np.linspace(0.0, 0.1, 6)
+    np.testing.assert_allclose(I.region_covariance(r, (0, 0, 1, 1), [hole]),
+                               I.region_covariance(r, (0, 0, 1, 1)) - 2 * 0.02 + I.region_covariance(r, hole),
+                               rtol=0, atol=1e-12)
+    assert I.region_covariance([0.0], (0, 0, 1, 1), [hole, (0.9, -1, 2, 0.2)])[0] == pytest.approx(1 - 0.02 - 0.02)
+
+
+@pytest.mark.parametrize("obstacles_on", [False, True])
+def test_g_of_r_of_a_uniform_gas_is_1_up_to_the_walls(obstacles_on):
+    # An ideal gas (points uniform in the free region) has g = 1 at every r: the edge correction is what gets it
+    # there. Without it the unit box read 1 - 4 r / pi + r^2 / pi, 0.71 at the seed's 3 r0 (0.24).
+    sim = Simulation(Params(boundary_on=True, obstacles_on=obstacles_on))
+    r_max = 3 * sim.params.spacing
+    thirds, plain = [], []
+    for seed in range(8):
+        pos = np.random.default_rng(seed).uniform(0.0, 1.0, (40_000, 2))
+        for rect in (r for r in sim.obstacles if isinstance(r, Rect)):
+            pos = pos[~rect.collision(pos)]
+        pos = pos[:4000]
+        _, g = sim.radial_distribution(r_max, 30, pos)
+        thirds.append(g.reshape(3, 10).mean(axis=1))
+        plain.append(I.radial_distribution(pos, r_max, 30, area=sim.area)[1][20:].mean())
+    # One sample's thirds scatter by 0.7-1.7% (12 seeds; their means 0.998-1.003, without obstacles and with)
+    thirds = np.array(thirds)
+    assert np.all(abs(thirds.mean(axis=0) - 1) < 0.01) and np.all(abs(thirds - 1) < 0.05), thirds
+    assert max(plain) < 0.85  # the correction is the difference
 
 
 def test_the_compiled_speed_histogram_bins_as_numpy_does():
