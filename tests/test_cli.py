@@ -152,6 +152,8 @@ def test_bench_finds_the_threads_a_recording_starts_and_their_cpu_time():
         assert found == {str(worker.native_id)}
         wall0, clock = time.perf_counter(), ThreadClock(found)
         time.sleep(0.3)
+        while clock.seconds() <= 0.05 and time.perf_counter() - wall0 < 10:  # (a loaded machine: a while longer)
+            time.sleep(0.05)
         ran = clock.seconds()
         wall = time.perf_counter() - wall0
     finally:

@@ -275,15 +275,20 @@ def test_an_ignored_signal_stays_ignored():
 def test_the_api_stops_a_billion_step_call_within_half_a_second_at_a_complete_step():
     sim = Simulation(Params(grid_size=20))
     sim.step(10)
-    timer = threading.Timer(1.0, lambda: os.kill(os.getpid(), signal.SIGINT))
+    sent = []
+
+    def interrupt():
+        sent.append(time.monotonic())
+        os.kill(os.getpid(), signal.SIGINT)
+    timer = threading.Timer(1.0, interrupt)
     timer.start()
-    t0 = time.monotonic()
     try:
         with pytest.raises(KeyboardInterrupt):
             sim.step(10**9)
     finally:
         timer.cancel()
-    assert time.monotonic() - t0 < 1.0 + 1.0  # typically 0.1 s after the signal; margin for a loaded machine
+    # From the signal, not from the call: the timer itself may fire late on a loaded machine
+    assert time.monotonic() - sent[0] < 1.0  # typically 0.1 s; margin for a loaded machine
     assert 10 < sim.steps < 10**9 and sim.time == pytest.approx(sim.steps * sim.params.dt, rel=1e-12)
     assert np.all(np.isfinite(sim.pos))
     # Cut into pieces, a call is the same trajectory bit for bit.

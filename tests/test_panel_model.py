@@ -12,6 +12,7 @@ import pytest
 
 from lab.panel_model import (FIT_MARGIN, FPS_WINDOW, PICK_PIXELS, READOUT_EVERY, REAL_TIME_FRAME_S, WARMUP_FRAMES,
                              ZOOM_STEP, PanelModel)
+from lab import panel_model
 from lab.raster import View
 from lab.renderer import disc_radius_px
 from sim import Params
@@ -243,7 +244,9 @@ def test_fps_and_the_steady_report_come_from_frame_times(model):
     assert model.fps == pytest.approx(20.0)
 
 
-def test_energy_history_and_stats_refresh_every_few_frames(model):
+def test_energy_history_and_stats_refresh_every_few_frames(model, monkeypatch):
+    # A read-out of 9 particles is never dear, even where a loaded machine stalls one for 20 ms (READOUT_FREE_S)
+    monkeypatch.setattr(panel_model, "READOUT_FREE_S", 0.25)
     refreshed = 0
     for _ in range(4 * READOUT_EVERY):
         model.advance()
@@ -304,16 +307,18 @@ def test_a_huge_steps_per_frame_is_stepped_in_slices_and_the_panel_stays_respons
     sim = model.sim
     start_steps, start_frame = sim.steps, sim.frame
     model.advance()  # the frame's first slice (and the kernels' load)
-    longest, shown = 0.0, 0
+    took = []
     while sim.frame == start_frame:
         t0 = time.perf_counter()
         model.advance()
-        longest = max(longest, time.perf_counter() - t0)
-        shown += 1
+        took.append(time.perf_counter() - t0)
         if sim.frame == start_frame:
             assert model.sliced and model.messages["steps_per_frame"].text == SLICED_NOTE
     assert sim.frame == start_frame + 1 and sim.steps - start_steps == 100_000  # the whole frame, counted once
-    assert shown > 10 and longest < 10 * SLICE_S   # each shown frame did a slice (0.05 s of stepping), not all
+    # Each shown frame did a slice (0.05 s of stepping, sized from the steps before it), not all. The median, not
+    # the longest: a slice the machine stalled in took 0.67 s in a CI dry run, of 411 slices (longest < 0.5 s
+    # before), and one slice of the frame's 20 s is a slice all the same.
+    assert len(took) > 10 and np.median(took) < 2 * SLICE_S and max(took) < 0.1 * sum(took)
     # A restart drops the slices left; the note goes once frames fit in a slice again.
     model.advance()
     model.restart()
@@ -355,7 +360,8 @@ def test_a_dear_read_out_waits_until_it_is_a_small_share_of_the_time(model, monk
     monkeypatch.setattr(model.sim, "measure", dear_measure)
     refreshed = []
     started = time.perf_counter()
-    while time.perf_counter() - started < 2.0:
+    # Until the fourth read-out (about 1.3 s), not for a fixed time: a stalled read-out pushes the next ones later
+    while len(refreshed) < 4 and time.perf_counter() - started < 15.0:
         model.advance()
         if model.refresh_readouts():
             refreshed.append(time.perf_counter())
@@ -382,6 +388,9 @@ def test_the_first_read_out_loading_the_compiled_code_does_not_hold_back_the_nex
         return measure(*args, **kwargs)
 
     monkeypatch.setattr(model.sim, "measure", first_dear)
+    # Timed, the first would count as dear (0.5 s): a read-out of 9 particles is not, even where a loaded machine
+    # stalls one for 20 ms (READOUT_FREE_S, which held back all but 2 of the 9 in a CI dry run)
+    monkeypatch.setattr(panel_model, "READOUT_FREE_S", 0.25)
     model.set_steps_per_frame("1")
     refreshed = 0
     for _ in range(8 * READOUT_EVERY):
@@ -401,10 +410,14 @@ def test_a_step_that_outlasts_a_frame_runs_in_the_background_and_nothing_reads_i
     inside = threading.Event()
     events = []
 
+    spans = []
+
     def slow_step(n, **kwargs):
         inside.set()
+        begun = time.perf_counter()
         time.sleep(0.12 * n)  # lets go of the GIL, as the compiled step does (nogil)
         events.append("step")
+        spans.append((begun, time.perf_counter()))
         inside.clear()
         return step(n, **kwargs)
 
@@ -417,7 +430,9 @@ def test_a_step_that_outlasts_a_frame_runs_in_the_background_and_nothing_reads_i
 
     monkeypatch.setattr(sim, "measure", measure)
     frames, drawn, started = 0, 0, time.perf_counter()
+    took = []
     while time.perf_counter() - started < 2.0:
+        t0 = time.perf_counter()
         model.advance()
         if not model.stepping:
             assert not inside.is_set()
@@ -426,9 +441,11 @@ def test_a_step_that_outlasts_a_frame_runs_in_the_background_and_nothing_reads_i
         time.sleep(0.01)  # the window's own frame
         model.frame_shown()
         frames += 1
-    wall = time.perf_counter() - started
-    assert frames / wall > 30  # the frames did not wait for the steps
-    assert model.sim.steps >= 0.8 * wall / 0.12  # and the steps ran back to back meanwhile
+        took.append(time.perf_counter() - t0)
+    # Medians, not totals: a machine that stalls for a few tenths of a second must not fail what is measured
+    assert np.median(took) < 1 / 30  # the frames did not wait for the steps (a step is 0.12 s)
+    gaps = [b[0] - a[1] for a, b in zip(spans, spans[1:])]
+    assert len(spans) >= 5 and np.median(gaps) < 0.06  # and the steps ran back to back meanwhile (a frame apart)
     assert drawn < frames / 2  # most frames showed the last picture again
     # An edit waits for the step under way and applies after it, never during it.
     model.advance()

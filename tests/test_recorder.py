@@ -373,6 +373,23 @@ def test_a_budget_counts_the_time_of_rerun_s_threads(tmp_path):
         assert not rec.should_log()
 
 
+class SteeredClock:
+    """The recorder's `time`, moved on by the test alone: a budget's decisions then follow the frames' given
+    costs, where a loaded machine's stalls (one of 90 ms among frames of 5 ms) could change them."""
+
+    def __init__(self):
+        self.now = 1000.0
+
+    def perf_counter(self) -> float:
+        return self.now
+
+
+def steered_clock(monkeypatch) -> SteeredClock:
+    clock = SteeredClock()
+    monkeypatch.setattr(recorder_module, "time", clock)  # (the recorder reads only time.perf_counter)
+    return clock
+
+
 def test_a_budget_leaves_out_the_recordings_start_and_its_first_frame(tmp_path, monkeypatch):
     """A budget's mean frame cost is that of the frames after the first: a first frame that cost 0.3 s (as a
     process's first recording's start and its compiled code's loading can) does not keep a run whose frames
@@ -381,23 +398,24 @@ def test_a_budget_leaves_out_the_recordings_start_and_its_first_frame(tmp_path, 
     sim = Simulation(Params(grid_size=10, obstacles_on=False))
     slabs_add = recorder_module.ParticleSlabs.add
     first = [0.3]
+    clock = steered_clock(monkeypatch)
 
     def first_slow(self, *args):
         if first:
-            time.sleep(first.pop())
+            clock.now += first.pop()
         return slabs_add(self, *args)
     monkeypatch.setattr(recorder_module.ParticleSlabs, "add", first_slow)
     with Recorder(sim, path=tmp_path / "budget.rrd", budget=0.15) as rec:
         rec.log_frame(sim, force=True)
-        assert rec._log_seconds >= 0.3
+        assert rec._log_seconds == pytest.approx(0.3)  # (the first frame, as the clock had it)
         for _ in range(40):
             sim.step(1)
-            time.sleep(0.02)  # the steps of a frame: 20 ms, where logging one takes well under 1 ms
+            clock.now += 0.02  # the steps of a frame: 20 ms, where logging one takes well under 1 ms
             rec.log_frame(sim)
     assert len(rec.logged_frames) >= 25, rec.logged_frames  # (one in TIMING_EVERY is left out to time the steps)
 
 
-def test_a_budget_counts_how_much_slower_the_steps_are_after_a_logged_frame(tmp_path):
+def test_a_budget_counts_how_much_slower_the_steps_are_after_a_logged_frame(tmp_path, monkeypatch):
     """The steps after a logged frame take longer (the pair sums the next call takes, the caches, a thread
     fewer while Rerun writes): a budget counts the difference of the means after a logged frame and after one
     left out, and leaves out one frame in TIMING_EVERY to time them until it has AFTER_FRAMES. Here a frame's
@@ -407,11 +425,12 @@ def test_a_budget_counts_how_much_slower_the_steps_are_after_a_logged_frame(tmp_
     it)."""
     sim = Simulation(Params(grid_size=6, obstacles_on=False))
     sim.step(1)  # (this simulation's first step, which may load compiled code, before the recording's clock)
+    clock = steered_clock(monkeypatch)
     with Recorder(sim, path=tmp_path / "budget.rrd", budget=0.15) as rec:
         rec.log_frame(sim, force=True)
         logged, decisions = True, []
         for _ in range(recorder_module.TIMING_EVERY * recorder_module.AFTER_FRAMES + 40):
-            time.sleep(0.015 if logged else 0.005)  # the frame's steps
+            clock.now += 0.015 if logged else 0.005  # the frame's steps
             sim.step(1)
             logged = rec.log_frame(sim)
             decisions.append(logged)
