@@ -5,7 +5,8 @@ see lab.cli), runs it headless for `--frames` frames of `--steps-per-frame` step
 many as the scene's SETTLE_SECONDS of simulated time: the liquid's crystal melts in 5-10 s, and 200 frames, 0.2 s,
 measured the crystal), and writes to `--out`:
 - `g_of_r.csv` (r, r / r0, g): the radial distribution of the final positions up to `--r-max` r0
-  (`sim.instruments.radial_distribution` over the simulation's free area, `--bins` shells);
+  (`Simulation.radial_distribution`: against an ideal gas in the free region, its edges allowed for; `--bins`
+  shells);
 - `speeds.csv` (v_from, v_to, density, rayleigh): the histogram of the thermal speeds and the 2D Maxwell-Boltzmann
   density at the measured temperature (lab.instrument_plots.speed_plot);
 - `measure.png`: both as a figure (matplotlib, from the `chart` extra, imported only here; without it the CSVs are
