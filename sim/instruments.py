@@ -17,7 +17,7 @@ once per frame, not per step. Formulas:
   the area of D and D shifted by r u in common; Stoyan and Stoyan, "Fractals, random shapes and point fields",
   1994). gamma = A for the unbounded plane, so the count is the familiar N (N - 1) 2 pi r dr / A; in a box it
   falls as A - L r / pi (L the boundary's length), since a centre near a wall has part of its shell outside.
-  Without it a uniform gas in the unit box read 1 - 4 r / pi + r^2 / pi: 0.91 at 3 r0 of the scenes, 0.71 at 3 r0
+  Without it a uniform gas in the unit box read 1 - 4 r / pi + r^2 / pi: 0.906 at 3 r0 of the scenes, 0.713 at 3 r0
   of the seed's r0. `region_covariance` computes gamma for a box less rectangles exactly (the shifted areas by
   inclusion and exclusion of rectangles' overlaps, the mean over 720 directions). A crystal that fills part of
   the box peaks far above 1. Centres are all particles up to `G_OF_R_CENTRES`, else an even subset of them (the
@@ -258,7 +258,8 @@ def radial_distribution(pos: np.ndarray, r_max: float, bins: int = 100, area: fl
     if region is None:
         shell = math.pi * np.diff(edges ** 2) / area  # the integral of 2 pi r A dr / A^2 over each shell
     else:
-        shell = _shell_fractions(region[0], tuple(region[1]), float(r_max), int(bins))
+        shell = _shell_fractions(tuple(float(v) for v in region[0]),
+                                 tuple(tuple(float(v) for v in h) for h in region[1]), float(r_max), int(bins))
     ideal = len(centres) * (n - 1) * shell  # pairs an ideal gas of the same density puts in each shell
     return 0.5 * (edges[1:] + edges[:-1]), counts / np.maximum(ideal, 1e-300)
 
@@ -303,7 +304,9 @@ def _shell_fractions(box, holes, r_max, bins) -> np.ndarray:
     half = 0.5 * np.diff(edges)
     r = (0.5 * (edges[1:] + edges[:-1]))[:, None] + half[:, None] * x[None, :]
     integrand = 2.0 * math.pi * r * region_covariance(r, box, holes)
-    return (integrand * w[None, :]).sum(axis=1) * half / (area * area)
+    fractions = (integrand * w[None, :]).sum(axis=1) * half / (area * area)
+    fractions.setflags(write=False)  # (cached: every caller gets this array)
+    return fractions
 
 
 @njit(cache=True, parallel=True)

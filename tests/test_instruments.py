@@ -242,6 +242,10 @@ def test_the_region_covariance_of_a_box_is_the_closed_form_and_of_a_hole_the_dec
                                I.region_covariance(r, (0, 0, 1, 1)) - 2 * 0.02 + I.region_covariance(r, hole),
                                rtol=0, atol=1e-12)
     assert I.region_covariance([0.0], (0, 0, 1, 1), [hole, (0.9, -1, 2, 0.2)])[0] == pytest.approx(1 - 0.02 - 0.02)
+    # A region given as lists is the same region (the normalisation is cached by value)
+    pos = np.random.default_rng(1).uniform(0.0, 1.0, (500, 2))
+    as_lists = I.radial_distribution(pos, 0.1, 10, region=([0, 0, 1, 1], [list(hole)]))[1]
+    np.testing.assert_array_equal(as_lists, I.radial_distribution(pos, 0.1, 10, region=((0, 0, 1, 1), (hole,)))[1])
 
 
 @pytest.mark.parametrize("obstacles_on", [False, True])
