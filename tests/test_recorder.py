@@ -7,12 +7,13 @@ import signal
 import subprocess
 import sys
 import time
+import types
 
 import numpy as np
 import pytest
 import rerun as rr
 
-from conftest import ROOT, run_cli
+from conftest import ROOT, FakeClock, run_cli
 import lab.recorder as recorder_module
 from lab.palette import PACKED_RAMP, cell_colors, lookup_scale, speed_scale
 from lab.recorder import ENERGY_TERMS, G_OF_R_RANGE, INSTRUMENTS_EVERY, Recorder, partial_path
@@ -373,20 +374,12 @@ def test_a_budget_counts_the_time_of_rerun_s_threads(tmp_path):
         assert not rec.should_log()
 
 
-class SteeredClock:
+def steered_clock(monkeypatch) -> FakeClock:
     """The recorder's `time`, moved on by the test alone: a budget's decisions then follow the frames' given
     costs, where a loaded machine's stalls (one of 90 ms among frames of 5 ms) could change them."""
-
-    def __init__(self):
-        self.now = 1000.0
-
-    def perf_counter(self) -> float:
-        return self.now
-
-
-def steered_clock(monkeypatch) -> SteeredClock:
-    clock = SteeredClock()
-    monkeypatch.setattr(recorder_module, "time", clock)  # (the recorder reads only time.perf_counter)
+    clock = FakeClock()
+    # (the recorder reads only time.perf_counter)
+    monkeypatch.setattr(recorder_module, "time", types.SimpleNamespace(perf_counter=clock))
     return clock
 
 
