@@ -35,8 +35,16 @@ def display():
                 os.environ["DISPLAY"] = old
 
 
+# Input that xdotool ends with a query on the same connection: the X server answers a connection's requests in
+# order and sends its queued events out before the answer, so xdotool returns only once the window has the input,
+# where without the query it returned once the input was written, to be handled whenever the server next ran (on
+# a loaded machine, after the frames a test renders next). (`type` takes every word after it as text.)
+SYNCED_INPUT = ("mousemove", "click", "key", "mousedown", "mouseup")
+
+
 def xdo(*args):
-    r = subprocess.run(["xdotool", *map(str, args)], capture_output=True, text=True, timeout=30)
+    args = [str(a) for a in args] + (["getmouselocation"] if args[0] in SYNCED_INPUT else [])
+    r = subprocess.run(["xdotool", *args], capture_output=True, text=True, timeout=30)
     assert r.returncode == 0, r.stderr
     return r.stdout
 
@@ -56,6 +64,16 @@ class Driver:
         for _ in range(n):
             self.panel.frame()
             time.sleep(0.01)
+
+    def until(self, predicate, seconds: float = 10.0, at_least: int = 4) -> bool:
+        """Render `at_least` frames, then more until `predicate()` holds or `seconds` have passed; whether it holds.
+        For what an input does: the window reads input once a frame, and a click on a slider shows in the frame
+        after."""
+        self.frames(at_least)
+        deadline = time.monotonic() + seconds
+        while not predicate() and time.monotonic() < deadline:
+            self.frames(1)
+        return bool(predicate())
 
     def screen_of(self, tag):
         dpg = self.panel.dpg
@@ -394,8 +412,8 @@ def test_rewind_reverse_save_and_load_from_real_clicks(driver, output_dir, tmp_p
     xdo("mousemove", int(driver.origin[0] + x0 + 4), int(driver.origin[1] + (y0 + y1) / 2))  # its left end
     driver.frames(2)
     xdo("click", 1)
-    driver.frames(4)
-    assert model.scrub_index is not None and model.paused and model.sim.frame < latest - 20
+    assert driver.until(lambda: model.scrub_index is not None)
+    assert model.paused and model.sim.frame < latest - 20
     scrubbed = model.sim.frame
     row_then = block_row(panel.screenshot(output_dir / "panel-rewound.png"), panel)
     assert row_then < row_now - 5  # the picture moved back: the block is higher up, where it was
