@@ -232,6 +232,21 @@ RECORDING_SECONDS = 6.0  # of stepping per recording case when the frames are no
 RECORDING_BLOCKS = 8     # the frames are cut into this many blocks a run, each giving an overhead (their spread)
 
 
+def timed_block(session, frames: int, steps_per_frame: int) -> float:
+    """Wall seconds of `frames` frames of `session` (lab.session.Session), its recording's drain included (what
+    Rerun's threads still had to write of them: Recorder.drain(send=False)); the time since its last block is
+    told to its budget as another's (Recorder.not_simulating)."""
+    recorder = session.recorder
+    if recorder is not None:
+        recorder.not_simulating()
+    t0 = time.perf_counter()
+    for _ in range(frames):
+        session.advance_frame(steps_per_frame)
+    if recorder is not None:
+        recorder.drain(send=False)
+    return time.perf_counter() - t0
+
+
 def bench_recording(n_particles: int, frames: int | None = None, steps_per_frame: int = 10,
                     budget: float | None = None, tmpdir=None, rounds: int = RECORDING_BLOCKS) -> dict:
     """Wall time of the same headless run without a recording, with one without the run's full state (lab.resume) and
@@ -289,16 +304,7 @@ def bench_recording(n_particles: int, frames: int | None = None, steps_per_frame
         for block in range(blocks):
             block_frames = (block + 1) * frames // blocks - block * frames // blocks
             for mode in modes[block % 3:] + modes[:block % 3]:
-                session = sessions[mode]
-                recorder = session.recorder
-                if recorder is not None:
-                    recorder.not_simulating()
-                t0 = time.perf_counter()
-                for _ in range(block_frames):
-                    session.advance_frame(steps_per_frame)
-                if recorder is not None:
-                    recorder.drain(send=False)
-                timings[mode][block] += time.perf_counter() - t0
+                timings[mode][block] += timed_block(sessions[mode], block_frames, steps_per_frame)
         threads_s = {mode: sessions[mode].recorder.threads_seconds() - threads_at[mode] for mode in modes[1:]}
         closing = {}
         for mode in modes[1:]:
