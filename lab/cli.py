@@ -41,6 +41,7 @@ RECORD_EVERY_FRAME_UP_TO = 200_000  # run --record logs every frame up to this m
 EXIT_RECORDING = 5   # run: the recording stopped early (disk full, write error, viewer gone); the run went on
 MAX_STEPS_PER_FRAME = 10**12
 STEPS_PER_FRAME = 10  # run's default; a run continued from a recording takes the recording's (lab.resume)
+AVERAGE_FRAMES = 100  # measure's g(r): the mean over this many last frames (lab.measure)
 
 
 class _OneLineParser(argparse.ArgumentParser):
@@ -248,6 +249,9 @@ def build_parser():
     measure.add_argument("--out", default="measure", help="output folder (default ./measure)")
     measure.add_argument("--r-max", type=float, default=3.0, help="g(r) up to this many r0 (default 3)")
     measure.add_argument("--bins", type=int, default=150, help="g(r) bins (default 150)")
+    measure.add_argument("--average", type=int, default=AVERAGE_FRAMES, metavar="K",
+                         help=f"g(r) is the mean over the last K frames' states (default {AVERAGE_FRAMES}; 1: the "
+                              "final state alone)")
     _add_param_args(measure)
 
     chart = sub.add_parser("chart", help="work-precision chart and stability map (dask)")

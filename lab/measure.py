@@ -4,11 +4,15 @@ Contract. `cmd_measure(args)` builds the scene of the flags (`--scene`, or the s
 see lab.cli), runs it headless for `--frames` frames of `--steps-per-frame` steps (by default DEFAULT_FRAMES, or as
 many as the scene's SETTLE_SECONDS of simulated time: the liquid's crystal melts in 5-10 s, and 200 frames, 0.2 s,
 measured the crystal), and writes to `--out`:
-- `g_of_r.csv` (r, r / r0, g): the radial distribution of the final positions up to `--r-max` r0
-  (`Simulation.radial_distribution`: against an ideal gas in the free region, its edges allowed for; `--bins`
-  shells);
-- `speeds.csv` (v_from, v_to, density, rayleigh): the histogram of the thermal speeds and the 2D Maxwell-Boltzmann
-  density at the measured temperature (lab.instrument_plots.speed_plot);
+- `g_of_r.csv` (r, r / r0, g): the radial distribution up to `--r-max` r0 (`Simulation.radial_distribution`:
+  against an ideal gas in the free region, its edges allowed for; `--bins` shells), the mean over the states the
+  last `--average` frames end in (all frames where the run has fewer; the starting state for no frames). One
+  frame's g of the 400-particle gas is noise of +-0.25 a bin where g is 1 (beyond 2 r0) and showed four "peaks"
+  in each of six seeds; the mean of 100 frames is 4.6-7.5 times smoother there and shows one or two, the first
+  shell near r0 among them;
+- `speeds.csv` (v_from, v_to, density, rayleigh): the histogram of the final state's thermal speeds and the 2D
+  Maxwell-Boltzmann density at the measured temperature (lab.instrument_plots.speed_plot; one state: the
+  Kolmogorov-Smirnov test below needs independent speeds, which a later frame's are not);
 - `measure.png`: both as a figure (matplotlib, from the `chart` extra, imported only here; without it the CSVs are
   still written and a line says how to get the figure).
 It prints the temperature, psi6, the speeds' Kolmogorov-Smirnov test against the 2D Maxwell-Boltzmann law at that
@@ -65,6 +69,8 @@ def cmd_measure(args) -> int:
         _usage_error(f"--r-max = {args.r_max}: must be a number > 0 (in units of r0)")
     if args.bins < 3:
         _usage_error(f"--bins = {args.bins}: must be an integer >= 3")
+    if args.average < 1:
+        _usage_error(f"--average = {args.average}: must be an integer >= 1 (frames)")
     scene, params = scene_from_args(args)
     _note_if_compiling()
     from .headless import run_headless
@@ -73,14 +79,25 @@ def cmd_measure(args) -> int:
     settle = SETTLE_SECONDS.get(scene)
     frames = args.frames if args.frames is not None else (
         DEFAULT_FRAMES if settle is None else math.ceil(settle / (params.dt * args.steps_per_frame) - 1e-9))
+    average = max(1, min(args.average, frames))
     with Session(build_simulation(scene, params)) as session:
-        report = run_headless(session, frames, args.steps_per_frame)
-    if report["blowup"]:
-        sys.stderr.write(f"particle-lab: {report['blowup']['message']}\n")
-        return EXIT_BLOWUP
-    sim = session.sim
-    r0 = sim.params.spacing
-    r, g = sim.radial_distribution(args.r_max * r0, args.bins)
+        sim = session.sim
+        r0 = sim.params.spacing
+        # The frames before the averaged ones as one run, then each averaged frame as a run of its own (each
+        # checked for a blow-up as the run is), its state's g added
+        report = run_headless(session, frames - average + 1 if frames else 0, args.steps_per_frame)
+        g_sum, averaged = 0.0, 0
+        while True:
+            if report["blowup"]:
+                sys.stderr.write(f"particle-lab: {report['blowup']['message']}\n")
+                return EXIT_BLOWUP
+            r, g = sim.radial_distribution(args.r_max * r0, args.bins)
+            g_sum, averaged = g_sum + g, averaged + 1
+            if averaged == average or report["interrupted"]:  # Ctrl-C: the frames so far
+                break
+            report = run_headless(session, 1, args.steps_per_frame)
+    average = averaged
+    g = g_sum / average
     speeds = speed_plot(sim.vel)
     out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -96,7 +113,8 @@ def cmd_measure(args) -> int:
                         speeds.density.tolist(), speeds.rayleigh.tolist()))
     peaks = find_peaks(r / r0, g, PEAK_SEPARATION)
     m = sim.measure()
-    figure = _figure(out / "measure.png", r / r0, g, peaks, speeds, scene, m.temperature_over_lambda)
+    over = "the final state" if average == 1 else f"the mean of the last {average} frames"
+    figure = _figure(out / "measure.png", r / r0, g, peaks, speeds, scene, m.temperature_over_lambda, over)
     print(f"{scene}: {sim.n} particles after {report['frames']} frames (t = {sim.time:.4g} s); "
           f"T {m.temperature:.4g} (T/lambda {m.temperature_over_lambda:.4g}), psi6 {m.psi6:.3f}")
     d, p_value = instruments.ks_test(instruments.thermal_speeds(sim.vel),
@@ -104,14 +122,14 @@ def cmd_measure(args) -> int:
     print(f"speeds against the 2D Maxwell-Boltzmann law at T: Kolmogorov-Smirnov D {d:.4f}, p {p_value:.3g}"
           f" ({'consistent' if p_value >= KS_ALPHA else 'not consistent'} at the {KS_ALPHA:.0%} level)")
     if peaks:
-        print("g(r) peaks at " + ", ".join(f"{x:.3f} r0 (g = {h:.2f})" for x, h in peaks))
+        print("g(r) peaks at " + ", ".join(f"{x:.3f} r0 (g = {h:.2f})" for x, h in peaks) + f" ({over})")
     else:
-        print(f"g(r) has no peak above {PEAK_MIN}")
+        print(f"g(r) has no peak above {PEAK_MIN} ({over})")
     print(f"wrote {out / 'g_of_r.csv'}, {out / 'speeds.csv'}" + (f", {figure}" if figure else ""))
     return 0
 
 
-def _figure(path, r_over_r0, g, peaks, speeds, scene, t_over_lambda):
+def _figure(path, r_over_r0, g, peaks, speeds, scene, t_over_lambda, over):
     """The PNG, or None (with a line on stderr) when matplotlib is missing."""
     try:
         import matplotlib
@@ -126,7 +144,7 @@ def _figure(path, r_over_r0, g, peaks, speeds, scene, t_over_lambda):
     a.axhline(1.0, color="grey", lw=0.8, ls=":")
     for x, h in peaks:
         a.annotate(f"{x:.2f}", (x, h), textcoords="offset points", xytext=(0, 4), ha="center", fontsize=8)
-    a.set(xlabel="r / r0", ylabel="g(r)", title=f"{scene}: radial distribution")
+    a.set(xlabel="r / r0", ylabel="g(r)", title=f"{scene}: radial distribution, {over}")
     b.bar(speeds.centres, speeds.density, width=speeds.width, alpha=0.6, label="measured")
     b.plot(speeds.centres, speeds.rayleigh, color="C1", label="2D Maxwell-Boltzmann at T")
     b.set(xlabel="thermal speed |v - v_cm|", ylabel="density", title=f"speeds (T / lambda = {t_over_lambda:.3g})")

@@ -4,6 +4,7 @@ bath and the scenes, `measure`."""
 import csv
 import json
 
+import numpy as np
 import pytest
 
 from conftest import run_cli
@@ -253,9 +254,37 @@ def test_measure_writes_g_of_r_and_speeds_and_finds_the_crystal_peaks(tmp_path):
     assert 0 < d < 0.1 and p > 0.05 and "(consistent at the 5% level)" in ks  # the bath's Maxwellian start
 
 
+def _g_of_r(folder):
+    with open(folder / "g_of_r.csv") as f:
+        rows = list(csv.DictReader(f))
+    return np.array([float(row["r_over_r0"]) for row in rows]), np.array([float(row["g"]) for row in rows])
+
+
+def test_measure_averages_g_of_r_over_the_last_frames(tmp_path):
+    # One frame's g of the 400-particle gas is noise (+-0.25 a bin beyond 2 r0, where g is 1; four "peaks" in each
+    # of six seeds); the mean over 100 frames is 4.6-7.5 times smoother (six seeds, frames 10 steps apart, so
+    # not independent) and keeps the first shell near r0.
+    one, mean = tmp_path / "one", tmp_path / "mean"
+    r1 = run_cli("measure", "--scene", "gas", "--average", 1, "--out", one)
+    r100 = run_cli("measure", "--scene", "gas", "--out", mean)
+    assert r1.returncode == 0 and r100.returncode == 0, r1.stderr + r100.stderr
+    assert "(the final state)" in r1.stdout and "(the mean of the last 100 frames)" in r100.stdout
+    assert "after 200 frames" in r1.stdout and "after 200 frames" in r100.stdout  # the same run's length
+    r, g_one = _g_of_r(one)
+    _, g_mean = _g_of_r(mean)
+    far = r >= 2.0
+    assert np.std(g_one[far]) > 2.5 * np.std(g_mean[far])
+    assert np.mean(g_mean[far]) == pytest.approx(1.0, abs=0.05)  # the ideal gas's, away from the first shells
+    peaks_line = next(l for l in r100.stdout.splitlines() if l.startswith("g(r) peaks at"))
+    peaks = [float(part.split(" r0")[0]) for part in peaks_line[len("g(r) peaks at "):].split(", ")]
+    assert 1 <= len(peaks) <= 2 and 0.85 < peaks[0] < 1.2
+
+
 def test_measure_bad_arguments_exit_2():
     r = run_cli("measure", "--r-max", "0")
     assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1 and "r-max" in r.stderr
+    r = run_cli("measure", "--average", "0")
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1 and "--average = 0" in r.stderr
 
 
 def test_r0_auto_is_the_blocks_own_spacing_and_every_flag_has_help():
