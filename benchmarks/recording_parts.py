@@ -12,19 +12,22 @@ no budget) drains at the end of its block. The rows, each what the one before it
 - plumbing: a recorder whose frame is only the budget's bookkeeping (Recorder.should_log) and the session's;
 - reading: and the frame's `sim.reading()` block (the state compared with the call's end once);
 - packing: and the particles' and forces' packing into the slabs (lab.frame_slabs; the state's sums with it);
-- no_scalars: the whole frame, but for the scalars' row (Simulation.frame_scalars: the energy terms, T, the
-  pressures), so the step calls take no pair sums either (nobody asks for them);
+- no_scalars: the whole frame, nothing handed to Rerun, and the scalars' row not computed (Simulation.
+  frame_scalars, the energy terms, T and the pressures, gives one row of constants), so the step calls take no
+  pair sums either (nobody asks for them);
 - unsent: the whole frame, nothing handed to Rerun (send_columns does nothing: no encoding, no writing);
 - on: the recording as the lab makes it.
 
 Printed: each row's mean time a frame, its overhead on `off` over all blocks and the median of its blocks', and
-what it adds to the row before. Rows other than `off` and `on` replace the recorder's own methods, so their files
-are not recordings to keep; the figures are of this machine at its load of the moment: compare rows of one run.
+what it adds to the row before. The rows between `off` and `on` replace the recorder's log_frame or its Rerun
+stream (recorder.rec), and no_scalars the simulation's frame_scalars while its blocks run, so their files are not
+recordings to keep; the figures are of this machine at its load of the moment: compare rows of one run.
 
-What it found on this 2-core machine (2026-12-22, 1,024 particles, 21 blocks, 615 us a frame without a recording):
-the recording 24.5% in all; the plumbing 0.7, the reading block 1.1, the packing 2.8, the rest of the frame's
-Python but the scalars (the state log, the contacts, the partition's check, the column buffers, the flush checks)
-7.9, the scalars' row with the pair sums it asks of the force pass 4.9, and Rerun's encoding and writing 7.1.
+What it found on this 2-core machine (2026-12-22, 21 blocks a size): at 1,024 particles (588 us a frame without
+a recording) 19.6% in all: the plumbing -0.1 points, the reading block 1.3, the packing 2.5, the rest of the
+frame's Python but the scalars (the state log, the contacts, the partition's check, the column buffers, the flush
+checks) 6.1, the scalars' row with the pair sums it asks of the force pass 5.0, Rerun's encoding and writing 4.8;
+at 10k (3.6 ms a frame) 14.3%: -1.4, -0.3, 2.4, 5.5, 4.6 and 3.6 (the negative ones the machine's noise).
 Earlier runs of the same rows by hand, at 425 and 605 us a frame: 24.3 and 16.3% without Rerun's sending, Rerun's
 7.0; without the scalars' row 9.5% less, without the state log 5.4, the contacts 3.5, the partition's check 2.9.
 The summed force pass alone costs 11-26 us a frame more than a plain one (35-41%; one pass in ten steps), and
@@ -64,18 +67,20 @@ class Unsent:
         return getattr(self._rec, name)
 
 
-def _partial_frame(recorder, pack: bool):
-    """A log_frame that does only the budget's bookkeeping, the reading block and (pack) the slabs' packing."""
+def _partial_frame(recorder, row: str):
+    """`recorder`'s log_frame for the rows that do part of a frame: the budget's bookkeeping (plumbing), and the
+    reading block (reading), and the slabs' packing (packing)."""
     def log_frame(sim, fps=None, particle_steps_per_s=None, force=False):
         recorder.should_log()
-        with sim.reading():
-            if pack:
-                slabs = recorder._slabs
-                slabs.add(sim, sim.frame, sim.time)
-                slabs.frames.clear()  # packed, never sent: the same slab row every frame
-                slabs.times.clear()
+        if row != "plumbing":
+            with sim.reading():
+                if row == "packing":
+                    slabs = recorder._slabs
+                    slabs.add(sim, sim.frame, sim.time)
+                    slabs.frames.clear()  # packed, never sent: the same slab row every frame
+                    slabs.times.clear()
         recorder._last_wall = time.perf_counter()
-        return True
+        return row != "plumbing"
     return log_frame
 
 
@@ -90,10 +95,8 @@ class Rows:
                 continue
             recorder = session.start_recording(path=folder / f"{row}.rrd", budget=None, full_state=True)
             recorder.drain()
-            if row == "plumbing":
-                recorder.log_frame = lambda *a, **k: (recorder.should_log(), False)[1]
-            elif row in ("reading", "packing"):
-                recorder.log_frame = _partial_frame(recorder, pack=row == "packing")
+            if row in ("plumbing", "reading", "packing"):
+                recorder.log_frame = _partial_frame(recorder, row)
             elif row in ("no_scalars", "unsent"):
                 recorder.rec = Unsent(recorder.rec)
         self.constant_scalars = sim.frame_scalars()

@@ -15,6 +15,9 @@ size (a fixed dt would be 14 times too coarse for the 1M block, whose r0 is 10 t
 compile call, a warm-up of a few steps, then steps in calls of `steps_per_call` until `seconds` have passed.
 `bench_precision(n)` runs the scene in both precisions (Params.precision) in alternating rounds and gives their
 rates, the ratio and the mixed forces' error against float64 at one state (of the rms force: `force_errors`).
+`bench_recording(n)` (`bench --recording`) times a run without a recording against two with one, in turn in one
+process (see there); `timed_block(session, frames, steps)` is the block timer it and
+`benchmarks/recording_parts.py` share.
 Figures are wall-clock on a shared machine: compare rows of one run with each other, as ratios.
 """
 
@@ -235,7 +238,7 @@ RECORDING_BLOCKS = 8     # the frames are cut into this many blocks a run, each 
 def timed_block(session, frames: int, steps_per_frame: int) -> float:
     """Wall seconds of `frames` frames of `session` (lab.session.Session), its recording's drain included (what
     Rerun's threads still had to write of them: Recorder.drain(send=False)); the time since its last block is
-    told to its budget as another's (Recorder.not_simulating)."""
+    told to its recorder as another's (Recorder.not_simulating: its budget and its flushes' clock leave it out)."""
     recorder = session.recorder
     if recorder is not None:
         recorder.not_simulating()

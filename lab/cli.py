@@ -242,8 +242,8 @@ def build_parser():
     measure = sub.add_parser("measure", help="run a scene, then write g(r) and the speed distribution (CSV, PNG)")
     measure.error = parser.error
     measure.add_argument("--frames", type=int, default=None,
-                         help="frames before measuring (default 200; the liquid scene as many as 10 s of its time "
-                              "take, for its crystal to melt)")
+                         help="frames to run (default 200; the liquid scene as many as 10 s of its time take, for its "
+                              "crystal to melt); g(r) is the mean over the last --average of them")
     measure.add_argument("--steps-per-frame", type=int, default=STEPS_PER_FRAME,
                          help=f"time steps per frame (default {STEPS_PER_FRAME})")
     measure.add_argument("--out", default="measure", help="output folder (default ./measure)")

@@ -84,18 +84,28 @@ def cmd_measure(args) -> int:
         sim = session.sim
         r0 = sim.params.spacing
         # The frames before the averaged ones as one run, then each averaged frame as a run of its own (each
-        # checked for a blow-up as the run is), its state's g added
-        report = run_headless(session, frames - average + 1 if frames else 0, args.steps_per_frame)
-        g_sum, averaged = 0.0, 0
-        while True:
-            if report["blowup"]:
-                sys.stderr.write(f"particle-lab: {report['blowup']['message']}\n")
-                return EXIT_BLOWUP
-            r, g = sim.radial_distribution(args.r_max * r0, args.bins)
-            g_sum, averaged = g_sum + g, averaged + 1
-            if averaged == average or report["interrupted"]:  # Ctrl-C: the frames so far
-                break
-            report = run_headless(session, 1, args.steps_per_frame)
+        # checked for a blow-up as the run is), its state's g added. Ctrl-C: g of the frames so far (run_headless
+        # catches it in its frames; between them, here)
+        report = run_headless(session, frames - average + 1, args.steps_per_frame)
+        g_sum, averaged, interrupted = 0.0, 0, report["interrupted"]
+        try:
+            while True:
+                if report["blowup"]:
+                    sys.stderr.write(f"particle-lab: {report['blowup']['message']}\n")
+                    return EXIT_BLOWUP
+                r, g = sim.radial_distribution(args.r_max * r0, args.bins)
+                g_sum, averaged = g_sum + g, averaged + 1
+                if averaged == average or interrupted:
+                    break
+                report = run_headless(session, 1, args.steps_per_frame)
+                interrupted = report["interrupted"]
+        except KeyboardInterrupt:
+            interrupted = True
+            if not averaged:
+                r, g = sim.radial_distribution(args.r_max * r0, args.bins)
+                g_sum, averaged = g, 1
+    if interrupted:
+        sys.stderr.write(f"particle-lab: interrupted at frame {sim.frame}: measured as it stands\n")
     average = averaged
     g = g_sum / average
     speeds = speed_plot(sim.vel)
@@ -115,7 +125,7 @@ def cmd_measure(args) -> int:
     m = sim.measure()
     over = "the final state" if average == 1 else f"the mean of the last {average} frames"
     figure = _figure(out / "measure.png", r / r0, g, peaks, speeds, scene, m.temperature_over_lambda, over)
-    print(f"{scene}: {sim.n} particles after {report['frames']} frames (t = {sim.time:.4g} s); "
+    print(f"{scene}: {sim.n} particles after {sim.frame} frames (t = {sim.time:.4g} s); "
           f"T {m.temperature:.4g} (T/lambda {m.temperature_over_lambda:.4g}), psi6 {m.psi6:.3f}")
     d, p_value = instruments.ks_test(instruments.thermal_speeds(sim.vel),
                                      lambda v: instruments.rayleigh_cdf(v, m.temperature))

@@ -35,15 +35,8 @@ def display():
                 os.environ["DISPLAY"] = old
 
 
-# Input that xdotool ends with a query on the same connection: the X server answers a connection's requests in
-# order and sends its queued events out before the answer, so xdotool returns only once the window has the input,
-# where without the query it returned once the input was written, to be handled whenever the server next ran (on
-# a loaded machine, after the frames a test renders next). (`type` takes every word after it as text.)
-SYNCED_INPUT = ("mousemove", "click", "key", "mousedown", "mouseup")
-
-
 def xdo(*args):
-    args = [str(a) for a in args] + (["getmouselocation"] if args[0] in SYNCED_INPUT else [])
+    args = [str(a) for a in args]
     r = subprocess.run(["xdotool", *args], capture_output=True, text=True, timeout=30)
     assert r.returncode == 0, r.stderr
     return r.stdout
