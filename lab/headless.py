@@ -17,7 +17,8 @@ Every complete frame is ended with `session.end_frame()` (where the recording ho
 either stops the run between frames, and the report then has `interrupted: true`. `notify(line)` (if given: the CLI
 writes it to stderr) is told each watchdog warning (`warning: ...`) and a recording's failure (the session's
 `recording_failure`) when they happen, not only in the report at the end: a long run streaming to a viewer that went
-away says so while it goes on. Closing the session is the caller's part.
+away says so while it goes on. `after_frame(k)` (if given: `particle-lab measure` takes g(r) there) is called after
+each complete frame, k counted from 0 in this run. Closing the session is the caller's part.
 """
 
 from __future__ import annotations
@@ -44,7 +45,7 @@ def force_deviation(sim: Simulation) -> float:
 
 
 def run_headless(session: Session, frames: int, steps_per_frame: int = 10, verify_every: int = 0,
-                 stop=None, notify=None) -> dict:
+                 stop=None, notify=None, after_frame=None) -> dict:
     sim = session.sim
     notify = notify or (lambda line: None)
     told = session.recording_failure  # (a failure from before this run was told by whoever ran that)
@@ -94,6 +95,8 @@ def run_headless(session: Session, frames: int, steps_per_frame: int = 10, verif
                 session.end_frame()
             else:
                 session.advance_frame(steps_per_frame)
+            if after_frame is not None:
+                after_frame(frame)
     except BlowUp as exc:
         blowup = {"particle": exc.particle, "step": exc.step, "time": exc.time, "reason": exc.reason,
                   "message": str(exc)}

@@ -83,31 +83,22 @@ def cmd_measure(args) -> int:
     with Session(build_simulation(scene, params)) as session:
         sim = session.sim
         r0 = sim.params.spacing
-        # The frames before the averaged ones as one run, then each averaged frame as a run of its own (each
-        # checked for a blow-up as the run is), its state's g added. Ctrl-C: g of the frames so far (run_headless
-        # catches it in its frames; between them, here)
-        report = run_headless(session, frames - average + 1, args.steps_per_frame)
-        g_sum, averaged, interrupted = 0.0, 0, report["interrupted"]
-        try:
-            while True:
-                if report["blowup"]:
-                    sys.stderr.write(f"particle-lab: {report['blowup']['message']}\n")
-                    return EXIT_BLOWUP
-                r, g = sim.radial_distribution(args.r_max * r0, args.bins)
-                g_sum, averaged = g_sum + g, averaged + 1
-                if averaged == average or interrupted:
-                    break
-                report = run_headless(session, 1, args.steps_per_frame)
-                interrupted = report["interrupted"]
-        except KeyboardInterrupt:
-            interrupted = True
-            if not averaged:
-                r, g = sim.radial_distribution(args.r_max * r0, args.bins)
-                g_sum, averaged = g, 1
-    if interrupted:
+        taken = []  # (r, g) of each of the last `average` frames
+
+        def take_g(frame):
+            if frame >= frames - average:
+                taken.append(sim.radial_distribution(args.r_max * r0, args.bins))
+
+        report = run_headless(session, frames, args.steps_per_frame, after_frame=take_g)
+    if report["blowup"]:
+        sys.stderr.write(f"particle-lab: {report['blowup']['message']}\n")
+        return EXIT_BLOWUP
+    if report["interrupted"]:
         sys.stderr.write(f"particle-lab: interrupted at frame {sim.frame}: measured as it stands\n")
-    average = averaged
-    g = g_sum / average
+    if not taken:  # no frames ran, or Ctrl-C came before the averaged ones: the state as it stands
+        take_g(frames)
+    averaged = len(taken)
+    r, g = taken[0][0], np.mean([g for _, g in taken], axis=0)
     speeds = speed_plot(sim.vel)
     out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -123,7 +114,7 @@ def cmd_measure(args) -> int:
                         speeds.density.tolist(), speeds.rayleigh.tolist()))
     peaks = find_peaks(r / r0, g, PEAK_SEPARATION)
     m = sim.measure()
-    over = "the final state" if average == 1 else f"the mean of the last {average} frames"
+    over = "the final state" if averaged == 1 else f"the mean of the last {averaged} frames"
     figure = _figure(out / "measure.png", r / r0, g, peaks, speeds, scene, m.temperature_over_lambda, over)
     print(f"{scene}: {sim.n} particles after {sim.frame} frames (t = {sim.time:.4g} s); "
           f"T {m.temperature:.4g} (T/lambda {m.temperature_over_lambda:.4g}), psi6 {m.psi6:.3f}")

@@ -36,8 +36,7 @@ def display():
 
 
 def xdo(*args):
-    args = [str(a) for a in args]
-    r = subprocess.run(["xdotool", *args], capture_output=True, text=True, timeout=30)
+    r = subprocess.run(["xdotool", *map(str, args)], capture_output=True, text=True, timeout=30)
     assert r.returncode == 0, r.stderr
     return r.stdout
 
